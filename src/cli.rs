@@ -1,0 +1,72 @@
+//! The command line: `expectd <command>`. Parsing lives here; the work lives in the modules
+//! each command names.
+
+use clap::{Parser, Subcommand};
+
+use crate::tasks::{cross, filter_frames, hand, lane, score, wafer};
+use crate::{loadgen, server, Error};
+
+#[derive(Debug, Parser)]
+#[command(name = "expectd", version, about = "Filters live data streams with learned expectations")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Reproduce one of the paper's results beside its baselines.
+    #[command(subcommand)]
+    Eval(EvalCommand),
+    /// Train a model and write it to a file.
+    #[command(subcommand)]
+    Train(TrainCommand),
+    /// Run a folder of image frames through an image model, writing what it saw and expected.
+    Filter(filter_frames::FilterArgs),
+    /// Run the rows of a trace file through a model, in order, as one stream.
+    Score(score::ScoreArgs),
+    /// Serve models over HTTP and WebSocket.
+    Serve(server::ServeArgs),
+    /// Drive a running server with synthetic frames and report throughput and latency.
+    Loadgen(loadgen::LoadgenArgs),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum EvalCommand {
+    /// The 10x10 cross: which pixels the task network attends to (paper Fig. 2).
+    Cross(cross::EvalArgs),
+    /// Lane-marker tracking with and without de-emphasised surprises (paper §3.1).
+    Lane(lane::EvalArgs),
+    /// Fault detection in drifting wafer traces (paper §3.2).
+    Wafer(wafer::EvalArgs),
+    /// Hand tracking with an a-priori expectation (paper §3.3, Table 1).
+    Hand(hand::EvalArgs),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum TrainCommand {
+    Cross(cross::TrainArgs),
+    Lane(lane::TrainArgs),
+    Wafer(wafer::TrainArgs),
+    /// Any fixed-length numeric vector stream, labelled or not.
+    Trace(wafer::TraceTrainArgs),
+    Hand(hand::TrainArgs),
+}
+
+pub fn run(cli: Cli) -> Result<(), Error> {
+    match cli.command {
+        Command::Eval(EvalCommand::Cross(args)) => cross::eval(&args),
+        Command::Eval(EvalCommand::Lane(args)) => lane::eval(&args),
+        Command::Eval(EvalCommand::Wafer(args)) => wafer::eval(&args),
+        Command::Eval(EvalCommand::Hand(args)) => hand::eval(&args),
+        Command::Train(TrainCommand::Cross(args)) => cross::train(&args),
+        Command::Train(TrainCommand::Lane(args)) => lane::train(&args),
+        Command::Train(TrainCommand::Wafer(args)) => wafer::train(&args),
+        Command::Train(TrainCommand::Trace(args)) => wafer::train_trace(&args),
+        Command::Train(TrainCommand::Hand(args)) => hand::train(&args),
+        Command::Filter(args) => filter_frames::run(&args),
+        Command::Score(args) => score::run(&args),
+        Command::Serve(args) => server::serve(&args),
+        Command::Loadgen(args) => loadgen::run(&args),
+    }
+}

@@ -1,0 +1,25 @@
+//! Reading users' data: image frames with labels, and numeric tables.
+
+mod frames;
+mod images;
+
+pub use frames::{load_frames, FrameSet, Sequence};
+pub use images::{decode_image, image_to_input};
+
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    #[error("cannot read {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("cannot decode image {what}: {message}")]
+    Image { what: String, message: String },
+    #[error("{path}, line {line}: {message}")]
+    Parse { path: String, line: usize, message: String },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+impl DatasetError {
+    pub(crate) fn io(path: &std::path::Path, source: std::io::Error) -> Self {
+        DatasetError::Io { path: path.display().to_string(), source }
+    }
+}

@@ -1,0 +1,234 @@
+use ndarray::ArrayView1;
+
+use super::readout::fit_gaussian;
+use super::{Expectation, Model, Readout, Role, Track};
+use crate::net::softmax_in_place;
+
+/// What a stream carries from one frame to the next.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct StreamState {
+    /// The expectation made at the previous frame for this one; `None` on a stream's first
+    /// frame (or after a gap).
+    pub expected: Option<Box<[f32]>>,
+    /// Last known position, for the saliency role.
+    pub track: Option<Track>,
+}
+
+/// The task network's answer for one frame.
+#[derive(Clone, Debug, PartialEq)]
+pub enum TaskOutput {
+    /// `probabilities` follow the readout's labels.
+    Class { index: usize, probabilities: Vec<f32> },
+    /// One position (pixels) and fit error per readout axis, and the raw output units.
+    Position { values: Vec<f32>, fit_errors: Vec<f32>, units: Vec<f32> },
+    /// `fault_type` indexes the detector's fault types; `None` is normal.
+    Fault { fault_type: Option<usize>, probabilities: Vec<f32> },
+    /// The model has no task network and no detector (an unlabelled trace model).
+    None,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepResult {
+    pub output: TaskOutput,
+    /// The expectation used for this frame (for saliency: the salient mask).
+    pub expectation: Option<Vec<f32>>,
+    /// `|frame − expected|`, per input (for saliency: what the mask removed).
+    pub difference: Option<Vec<f32>>,
+    /// What the task network saw, when the role changes the input.
+    pub filtered: Option<Vec<f32>>,
+    /// In [0, 1]: the detector's probability of fault, or the calibrated tail probability of
+    /// the frame's statistic on fault-free data (0 without a calibration or an expectation).
+    pub fault_score: f32,
+}
+
+/// A step's result and the stream's state for the next frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Step {
+    pub result: StepResult,
+    pub state: StreamState,
+}
+
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum FrameError {
+    #[error("{model} expects {expected} values, got {got}")]
+    Length { model: String, expected: usize, got: usize },
+    #[error("value {index} is not a finite number")]
+    NotFinite { index: usize },
+}
+
+/// One frame through the model: a pure function of the model, the stream's state and the frame.
+pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, FrameError> {
+    let n = model.shape.len();
+    if frame.len() != n {
+        return Err(FrameError::Length { model: model.name.clone(), expected: n, got: frame.len() });
+    }
+    if let Some(index) = frame.iter().position(|v| !v.is_finite()) {
+        return Err(FrameError::NotFinite { index });
+    }
+    let expected = state.expected.as_deref().filter(|e| e.len() == n);
+    let difference: Option<Vec<f32>> = expected.map(|e| frame.iter().zip(e).map(|(x, e)| (x - e).abs()).collect());
+
+    match &model.role {
+        Role::Emphasize { detector } => Ok(emphasize(model, state, frame, expected, difference, detector.as_ref())),
+        Role::Deemphasize { gain } => {
+            let filtered = difference.as_ref().map(|d| {
+                frame
+                    .iter()
+                    .zip(d)
+                    .zip(&model.background)
+                    .map(|((&x, &d), &b)| x + (gain * d).min(1.0) * (b - x))
+                    .collect::<Vec<f32>>()
+            });
+            Ok(learned(model, frame, expected, difference, filtered))
+        }
+        Role::Observe => Ok(learned(model, frame, expected, difference, None)),
+        Role::Saliency(saliency) => Ok(salient(model, state, frame, saliency)),
+    }
+}
+
+/// Task network output and hidden units for one input.
+fn run_task(model: &Model, input: &[f32]) -> (Vec<f32>, Option<Vec<f32>>) {
+    let Some(task) = &model.task else { return (Vec::new(), None) };
+    let mut a = ArrayView1::from(input).to_owned();
+    let mut hidden = None;
+    for (i, layer) in task.net.layers().iter().enumerate() {
+        a = layer.forward(a.view());
+        if i + 1 == task.hidden_layers {
+            hidden = Some(a.to_vec());
+        }
+    }
+    (a.to_vec(), hidden)
+}
+
+fn read(model: &Model, units: Vec<f32>) -> TaskOutput {
+    match model.task.as_ref().map(|t| &t.readout) {
+        Some(Readout::Classes { .. }) => {
+            let mut probabilities = units;
+            softmax_in_place(&mut probabilities);
+            let index = argmax(&probabilities);
+            TaskOutput::Class { index, probabilities }
+        }
+        Some(Readout::Gaussian { axes }) => {
+            let mut values = Vec::with_capacity(axes.len());
+            let mut fit_errors = Vec::with_capacity(axes.len());
+            let mut offset = 0;
+            for axis in axes {
+                let fit = fit_gaussian(&units[offset..offset + axis.units]);
+                let scale = if axis.units > 1 { (axis.pixels as f32 - 1.0) / (axis.units as f32 - 1.0) } else { 0.0 };
+                values.push(fit.center * scale);
+                fit_errors.push(fit.error);
+                offset += axis.units;
+            }
+            TaskOutput::Position { values, fit_errors, units }
+        }
+        None => TaskOutput::None,
+    }
+}
+
+fn argmax(values: &[f32]) -> usize {
+    values.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i)
+}
+
+fn mean(values: &[f32]) -> f32 {
+    values.iter().sum::<f32>() / values.len().max(1) as f32
+}
+
+fn calibrated(model: &Model, statistic: Option<f32>) -> f32 {
+    match (&model.calibration, statistic) {
+        (Some(c), Some(s)) => c.score(s),
+        _ => 0.0,
+    }
+}
+
+/// Learned expectation from the task network's hidden units (de-emphasise and observe roles).
+fn learned(
+    model: &Model,
+    frame: &[f32],
+    expected: Option<&[f32]>,
+    difference: Option<Vec<f32>>,
+    filtered: Option<Vec<f32>>,
+) -> Step {
+    let (units, hidden) = run_task(model, filtered.as_deref().unwrap_or(frame));
+    let next = match (&model.expectation, hidden) {
+        (Expectation::TaskHidden { head }, Some(h)) => Some(head.forward(ArrayView1::from(&h[..])).to_vec().into_boxed_slice()),
+        (Expectation::Predictor { net }, _) => Some(net.forward(ArrayView1::from(frame)).to_vec().into_boxed_slice()),
+        _ => None,
+    };
+    let fault_score = calibrated(model, difference.as_deref().map(mean));
+    Step {
+        result: StepResult {
+            output: read(model, units),
+            expectation: expected.map(<[f32]>::to_vec),
+            difference,
+            filtered,
+            fault_score,
+        },
+        state: StreamState { expected: next, track: None },
+    }
+}
+
+/// Emphasise: the detector (or the calibrated mean difference) judges the frame; only frames
+/// judged normal feed the next expectation, so a fault does not become the new normal.
+fn emphasize(
+    model: &Model,
+    state: &StreamState,
+    frame: &[f32],
+    expected: Option<&[f32]>,
+    difference: Option<Vec<f32>>,
+    detector: Option<&super::Detector>,
+) -> Step {
+    let (output, fault_score) = match detector {
+        Some(d) => {
+            let reference = expected.unwrap_or(&model.background);
+            let input: Vec<f32> =
+                reference.iter().chain(frame).copied().chain(reference.iter().zip(frame).map(|(e, x)| (x - e).abs())).collect();
+            let mut probabilities = d.net.forward(ArrayView1::from(&input[..])).to_vec();
+            softmax_in_place(&mut probabilities);
+            let class = argmax(&probabilities);
+            let fault_score = 1.0 - probabilities.first().copied().unwrap_or(1.0);
+            (TaskOutput::Fault { fault_type: class.checked_sub(1), probabilities }, fault_score)
+        }
+        None => (TaskOutput::None, calibrated(model, difference.as_deref().map(mean))),
+    };
+    let judged_normal = match &output {
+        TaskOutput::Fault { fault_type, .. } => fault_type.is_none(),
+        _ => fault_score < 0.99,
+    };
+    let next = match (&model.expectation, judged_normal) {
+        (Expectation::Predictor { net }, true) => Some(net.forward(ArrayView1::from(frame)).to_vec().into_boxed_slice()),
+        (_, false) => state.expected.clone(),
+        _ => None,
+    };
+    Step {
+        result: StepResult { output, expectation: expected.map(<[f32]>::to_vec), difference, filtered: None, fault_score },
+        state: StreamState { expected: next, track: None },
+    }
+}
+
+/// A-priori saliency around the last position.
+fn salient(model: &Model, state: &StreamState, frame: &[f32], saliency: &super::Saliency) -> Step {
+    let track = state.track.as_ref();
+    let mask = saliency.mask(model.shape, track);
+    let filtered: Vec<f32> =
+        frame.iter().zip(&model.background).zip(&mask).map(|((&x, &b), &m)| if m > 0.0 { x } else { b }).collect();
+    let difference: Vec<f32> = frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect();
+    let (units, _) = run_task(model, &filtered);
+    let output = read(model, units);
+    let (next_track, fit_error) = match &output {
+        TaskOutput::Position { values, fit_errors, .. } if values.len() == 2 => {
+            let error = fit_errors.iter().copied().fold(0.0, f32::max);
+            (Some(saliency.next_track(track, values[0], values[1], error)), Some(error))
+        }
+        _ => (state.track, None),
+    };
+    Step {
+        result: StepResult {
+            output,
+            expectation: track.map(|_| mask),
+            difference: Some(difference),
+            filtered: Some(filtered),
+            fault_score: calibrated(model, fit_error),
+        },
+        state: StreamState { expected: None, track: next_track },
+    }
+}

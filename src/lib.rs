@@ -1,0 +1,20 @@
+//! expectd: filters live data streams with learned expectations (S. Baluja, "Using Expectation
+//! to Guide Processing", NIPS 1997).
+//!
+//! The math (`net`, `filter`) is pure and knows nothing of I/O; `tasks` reproduces the paper's
+//! applications on generated and user data; `stream` keeps per-stream state; `server` is the
+//! thin HTTP/WebSocket layer; `cli` is what `main.rs` dispatches to.
+
+pub mod cli;
+pub mod dataset;
+pub mod error;
+pub mod filter;
+pub mod loadgen;
+pub mod modelfile;
+pub mod net;
+pub mod report;
+pub mod server;
+pub mod stream;
+pub mod tasks;
+
+pub use error::Error;

@@ -1,0 +1,1 @@
+//! Per-stream state and its stores (placeholder until the server lands).
