@@ -3,6 +3,7 @@
 //! frame). No I/O, no async, no serde.
 
 mod calibration;
+mod emphasize;
 mod learn;
 pub mod readout;
 mod saliency;

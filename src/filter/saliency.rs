@@ -1,4 +1,5 @@
-use super::{ModelError, Shape};
+use super::step::{calibrated, read, run_task};
+use super::{Model, ModelError, Shape, Step, StepResult, StreamState, TaskOutput};
 
 /// The a-priori expectation: the target will be near where it was. Inputs outside a circle
 /// around the last position go to the background; inside they are untouched.
@@ -55,5 +56,33 @@ impl Saliency {
             }
             _ => Track { x, y, radius: self.radius },
         }
+    }
+}
+
+/// A-priori saliency around the last position.
+pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: &Saliency) -> Step {
+    let track = state.track.as_ref();
+    let mask = saliency.mask(model.shape, track);
+    let filtered: Vec<f32> =
+        frame.iter().zip(&model.background).zip(&mask).map(|((&x, &b), &m)| if m > 0.0 { x } else { b }).collect();
+    let difference: Vec<f32> = frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect();
+    let (units, _) = run_task(model, &filtered);
+    let output = read(model, units);
+    let (next_track, fit_error) = match &output {
+        TaskOutput::Position { values, fit_errors, .. } if values.len() == 2 => {
+            let error = fit_errors.iter().copied().fold(0.0, f32::max);
+            (Some(saliency.next_track(track, values[0], values[1], error)), Some(error))
+        }
+        _ => (state.track, None),
+    };
+    Step {
+        result: StepResult {
+            output,
+            expectation: track.map(|_| mask),
+            difference: Some(difference),
+            filtered: Some(filtered),
+            fault_score: calibrated(model, fit_error),
+        },
+        state: StreamState { expected: None, track: next_track },
     }
 }

@@ -69,7 +69,7 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
     let difference: Option<Vec<f32>> = expected.map(|e| frame.iter().zip(e).map(|(x, e)| (x - e).abs()).collect());
 
     match &model.role {
-        Role::Emphasize { detector } => Ok(emphasize(model, state, frame, expected, difference, detector.as_ref())),
+        Role::Emphasize { detector } => Ok(super::emphasize::step(model, state, frame, expected, difference, detector.as_ref())),
         Role::Deemphasize { gain } => {
             let filtered = difference.as_ref().map(|d| {
                 frame
@@ -82,12 +82,12 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
             Ok(learned(model, frame, expected, difference, filtered))
         }
         Role::Observe => Ok(learned(model, frame, expected, difference, None)),
-        Role::Saliency(saliency) => Ok(salient(model, state, frame, saliency)),
+        Role::Saliency(saliency) => Ok(super::saliency::step(model, state, frame, saliency)),
     }
 }
 
 /// Task network output and hidden units for one input.
-fn run_task(model: &Model, input: &[f32]) -> (Vec<f32>, Option<Vec<f32>>) {
+pub(super) fn run_task(model: &Model, input: &[f32]) -> (Vec<f32>, Option<Vec<f32>>) {
     let Some(task) = &model.task else { return (Vec::new(), None) };
     let mut a = ArrayView1::from(input).to_owned();
     let mut hidden = None;
@@ -100,7 +100,7 @@ fn run_task(model: &Model, input: &[f32]) -> (Vec<f32>, Option<Vec<f32>>) {
     (a.to_vec(), hidden)
 }
 
-fn read(model: &Model, units: Vec<f32>) -> TaskOutput {
+pub(super) fn read(model: &Model, units: Vec<f32>) -> TaskOutput {
     match model.task.as_ref().map(|t| &t.readout) {
         Some(Readout::Classes { .. }) => {
             let mut probabilities = units;
@@ -125,15 +125,15 @@ fn read(model: &Model, units: Vec<f32>) -> TaskOutput {
     }
 }
 
-fn argmax(values: &[f32]) -> usize {
+pub(super) fn argmax(values: &[f32]) -> usize {
     values.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i)
 }
 
-fn mean(values: &[f32]) -> f32 {
+pub(super) fn mean(values: &[f32]) -> f32 {
     values.iter().sum::<f32>() / values.len().max(1) as f32
 }
 
-fn calibrated(model: &Model, statistic: Option<f32>) -> f32 {
+pub(super) fn calibrated(model: &Model, statistic: Option<f32>) -> f32 {
     match (&model.calibration, statistic) {
         (Some(c), Some(s)) => c.score(s),
         _ => 0.0,
@@ -164,71 +164,5 @@ fn learned(
             fault_score,
         },
         state: StreamState { expected: next, track: None },
-    }
-}
-
-/// Emphasise: the detector (or the calibrated mean difference) judges the frame; only frames
-/// judged normal feed the next expectation, so a fault does not become the new normal.
-fn emphasize(
-    model: &Model,
-    state: &StreamState,
-    frame: &[f32],
-    expected: Option<&[f32]>,
-    difference: Option<Vec<f32>>,
-    detector: Option<&super::Detector>,
-) -> Step {
-    let (output, fault_score) = match detector {
-        Some(d) => {
-            let reference = expected.unwrap_or(&model.background);
-            let input: Vec<f32> =
-                reference.iter().chain(frame).copied().chain(reference.iter().zip(frame).map(|(e, x)| (x - e).abs())).collect();
-            let mut probabilities = d.net.forward(ArrayView1::from(&input[..])).to_vec();
-            softmax_in_place(&mut probabilities);
-            let class = argmax(&probabilities);
-            let fault_score = 1.0 - probabilities.first().copied().unwrap_or(1.0);
-            (TaskOutput::Fault { fault_type: class.checked_sub(1), probabilities }, fault_score)
-        }
-        None => (TaskOutput::None, calibrated(model, difference.as_deref().map(mean))),
-    };
-    let judged_normal = match &output {
-        TaskOutput::Fault { fault_type, .. } => fault_type.is_none(),
-        _ => fault_score < 0.99,
-    };
-    let next = match (&model.expectation, judged_normal) {
-        (Expectation::Predictor { net }, true) => Some(net.forward(ArrayView1::from(frame)).to_vec().into_boxed_slice()),
-        (_, false) => state.expected.clone(),
-        _ => None,
-    };
-    Step {
-        result: StepResult { output, expectation: expected.map(<[f32]>::to_vec), difference, filtered: None, fault_score },
-        state: StreamState { expected: next, track: None },
-    }
-}
-
-/// A-priori saliency around the last position.
-fn salient(model: &Model, state: &StreamState, frame: &[f32], saliency: &super::Saliency) -> Step {
-    let track = state.track.as_ref();
-    let mask = saliency.mask(model.shape, track);
-    let filtered: Vec<f32> =
-        frame.iter().zip(&model.background).zip(&mask).map(|((&x, &b), &m)| if m > 0.0 { x } else { b }).collect();
-    let difference: Vec<f32> = frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect();
-    let (units, _) = run_task(model, &filtered);
-    let output = read(model, units);
-    let (next_track, fit_error) = match &output {
-        TaskOutput::Position { values, fit_errors, .. } if values.len() == 2 => {
-            let error = fit_errors.iter().copied().fold(0.0, f32::max);
-            (Some(saliency.next_track(track, values[0], values[1], error)), Some(error))
-        }
-        _ => (state.track, None),
-    };
-    Step {
-        result: StepResult {
-            output,
-            expectation: track.map(|_| mask),
-            difference: Some(difference),
-            filtered: Some(filtered),
-            fault_score: calibrated(model, fit_error),
-        },
-        state: StreamState { expected: None, track: next_track },
     }
 }
