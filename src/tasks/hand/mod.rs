@@ -1,17 +1,142 @@
-//! Placeholder until the hand task lands.
+//! Hand tracking with an a-priori expectation (paper §3.3, Table 1): the hand will be near
+//! where it was. A network trained on simple sequences (only the target hand moves) finds a
+//! hand in a 48×48 difference image; on hard sequences (both hands, body and head move) a
+//! salient circle around the last estimate keeps it on the right one.
+//!
+//! - [`scene`]: the seeded person generator.
+//! - [`train`]: the network and the served model (`expectd train hand`, the right hand).
+//! - [`track`]: the four methods of Table 1.
+//! - [`eval`]: the distance rule, counts and reports (`expectd eval hand`).
+//! - [`user`]: the same on users' labelled frames.
 
+pub mod eval;
+pub mod scene;
+pub mod track;
+pub mod train;
+pub mod user;
+
+use std::path::PathBuf;
+
+use serde_json::json;
+
+use crate::report::{print_json, write_grey_png};
 use crate::Error;
+use eval::{distance_rule, methods_json, print_counts, EvalSize};
+use scene::Hand;
+use train::TrainSize;
 
 #[derive(Debug, clap::Args)]
-pub struct EvalArgs {}
-
-#[derive(Debug, clap::Args)]
-pub struct TrainArgs {}
-
-pub fn eval(_args: &EvalArgs) -> Result<(), Error> {
-    Err(Error::NotBuilt("eval hand"))
+pub struct EvalArgs {
+    /// Evaluate seeds 1..=K (each trains both hands' networks and builds its own test sets).
+    #[arg(long, default_value_t = 5)]
+    pub seeds: u64,
+    /// One JSON object on stdout instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Hard test sequences per seed.
+    #[arg(long, default_value_t = EvalSize::FULL.test_sets)]
+    pub test_sets: usize,
+    /// Frames per test sequence (the paper's test set had 283).
+    #[arg(long, default_value_t = EvalSize::FULL.test_frames)]
+    pub test_frames: usize,
+    /// User data to train on (`frames/` and `labels.csv` with `frame,x,y`); needs `--test`.
+    #[arg(long, requires = "test")]
+    pub train: Option<PathBuf>,
+    /// User data to test on (`labels.csv` may add `other_x,other_y`); needs `--train`.
+    #[arg(long, requires = "train")]
+    pub test: Option<PathBuf>,
+    /// Which hand the user's `x,y` labels follow (for the L/R counts).
+    #[arg(long, default_value = "right")]
+    pub hand: String,
+    /// The user's frames are camera images: difference consecutive frames first.
+    #[arg(long)]
+    pub raw: bool,
+    /// Seed for training on user data.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long, default_value_t = TrainSize::FULL.max_epochs)]
+    pub epochs: usize,
+    /// Write example frames (a simple training sequence and a hard test sequence) as PNGs here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
-pub fn train(_args: &TrainArgs) -> Result<(), Error> {
-    Err(Error::NotBuilt("train hand"))
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long, default_value = "models/hand.model")]
+    pub out: PathBuf,
+    /// Which hand the network follows.
+    #[arg(long, default_value = "right")]
+    pub hand: String,
+}
+
+fn parse_hand(name: &str) -> Result<Hand, Error> {
+    Hand::from_name(name).ok_or_else(|| Error::Usage(format!("--hand must be left or right, not {name:?}")))
+}
+
+pub fn eval(args: &EvalArgs) -> Result<(), Error> {
+    if let (Some(train), Some(test)) = (&args.train, &args.test) {
+        let hand = parse_hand(&args.hand)?;
+        let report = user::run(train, test, hand, args.raw, args.seed, args.epochs.max(1))?;
+        if args.json {
+            print_json(&json!({
+                "task": "hand",
+                "train": train.display().to_string(),
+                "test": test.display().to_string(),
+                "target": hand.name(),
+                "test_runs": report.test_runs,
+                "distance_rule": distance_rule(),
+                "methods": methods_json(&report.counts, &[hand]),
+            }));
+        } else {
+            println!(
+                "hand tracking on {} (trained on {}), target {} hand: {}",
+                test.display(),
+                train.display(),
+                hand.name(),
+                distance_rule()
+            );
+            print_counts(&report.counts, &[hand]);
+        }
+        return Ok(());
+    }
+    if args.seeds == 0 || args.test_sets == 0 || args.test_frames < 2 {
+        return Err(Error::Usage("--seeds and --test-sets must be positive and --test-frames at least 2".into()));
+    }
+    let size = EvalSize { train: TrainSize::FULL, test_sets: args.test_sets, test_frames: args.test_frames };
+    let seeds: Vec<u64> = (1..=args.seeds).collect();
+    if let Some(dir) = &args.out {
+        write_examples(dir, &seeds, size)?;
+    }
+    let report = eval::run(&seeds, size)?;
+    if args.json {
+        print_json(&report.json(size));
+    } else {
+        report.print_table();
+    }
+    Ok(())
+}
+
+pub fn train(args: &TrainArgs) -> Result<(), Error> {
+    let hand = parse_hand(&args.hand)?;
+    let mut model = train::synthetic_model(hand, TrainSize::FULL, args.seed)?;
+    model.name = "hand".into();
+    crate::modelfile::save(&model, &args.out)?;
+    eprintln!("wrote {} (tracks the {} hand)", args.out.display(), hand.name());
+    Ok(())
+}
+
+/// Every fourth of the first 40 frames of seed 1's first training and test sequences.
+fn write_examples(dir: &std::path::Path, seeds: &[u64], size: EvalSize) -> Result<(), Error> {
+    let seed = seeds.first().copied().unwrap_or(1);
+    let simple = scene::generate(scene::Motion::Only(Hand::Right), 40, seed);
+    let hard = eval::test_sequences(seed, EvalSize { test_sets: 1, ..size });
+    for (name, seq) in [("train-right", &simple), ("test", &hard[0])] {
+        for t in (0..seq.len().min(40)).step_by(4) {
+            write_grey_png(&dir.join(format!("{name}-{t:03}.png")), &seq.frames[t], scene::SIDE, scene::SIDE, 6)?;
+        }
+    }
+    Ok(())
 }

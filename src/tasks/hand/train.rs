@@ -1,0 +1,135 @@
+//! The hand network (`48×48 → hidden → 2 × 48` Gaussian outputs) and the served model.
+
+use ndarray::Array2;
+
+use super::scene::{self, Hand, Motion, HAND_RADIUS, MAX_STEP, SIDE};
+use crate::filter::readout::gaussian_target;
+use crate::filter::{
+    step, Axis, Calibration, Expectation, InputRange, Model, ModelKind, Readout, Role, Saliency, Shape, StreamState, TaskNet,
+    TaskOutput,
+};
+use crate::net::{fit, Activation, Network, Optimizer, Progress, Samples, TrainConfig};
+use crate::Error;
+
+const HIDDEN: usize = 24;
+/// Share of clean (training-like) frames on which the fit is allowed to count as poor: above
+/// this tail the salient circle widens (the re-acquisition rule).
+pub const LOST_RATE: f32 = 0.02;
+
+/// How much simple training data to generate.
+#[derive(Clone, Copy, Debug)]
+pub struct TrainSize {
+    pub sequences: usize,
+    pub frames: usize,
+    pub max_epochs: usize,
+}
+
+impl TrainSize {
+    pub const FULL: TrainSize = TrainSize { sequences: 12, frames: 200, max_epochs: 60 };
+}
+
+/// Labelled training frames: inputs and (x, y) in pixels of the 48×48 frame.
+pub struct Examples {
+    pub inputs: Array2<f32>,
+    pub positions: Vec<(f32, f32)>,
+}
+
+impl Examples {
+    pub fn from_rows(rows: Vec<Vec<f32>>, positions: Vec<(f32, f32)>) -> Result<Self, Error> {
+        let n = rows.len();
+        let inputs = Array2::from_shape_vec((n, scene::PIXELS), rows.concat())
+            .map_err(|_| Error::Usage("training frames do not all have 48x48 values".into()))?;
+        Ok(Examples { inputs, positions })
+    }
+
+    /// Simple sequences in which only `hand` moves.
+    pub fn simple(hand: Hand, size: TrainSize, seed: u64) -> Result<Self, Error> {
+        let (mut rows, mut positions) = (Vec::new(), Vec::new());
+        for k in 0..size.sequences {
+            let seq = scene::generate(Motion::Only(hand), size.frames, seed.wrapping_mul(7919).wrapping_add(k as u64));
+            positions.extend_from_slice(seq.hand(hand));
+            rows.extend(seq.frames);
+        }
+        Self::from_rows(rows, positions)
+    }
+
+    fn targets(&self) -> Array2<f32> {
+        let mut t = Array2::zeros((self.positions.len(), 2 * SIDE));
+        for (mut row, &(x, y)) in t.outer_iter_mut().zip(&self.positions) {
+            let target = [gaussian_target(SIDE, x), gaussian_target(SIDE, y)].concat();
+            row.iter_mut().zip(target).for_each(|(r, v)| *r = v);
+        }
+        t
+    }
+}
+
+pub fn readout() -> Readout {
+    Readout::Gaussian {
+        axes: vec![Axis { name: "x".into(), units: SIDE, pixels: SIDE }, Axis { name: "y".into(), units: SIDE, pixels: SIDE }],
+    }
+}
+
+/// Input → tanh hidden → logistic x and y units, on squared error to the Gaussian targets.
+pub fn train_task(examples: &Examples, max_epochs: usize, seed: u64) -> Result<TaskNet, Error> {
+    let mut net = Network::random(scene::PIXELS, &[(HIDDEN, Activation::Tanh), (2 * SIDE, Activation::Logistic)], seed);
+    let targets = examples.targets();
+    let config = TrainConfig {
+        optimizer: Optimizer::adam(0.002),
+        batch_size: 32,
+        max_epochs,
+        patience: 8,
+        progress: Progress::Auto,
+        ..TrainConfig::new(crate::net::Loss::MeanSquared, seed)
+    };
+    fit(&mut net, Samples::new(examples.inputs.view(), targets.view()), None, &config)?;
+    Ok(TaskNet { net, hidden_layers: 1, readout: readout() })
+}
+
+/// The salient circle: the hand's radius plus two frames of the fastest motion (one for the
+/// hand's move since the last frame, one for the last estimate's own error), widening by one
+/// frame of motion per poorly fitted frame, up to half the image.
+pub fn saliency(lost_error: f32) -> Saliency {
+    Saliency { radius: HAND_RADIUS + 2.0 * MAX_STEP, max_radius: SIDE as f32 / 2.0, growth: MAX_STEP, lost_error }
+}
+
+/// The worse axis's fit error for each frame seen whole (no salient region).
+pub fn fit_errors(model: &Model, frames: impl IntoIterator<Item = Vec<f32>>) -> Result<Vec<f32>, Error> {
+    let mut errors = Vec::new();
+    for frame in frames {
+        if let TaskOutput::Position { fit_errors, .. } = step(model, &StreamState::default(), &frame)?.result.output {
+            errors.push(fit_errors.iter().copied().fold(0.0, f32::max));
+        }
+    }
+    Ok(errors)
+}
+
+/// A servable model around `task`: a-priori saliency, background 0 (no motion), the fit error
+/// calibrated on `clean` frames, whose [`LOST_RATE`] tail sets the re-acquisition threshold.
+pub fn build_model(name: &str, task: TaskNet, clean: impl IntoIterator<Item = Vec<f32>>) -> Result<Model, Error> {
+    let mut model = Model {
+        name: name.into(),
+        kind: ModelKind::Hand,
+        shape: Shape::new(SIDE, SIDE)?,
+        range: InputRange::UNIT,
+        task: Some(task),
+        expectation: Expectation::APriori,
+        role: Role::Saliency(saliency(f32::MAX)),
+        background: vec![0.0; scene::PIXELS],
+        calibration: None,
+    };
+    let calibration = Calibration::from_normal(fit_errors(&model, clean)?)
+        .ok_or_else(|| Error::Usage("no frame gave a finite fit error to calibrate on".into()))?;
+    model.role = Role::Saliency(saliency(calibration.threshold(LOST_RATE)));
+    model.calibration = Some(calibration);
+    model.validate()?;
+    Ok(model)
+}
+
+/// Trains the network for `hand` on simple sequences from `seed` and calibrates it on others.
+pub fn synthetic_model(hand: Hand, size: TrainSize, seed: u64) -> Result<Model, Error> {
+    let examples = Examples::simple(hand, size, seed)?;
+    let task = train_task(&examples, size.max_epochs, seed)?;
+    let check = TrainSize { sequences: size.sequences.div_ceil(4), ..size };
+    let clean = Examples::simple(hand, check, seed ^ 0xca1b)?;
+    build_model(&format!("hand-{}", hand.name()), task, clean.inputs.outer_iter().map(|r| r.to_vec()).collect::<Vec<_>>())
+}

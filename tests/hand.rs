@@ -1,0 +1,97 @@
+//! Hand tracking (paper §3.3, Table 1) on small sizes: the expectation beats the bare network,
+//! user frames load and score, the served model survives its file format.
+
+use expectd::filter::{step, Role, StreamState, TaskOutput, Track};
+use expectd::report::write_grey_png;
+use expectd::tasks::hand::eval::{classify, score, test_sequences, EvalSize, Found, Scored};
+use expectd::tasks::hand::scene::{generate, Hand, Motion, SIDE};
+use expectd::tasks::hand::track::Method;
+use expectd::tasks::hand::train::{synthetic_model, TrainSize};
+use expectd::tasks::hand::user;
+
+const SMALL: TrainSize = TrainSize { sequences: 6, frames: 150, max_epochs: 40 };
+
+#[test]
+fn expectation_beats_the_bare_network_for_both_hands() {
+    let size = EvalSize { train: SMALL, test_sets: 2, test_frames: 200 };
+    let tests = test_sequences(1, size);
+    for hand in Hand::BOTH {
+        let model = synthetic_model(hand, SMALL, 1).expect("trains");
+        let correct = |method| {
+            tests
+                .iter()
+                .map(|seq| score(&model, method, &Scored::synthetic(seq, hand), hand).expect("scores").0.on(hand))
+                .sum::<usize>()
+        };
+        let (bare, expectation) = (correct(Method::None), correct(Method::Expectation));
+        assert!(expectation > bare, "{} hand: expectation {expectation} vs none {bare} of 400 frames", hand.name());
+    }
+}
+
+#[test]
+fn distance_rule_prefers_the_nearer_hand() {
+    assert_eq!(classify((10.0, 10.0), (12.0, 10.0), Some((30.0, 30.0))), Found::Target);
+    assert_eq!(classify((10.0, 10.0), (14.0, 10.0), Some((8.0, 10.0))), Found::Other);
+    assert_eq!(classify((10.0, 10.0), (20.0, 10.0), Some((10.0, 20.0))), Found::Neither);
+    assert_eq!(classify((10.0, 10.0), (20.0, 10.0), None), Found::Neither);
+}
+
+#[test]
+fn served_model_masks_outside_the_circle_and_survives_its_file() {
+    let model = synthetic_model(Hand::Right, TrainSize { sequences: 2, frames: 60, max_epochs: 3 }, 2).expect("trains");
+    let bytes = expectd::modelfile::encode(&model).expect("encodes");
+    assert_eq!(expectd::modelfile::decode(&bytes).expect("decodes"), model);
+    let Role::Saliency(saliency) = model.role else { panic!("hand model has the saliency role") };
+    let frame = vec![0.5f32; SIDE * SIDE];
+    let state = StreamState { expected: None, track: Some(Track { x: 10.0, y: 20.0, radius: saliency.radius }) };
+    let stepped = step(&model, &state, &frame).expect("steps");
+    let filtered = stepped.result.filtered.expect("saliency filters");
+    assert_eq!(filtered[20 * SIDE + 10], 0.5, "inside the circle is untouched");
+    assert_eq!(filtered[40 * SIDE + 40], 0.0, "outside goes to the background");
+    assert!(matches!(stepped.result.output, TaskOutput::Position { ref values, .. } if values.len() == 2));
+    assert!(stepped.state.track.is_some());
+}
+
+/// Writes `frames` as PNGs under `dir/frames/` and a labels file with the target's (and the
+/// other hand's) centres as fractions of the width and height.
+fn write_user_data(dir: &std::path::Path, frames: &[Vec<f32>], target: &[(f32, f32)], other: Option<&[(f32, f32)]>) {
+    let mut csv = String::from(if other.is_some() { "frame,x,y,other_x,other_y\n" } else { "frame,x,y\n" });
+    let frac = |v: f32| (v + 0.5) / SIDE as f32;
+    for (t, frame) in frames.iter().enumerate() {
+        let name = format!("f{t:04}.png");
+        write_grey_png(&dir.join("frames").join(&name), frame, SIDE, SIDE, 1).expect("writes png");
+        let (x, y) = target[t];
+        csv += &format!("{name},{},{}", frac(x), frac(y));
+        if let Some(o) = other {
+            csv += &format!(",{},{}", frac(o[t].0), frac(o[t].1));
+        }
+        csv += "\n";
+    }
+    std::fs::write(dir.join("labels.csv"), csv).expect("writes labels");
+}
+
+#[test]
+fn user_frames_train_and_score() {
+    let (train_dir, test_dir) = (tempfile::tempdir().expect("tempdir"), tempfile::tempdir().expect("tempdir"));
+    let mut frames = Vec::new();
+    let mut right = Vec::new();
+    for k in 0..4 {
+        let seq = generate(Motion::Only(Hand::Right), 120, 50 + k);
+        frames.extend(seq.frames.clone());
+        right.extend_from_slice(&seq.right);
+    }
+    write_user_data(train_dir.path(), &frames, &right, None);
+    let test = generate(Motion::Only(Hand::Right), 80, 77);
+    write_user_data(test_dir.path(), &test.frames, &test.right, Some(&test.left));
+
+    let runs = user::load(test_dir.path(), false).expect("loads");
+    assert_eq!(runs.len(), 1);
+    assert_eq!(runs[0].frames.len(), 80);
+    assert!((runs[0].target[5].0 - test.right[5].0).abs() < 1e-3, "labels come back in pixels");
+
+    let report = user::run(train_dir.path(), test_dir.path(), Hand::Right, false, 1, 30).expect("runs");
+    let none = report.counts[&("none", "right")];
+    assert_eq!(none.frames(), 80);
+    assert!(none.right >= 60, "a simple test sequence is mostly found: {none:?}");
+    assert!(user::run(train_dir.path(), test_dir.path().join("missing").as_path(), Hand::Right, false, 1, 1).is_err());
+}
