@@ -29,6 +29,9 @@ const HEAD_RADIUS: f32 = 5.5;
 const SHOULDER_DX: f32 = 8.5;
 const SHOULDER_Y: f32 = 20.0;
 const ARM_HALF_WIDTH: f32 = 1.1;
+/// Hands steer apart when their centres come closer than this (people rarely clap while
+/// gesturing); they still pass each other and cross.
+const KEEP_APART: f32 = 10.0;
 /// Where a hand may be: columns and rows.
 const REACH_X: (f32, f32) = (5.0, 43.0);
 const REACH_Y: (f32, f32) = (9.0, 44.0);
@@ -115,7 +118,13 @@ struct Mover {
 }
 
 impl Mover {
-    fn advance(&mut self, rng: &mut impl Rng, pick_goal: &mut dyn FnMut(&mut dyn rand::RngCore) -> (f32, f32)) {
+    /// One frame toward the goal, steering away from `avoid` (the other hand) when near it.
+    fn advance(
+        &mut self,
+        rng: &mut impl Rng,
+        avoid: Option<(f32, f32)>,
+        pick_goal: &mut dyn FnMut(&mut dyn rand::RngCore) -> (f32, f32),
+    ) {
         let (dx, dy) = (self.goal.0 - self.at.0, self.goal.1 - self.at.1);
         let dist = (dx * dx + dy * dy).sqrt();
         if dist < 2.0 {
@@ -125,14 +134,29 @@ impl Mover {
         let (dx, dy) = (self.goal.0 - self.at.0, self.goal.1 - self.at.1);
         let dist = (dx * dx + dy * dy).sqrt().max(1e-3);
         // Smooth turns: the velocity eases toward the goal direction; speed stays in bounds.
-        let want = (dx / dist * self.speed, dy / dist * self.speed);
+        let mut want = (dx / dist * self.speed, dy / dist * self.speed);
+        if let Some((ox, oy)) = avoid {
+            let (ax, ay) = (self.at.0 - ox, self.at.1 - oy);
+            let d = ax.hypot(ay).max(1e-3);
+            if d < KEEP_APART {
+                let push = 2.0 * MAX_STEP * (1.0 - d / KEEP_APART);
+                want = (want.0 + ax / d * push, want.1 + ay / d * push);
+            }
+        }
         let v = (0.6 * self.velocity.0 + 0.4 * want.0, 0.6 * self.velocity.1 + 0.4 * want.1);
         let norm = (v.0 * v.0 + v.1 * v.1).sqrt().max(1e-3);
         let s = norm.clamp(MIN_STEP, MAX_STEP);
         self.velocity = (v.0 / norm * s, v.1 / norm * s);
+        // Bounce off the bounds rather than stop there: a hand that stops is invisible.
         let ((x0, x1), (y0, y1)) = self.bounds;
-        self.at.0 = (self.at.0 + self.velocity.0).clamp(x0, x1);
-        self.at.1 = (self.at.1 + self.velocity.1).clamp(y0, y1);
+        let (x, y) = (self.at.0 + self.velocity.0, self.at.1 + self.velocity.1);
+        if !(x0..=x1).contains(&x) {
+            self.velocity.0 = -self.velocity.0;
+        }
+        if !(y0..=y1).contains(&y) {
+            self.velocity.1 = -self.velocity.1;
+        }
+        self.at = (x.clamp(x0, x1), y.clamp(y0, y1));
     }
 }
 
@@ -141,7 +165,8 @@ impl Mover {
 fn hand_goal(rng: &mut dyn rand::RngCore, hand: Hand, cross: f64, face: f64) -> (f32, f32) {
     let u: f64 = rng.random();
     if u < face {
-        return (HEAD.0 + rng.random_range(-7.0..7.0), HEAD.1 + rng.random_range(-2.0..8.0));
+        // Beside the face on the hand's own side, or over it.
+        return (HEAD.0 + hand.side() * rng.random_range(0.0..8.0), HEAD.1 + rng.random_range(-2.0..8.0));
     }
     let side = if u < face + cross { -hand.side() } else { hand.side() };
     let x = 24.0 + side * rng.random_range(6.0..(REACH_X.1 - 24.0));
@@ -279,12 +304,13 @@ pub fn generate(motion: Motion, frames: usize, seed: u64) -> Sequence {
     for t in 0..frames {
         for hand in Hand::BOTH {
             if motion == Motion::Only(hand) || motion == Motion::Everything {
-                hands[hand.index()].advance(&mut rng, &mut |r| hand_goal(r, hand, cross, face));
+                let other = hands[1 - hand.index()].at;
+                hands[hand.index()].advance(&mut rng, Some(other), &mut |r| hand_goal(r, hand, cross, face));
             }
         }
         if motion == Motion::Everything {
             // The body sways up to two pixels; the head nods and turns with it.
-            body.advance(&mut rng, &mut |r| (r.random_range(-20.0..20.0), r.random_range(-10.0..10.0)));
+            body.advance(&mut rng, None, &mut |r| (r.random_range(-20.0..20.0), r.random_range(-10.0..10.0)));
             let sway = (body.at.0 * 0.1, body.at.1 * 0.1);
             nod = 0.85 * nod + rng.random_range(-0.6..0.6);
             pose.body = sway;
