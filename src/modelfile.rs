@@ -162,7 +162,7 @@ enum ExpectationV1 {
 enum RoleV1 {
     Deemphasize { gain: f32 },
     Emphasize { detector: Option<(NetV1, Vec<String>)> },
-    Saliency { radius: f32, max_radius: f32, growth: f32, lost_error: f32 },
+    Saliency { radius: f32, max_radius: f32, growth: f32, lost_peak: f32 },
     Observe,
 }
 
@@ -259,7 +259,7 @@ impl From<&Model> for ModelV1 {
                     RoleV1::Emphasize { detector: detector.as_ref().map(|d| ((&d.net).into(), d.fault_types.clone())) }
                 }
                 Role::Saliency(s) => {
-                    RoleV1::Saliency { radius: s.radius, max_radius: s.max_radius, growth: s.growth, lost_error: s.lost_error }
+                    RoleV1::Saliency { radius: s.radius, max_radius: s.max_radius, growth: s.growth, lost_peak: s.lost_peak }
                 }
                 Role::Observe => RoleV1::Observe,
             },
@@ -301,8 +301,8 @@ impl ModelV1 {
                     None => None,
                 },
             },
-            RoleV1::Saliency { radius, max_radius, growth, lost_error } => {
-                Role::Saliency(Saliency { radius, max_radius, growth, lost_error })
+            RoleV1::Saliency { radius, max_radius, growth, lost_peak } => {
+                Role::Saliency(Saliency { radius, max_radius, growth, lost_peak })
             }
             RoleV1::Observe => Role::Observe,
         };

@@ -1,17 +1,22 @@
 use super::step::{calibrated, read, run_task};
-use super::{Model, ModelError, Shape, Step, StepResult, StreamState, TaskOutput};
+use super::{Axis, Model, ModelError, Readout, Shape, Step, StepResult, StreamState, TaskOutput};
 
 /// The a-priori expectation: the target will be near where it was. Inputs outside a circle
 /// around the last position go to the background; inside they are untouched.
+///
+/// Re-acquisition: the track counts as lost on a frame whose weaker axis's strongest output
+/// unit is below `lost_peak` (the network sees no clear target in the circle; measured to
+/// separate "target in the circle" from "target outside" far better than the fit error). A
+/// lost frame keeps the last position and widens the circle by `growth` pixels, up to
+/// `max_radius`; a seen frame moves the track to the estimate and shrinks the circle back to
+/// `radius`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Saliency {
     /// Radius in pixels while the track is good (from frame rate and target size).
     pub radius: f32,
-    /// Re-acquisition: each frame whose fit error exceeds `lost_error` widens the circle by
-    /// `growth` pixels, up to `max_radius`; a good fit shrinks it back to `radius`.
     pub max_radius: f32,
     pub growth: f32,
-    pub lost_error: f32,
+    pub lost_peak: f32,
 }
 
 /// Where the target was last seen, and how wide the salient circle is now.
@@ -24,8 +29,8 @@ pub struct Track {
 
 impl Saliency {
     pub fn validate(&self) -> Result<(), ModelError> {
-        let ok = self.radius > 0.0 && self.max_radius >= self.radius && self.growth >= 0.0 && self.lost_error >= 0.0;
-        if ok && [self.radius, self.max_radius, self.growth, self.lost_error].iter().all(|v| v.is_finite()) {
+        let ok = self.radius > 0.0 && self.max_radius >= self.radius && self.growth >= 0.0;
+        if ok && [self.radius, self.max_radius, self.growth, self.lost_peak].iter().all(|v| v.is_finite()) {
             Ok(())
         } else {
             Err(ModelError::Inconsistent("saliency radii must be finite with 0 < radius <= max_radius"))
@@ -48,10 +53,26 @@ impl Saliency {
             .collect()
     }
 
-    /// The track after a new estimate `(x, y)` whose fit error is `fit_error`.
-    pub fn next_track(&self, previous: Option<&Track>, x: f32, y: f32, fit_error: f32) -> Track {
+    /// The weaker axis's strongest unit of a Gaussian readout's outputs (0 when there are none).
+    pub fn weakest_peak(units: &[f32], axes: &[Axis]) -> f32 {
+        let mut offset = 0;
+        let mut weakest = f32::INFINITY;
+        for axis in axes {
+            let top = units.get(offset..offset + axis.units).map_or(0.0, |u| u.iter().copied().fold(0.0, f32::max));
+            weakest = weakest.min(top);
+            offset += axis.units;
+        }
+        if weakest.is_finite() {
+            weakest
+        } else {
+            0.0
+        }
+    }
+
+    /// The track after a new estimate `(x, y)` whose weakest output peak is `peak`.
+    pub fn next_track(&self, previous: Option<&Track>, x: f32, y: f32, peak: f32) -> Track {
         match previous {
-            Some(p) if fit_error > self.lost_error => {
+            Some(p) if peak.is_nan() || peak < self.lost_peak => {
                 Track { x: p.x, y: p.y, radius: (p.radius + self.growth).min(self.max_radius) }
             }
             _ => Track { x, y, radius: self.radius },
@@ -68,10 +89,11 @@ pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: 
     let difference: Vec<f32> = frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect();
     let (units, _) = run_task(model, &filtered);
     let output = read(model, units);
-    let (next_track, fit_error) = match &output {
-        TaskOutput::Position { values, fit_errors, .. } if values.len() == 2 => {
+    let (next_track, fit_error) = match (&output, model.task.as_ref().map(|t| &t.readout)) {
+        (TaskOutput::Position { values, fit_errors, units }, Some(Readout::Gaussian { axes })) if values.len() == 2 => {
             let error = fit_errors.iter().copied().fold(0.0, f32::max);
-            (Some(saliency.next_track(track, values[0], values[1], error)), Some(error))
+            let peak = Saliency::weakest_peak(units, axes);
+            (Some(saliency.next_track(track, values[0], values[1], peak)), Some(error))
         }
         _ => (state.track, None),
     };

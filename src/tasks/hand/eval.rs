@@ -210,8 +210,8 @@ pub struct HandReport {
     /// Per hand: the expectation method, and the same without widening (growth 0).
     pub reacquisition: BTreeMap<&'static str, (Reacquisition, Counts, Reacquisition)>,
     pub scene: SceneStats,
-    /// The lost-fit thresholds the calibration chose, per seed and hand.
-    pub lost_errors: Vec<(u64, &'static str, f32)>,
+    /// The lost-peak thresholds the calibration chose, per seed and hand.
+    pub lost_peaks: Vec<(u64, &'static str, f32)>,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -241,7 +241,7 @@ pub fn run(seeds: &[u64], size: EvalSize) -> Result<HandReport, Error> {
         for hand in Hand::BOTH {
             let model = synthetic_model(hand, size.train, seed)?;
             if let Role::Saliency(s) = &model.role {
-                report.lost_errors.push((seed, hand.name(), s.lost_error));
+                report.lost_peaks.push((seed, hand.name(), s.lost_peak));
             }
             let fixed = without_widening(&model);
             for method in Method::ALL {
@@ -327,7 +327,7 @@ impl HandReport {
                 Value::Object(o)
             }).collect::<Vec<_>>(),
             "reacquisition": reacq,
-            "lost_error": self.lost_errors.iter().map(|(s, h, e)| json!({"seed": s, "hand": h, "lost_error": e})).collect::<Vec<_>>(),
+            "lost_peak": self.lost_peaks.iter().map(|(s, h, e)| json!({"seed": s, "hand": h, "lost_peak": e})).collect::<Vec<_>>(),
             "scene": {
                 "frames": self.scene.frames,
                 "hands_crossed": self.scene.crossed,

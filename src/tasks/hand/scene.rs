@@ -31,7 +31,10 @@ const SHOULDER_Y: f32 = 20.0;
 const ARM_HALF_WIDTH: f32 = 1.1;
 /// Hands steer apart when their centres come closer than this (people rarely clap while
 /// gesturing); they still pass each other and cross.
-const KEEP_APART: f32 = 10.0;
+const KEEP_APART: f32 = 14.0;
+/// A nod or head turn lasts this many frames; one starts on average every NOD_EVERY / 2.
+const NOD_FRAMES: usize = 8;
+const NOD_EVERY: u32 = 40;
 /// Where a hand may be: columns and rows.
 const REACH_X: (f32, f32) = (5.0, 43.0);
 const REACH_Y: (f32, f32) = (9.0, 44.0);
@@ -297,11 +300,12 @@ pub fn generate(motion: Motion, frames: usize, seed: u64) -> Sequence {
     // The body's mover runs in units of a tenth of a pixel, so it sways at under half a pixel a frame.
     let mut body =
         Mover { at: (0.0, 0.0), velocity: (0.0, 0.0), goal: (0.0, 0.0), speed: MIN_STEP, bounds: ((-20.0, 20.0), (-10.0, 10.0)) };
-    let mut nod = 0.0f32;
+    // Frames left in the current nod (the head dips and comes back) or head turn.
+    let (mut nod, mut turn) = (0usize, 0usize);
     let mut pose = Pose { body: (0.0, 0.0), head: (0.0, 0.0), hands: [hands[0].at, hands[1].at] };
     let mut previous = render(&stage, &pose, &mut noise);
     let mut seq = Sequence { frames: Vec::with_capacity(frames), left: Vec::new(), right: Vec::new() };
-    for t in 0..frames {
+    for _ in 0..frames {
         for hand in Hand::BOTH {
             if motion == Motion::Only(hand) || motion == Motion::Everything {
                 let other = hands[1 - hand.index()].at;
@@ -309,12 +313,21 @@ pub fn generate(motion: Motion, frames: usize, seed: u64) -> Sequence {
             }
         }
         if motion == Motion::Everything {
-            // The body sways up to two pixels; the head nods and turns with it.
+            // The body sways up to two pixels and the head with it; now and then the head nods
+            // or turns (a 1.5-pixel excursion and back over NOD_FRAMES).
             body.advance(&mut rng, None, &mut |r| (r.random_range(-20.0..20.0), r.random_range(-10.0..10.0)));
             let sway = (body.at.0 * 0.1, body.at.1 * 0.1);
-            nod = 0.85 * nod + rng.random_range(-0.6..0.6);
+            if nod == 0 && turn == 0 {
+                match rng.random_range(0..NOD_EVERY) {
+                    0 => nod = NOD_FRAMES,
+                    1 => turn = NOD_FRAMES,
+                    _ => {}
+                }
+            }
+            let excursion = |left: usize| 1.5 * (std::f32::consts::PI * left as f32 / NOD_FRAMES as f32).sin();
             pose.body = sway;
-            pose.head = (sway.0 + 0.5 * (t as f32 * 0.21).sin(), sway.1 + nod);
+            pose.head = (sway.0 + excursion(turn), sway.1 + excursion(nod));
+            (nod, turn) = (nod.saturating_sub(1), turn.saturating_sub(1));
         }
         pose.hands = [hands[0].at, hands[1].at];
         stage.flicker(&mut rng);

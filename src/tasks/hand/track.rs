@@ -17,7 +17,7 @@
 
 use super::scene::SIDE;
 use crate::filter::readout::fit_gaussian;
-use crate::filter::{step, FrameError, Model, Role, Saliency, StreamState, TaskOutput, Track};
+use crate::filter::{step, Axis, FrameError, Model, Readout, Role, Saliency, StreamState, TaskOutput, Track};
 
 pub const HEURISTIC_SPREAD: f32 = 12.0;
 pub const MAX_JUMP: f32 = SIDE as f32 / 2.0;
@@ -73,6 +73,10 @@ fn saliency_of(model: &Model) -> Option<&Saliency> {
 /// model must have a 48-unit-per-48-pixel readout (the hand model does).
 pub fn track(model: &Model, method: Method, frames: &[Vec<f32>], start: (f32, f32)) -> Result<Vec<Estimate>, FrameError> {
     let saliency = saliency_of(model).copied();
+    let axes: &[Axis] = match model.task.as_ref().map(|t| &t.readout) {
+        Some(Readout::Gaussian { axes }) => axes,
+        _ => &[],
+    };
     let mut state = StreamState {
         expected: None,
         track: saliency.filter(|_| method.salient()).map(|s| Track { x: start.0, y: start.1, radius: s.radius }),
@@ -87,8 +91,9 @@ pub fn track(model: &Model, method: Method, frames: &[Vec<f32>], start: (f32, f3
             out.push(Estimate { x: last.0, y: last.1, fit_error: f32::INFINITY, radius });
             continue;
         };
-        // The re-acquisition rule judges the network's own output, weighted or not.
+        // The re-acquisition rule judges the network's own output, before any weighting.
         let fit_error = fit_errors.iter().copied().fold(0.0, f32::max);
+        let peak = Saliency::weakest_peak(&units, axes);
         let mut position = (values.first().copied().unwrap_or(last.0), values.get(1).copied().unwrap_or(last.1));
         if method.heuristic() {
             let (x, y) = heuristic_fit(&units, last);
@@ -96,7 +101,7 @@ pub fn track(model: &Model, method: Method, frames: &[Vec<f32>], start: (f32, f3
         }
         state = match (method, saliency) {
             (Method::ExpectationHeuristics, Some(s)) => {
-                StreamState { expected: None, track: Some(s.next_track(state.track.as_ref(), position.0, position.1, fit_error)) }
+                StreamState { expected: None, track: Some(s.next_track(state.track.as_ref(), position.0, position.1, peak)) }
             }
             _ => stepped.state,
         };

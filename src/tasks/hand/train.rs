@@ -12,8 +12,9 @@ use crate::net::{fit, Activation, Network, Optimizer, Progress, Samples, TrainCo
 use crate::Error;
 
 const HIDDEN: usize = 24;
-/// Share of clean (training-like) frames on which the fit is allowed to count as poor: above
-/// this tail the salient circle widens (the re-acquisition rule).
+/// Share of clean (training-like) frames on which the network's output may count as "no
+/// target in view": below that low tail of the output peak the salient circle widens (the
+/// re-acquisition rule).
 pub const LOST_RATE: f32 = 0.02;
 
 /// How much simple training data to generate.
@@ -87,24 +88,31 @@ pub fn train_task(examples: &Examples, max_epochs: usize, seed: u64) -> Result<T
 
 /// The salient circle: the hand's radius plus two frames of the fastest motion (one for the
 /// hand's move since the last frame, one for the last estimate's own error), widening by one
-/// frame of motion per poorly fitted frame, up to half the image.
-pub fn saliency(lost_error: f32) -> Saliency {
-    Saliency { radius: HAND_RADIUS + 2.0 * MAX_STEP, max_radius: SIDE as f32 / 2.0, growth: MAX_STEP, lost_error }
+/// frame of motion per frame without a clear target, up to half the image.
+pub fn saliency(lost_peak: f32) -> Saliency {
+    Saliency { radius: HAND_RADIUS + 2.0 * MAX_STEP, max_radius: SIDE as f32 / 2.0, growth: MAX_STEP, lost_peak }
 }
 
-/// The worse axis's fit error for each frame seen whole (no salient region).
-pub fn fit_errors(model: &Model, frames: impl IntoIterator<Item = Vec<f32>>) -> Result<Vec<f32>, Error> {
-    let mut errors = Vec::new();
+/// For each frame seen whole (no salient region): the worse axis's fit error and the weaker
+/// axis's output peak.
+pub fn fit_quality(model: &Model, frames: impl IntoIterator<Item = Vec<f32>>) -> Result<(Vec<f32>, Vec<f32>), Error> {
+    let (mut errors, mut peaks) = (Vec::new(), Vec::new());
+    let axes = match model.task.as_ref().map(|t| &t.readout) {
+        Some(Readout::Gaussian { axes }) => axes.clone(),
+        _ => Vec::new(),
+    };
     for frame in frames {
-        if let TaskOutput::Position { fit_errors, .. } = step(model, &StreamState::default(), &frame)?.result.output {
+        if let TaskOutput::Position { fit_errors, units, .. } = step(model, &StreamState::default(), &frame)?.result.output {
             errors.push(fit_errors.iter().copied().fold(0.0, f32::max));
+            peaks.push(Saliency::weakest_peak(&units, &axes));
         }
     }
-    Ok(errors)
+    Ok((errors, peaks))
 }
 
 /// A servable model around `task`: a-priori saliency, background 0 (no motion), the fit error
-/// calibrated on `clean` frames, whose [`LOST_RATE`] tail sets the re-acquisition threshold.
+/// calibrated on `clean` frames (the fault score), whose output peaks' [`LOST_RATE`] low tail
+/// sets the re-acquisition threshold.
 pub fn build_model(name: &str, task: TaskNet, clean: impl IntoIterator<Item = Vec<f32>>) -> Result<Model, Error> {
     let mut model = Model {
         name: name.into(),
@@ -113,13 +121,17 @@ pub fn build_model(name: &str, task: TaskNet, clean: impl IntoIterator<Item = Ve
         range: InputRange::UNIT,
         task: Some(task),
         expectation: Expectation::APriori,
-        role: Role::Saliency(saliency(f32::MAX)),
+        role: Role::Saliency(saliency(0.0)),
         background: vec![0.0; scene::PIXELS],
         calibration: None,
     };
-    let calibration = Calibration::from_normal(fit_errors(&model, clean)?)
+    let (errors, mut peaks) = fit_quality(&model, clean)?;
+    let calibration = Calibration::from_normal(errors)
         .ok_or_else(|| Error::Usage("no frame gave a finite fit error to calibrate on".into()))?;
-    model.role = Role::Saliency(saliency(calibration.threshold(LOST_RATE)));
+    peaks.retain(|p| p.is_finite());
+    peaks.sort_by(f32::total_cmp);
+    let lost_peak = peaks.get((LOST_RATE * peaks.len() as f32) as usize).copied().unwrap_or(0.0);
+    model.role = Role::Saliency(saliency(lost_peak));
     model.calibration = Some(calibration);
     model.validate()?;
     Ok(model)
