@@ -9,10 +9,8 @@ use expectd::tasks::hand::track::Method;
 use expectd::tasks::hand::train::{synthetic_model, TrainSize};
 use expectd::tasks::hand::user;
 
-/// Seed 2, not 1: on seed 1 the right hand's tracker swaps to the left hand early in a test
-/// set and the expectation loses to the bare network (see BENCHMARKS.md, `## Hand`); the
-/// assertion is still one that fails when the expectation stops helping.
-const SEED: u64 = 2;
+/// One short seed: small training set, four hard test sequences of 300 frames.
+const SEED: u64 = 1;
 const SMALL: TrainSize = TrainSize { sequences: 8, frames: 200, max_epochs: 40 };
 
 #[test]
