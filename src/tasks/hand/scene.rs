@@ -12,7 +12,7 @@
 //! centres at whole numbers (as the readout and the salient mask count them).
 
 use rand::Rng;
-use rand_distr::{Distribution, Normal};
+use rand_distr::StandardNormal;
 
 use crate::net::rng_from_seed;
 
@@ -285,9 +285,8 @@ fn segment_distance(p: (f32, f32), a: (f32, f32), b: (f32, f32)) -> (f32, f32) {
 /// `frames` difference frames with the given motion, from `seed`.
 pub fn generate(motion: Motion, frames: usize, seed: u64) -> Sequence {
     let mut rng = rng_from_seed(seed);
-    let normal = Normal::new(0.0f32, NOISE).unwrap_or_else(|_| unreachable!("constant standard deviation is valid"));
     let mut noise_rng = rng_from_seed(seed ^ 0x006e_6f69_7365);
-    let mut noise = move || normal.sample(&mut noise_rng);
+    let mut noise = move || NOISE * noise_rng.sample::<f32, _>(StandardNormal);
     let mut stage = Stage::new(&mut rng);
     let mut hands = Hand::BOTH.map(|h| {
         let at = rest(h, &mut rng);
