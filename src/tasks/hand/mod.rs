@@ -1,7 +1,9 @@
 //! Hand tracking with an a-priori expectation (paper §3.3, Table 1): the hand will be near
 //! where it was. A network trained on simple sequences (only the target hand moves) finds a
 //! hand in a 48×48 difference image; on hard sequences (both hands, body and head move) a
-//! salient circle around the last estimate keeps it on the right one.
+//! salient circle around the last estimate is what keeps it on the right one. It does so far
+//! from always: when the other hand comes within a circle's width the track can swap to it
+//! (measured in BENCHMARKS.md, `## Hand`).
 //!
 //! - [`scene`]: the seeded person generator.
 //! - [`train`]: the network and the served model (`expectd train hand`, the right hand).
