@@ -17,6 +17,8 @@ pub enum Error {
     Frame(#[from] FrameError),
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    #[error(transparent)]
+    Server(#[from] crate::server::ServerError),
     #[error("cannot write {path}: {source}")]
     Output { path: String, source: std::io::Error },
     #[error("{0}")]

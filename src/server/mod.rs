@@ -1,10 +1,340 @@
-//! Placeholder until `expectd serve` lands.
+//! `expectd serve`: the models over HTTP and WebSocket, with per-stream state, health and
+//! metrics. The only module that knows HTTP; the work is `stream::Store::submit`, which runs the
+//! same `filter::step` as `expectd score` and `expectd filter`.
+//!
+//! `run(listener, config, shutdown)` takes its listener and shutdown signal as arguments, so
+//! tests run the real server in-process on `127.0.0.1:0`.
 
-use crate::Error;
+mod error;
+mod metrics;
+mod routes;
+mod view;
+mod wire;
+mod ws;
 
-#[derive(Debug, clap::Args)]
-pub struct ServeArgs {}
+pub use error::{ApiError, RETRY_AFTER_SECONDS};
+pub use metrics::FAULT_ALARM_SCORE;
 
-pub fn serve(_args: &ServeArgs) -> Result<(), Error> {
-    Err(Error::NotBuilt("serve"))
+use std::future::{Future, IntoFuture};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::DefaultBodyLimit;
+use axum::routing::{get, post};
+use axum::Router;
+use tokio::net::TcpListener;
+use tokio::sync::{watch, Semaphore};
+use tower_http::catch_panic::CatchPanicLayer;
+use tracing::{error, info, warn};
+
+use crate::stream::{Catalog, SnapshotError, Store, StoreConfig};
+use crate::{builtin, modelfile::ModelFileError, Error};
+
+pub const DEFAULT_ADDR: &str = "127.0.0.1:8080";
+pub const DEFAULT_MAX_STREAMS: usize = 100_000;
+pub const DEFAULT_IDLE_TTL_SECONDS: u64 = 3600;
+pub const DEFAULT_MAX_BODY: usize = 1 << 20;
+pub const DEFAULT_MAX_INFLIGHT: usize = 1024;
+pub const DEFAULT_SNAPSHOT_EVERY_SECONDS: u64 = 60;
+pub const DEFAULT_SHUTDOWN_GRACE_SECONDS: u64 = 10;
+/// Frames of one stream that may wait for it at once before more get 503.
+pub const MAX_PENDING_PER_STREAM: usize = 64;
+/// An active stream keeps its next state cached; one idle this long drops it (see `stream`).
+pub const COMPACT_AFTER: Duration = Duration::from_secs(30);
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    Human,
+    Json,
+}
+
+/// Every flag is also an `EXPECTD_*` environment variable.
+#[derive(Clone, Debug, clap::Args)]
+pub struct ServeArgs {
+    /// Address to listen on.
+    #[arg(long, env = "EXPECTD_ADDR", default_value = DEFAULT_ADDR)]
+    pub addr: SocketAddr,
+    /// A folder of extra or replacement `*.model` files (a model replaces the built-in one of
+    /// the same name).
+    #[arg(long, env = "EXPECTD_MODELS")]
+    pub models: Option<PathBuf>,
+    /// State file: loaded on start if present, written on shutdown and every --snapshot-every.
+    #[arg(long, env = "EXPECTD_SNAPSHOT")]
+    pub snapshot: Option<PathBuf>,
+    /// Seconds between snapshots while running (0: only on shutdown).
+    #[arg(long, env = "EXPECTD_SNAPSHOT_EVERY", default_value_t = DEFAULT_SNAPSHOT_EVERY_SECONDS)]
+    pub snapshot_every: u64,
+    /// Most streams held; the least recently used is evicted past this.
+    #[arg(long, env = "EXPECTD_MAX_STREAMS", default_value_t = DEFAULT_MAX_STREAMS)]
+    pub max_streams: usize,
+    /// Seconds after which an idle stream is forgotten.
+    #[arg(long, env = "EXPECTD_IDLE_TTL", default_value_t = DEFAULT_IDLE_TTL_SECONDS)]
+    pub idle_ttl: u64,
+    /// Largest request body or WebSocket message, in bytes.
+    #[arg(long, env = "EXPECTD_MAX_BODY", default_value_t = DEFAULT_MAX_BODY)]
+    pub max_body: usize,
+    /// Most HTTP frames processed at once; more get 503 with Retry-After.
+    #[arg(long, env = "EXPECTD_MAX_INFLIGHT", default_value_t = DEFAULT_MAX_INFLIGHT)]
+    pub max_inflight: usize,
+    /// Seconds in-flight requests get to finish on SIGTERM/SIGINT.
+    #[arg(long, env = "EXPECTD_SHUTDOWN_GRACE", default_value_t = DEFAULT_SHUTDOWN_GRACE_SECONDS)]
+    pub shutdown_grace: u64,
+    /// Worker threads (default: one per core).
+    #[arg(long, env = "EXPECTD_WORKERS")]
+    pub workers: Option<usize>,
+    #[arg(long, env = "EXPECTD_LOG_FORMAT", value_enum, default_value_t = LogFormat::Human)]
+    pub log_format: LogFormat,
+}
+
+/// What `run` needs; `ServeArgs` without the process-level parts (address, logging, threads).
+#[derive(Clone, Debug)]
+pub struct ServerConfig {
+    pub models_dir: Option<PathBuf>,
+    pub snapshot: Option<PathBuf>,
+    /// `None`: only on shutdown.
+    pub snapshot_every: Option<Duration>,
+    pub store: StoreConfig,
+    pub max_body: usize,
+    pub max_inflight: usize,
+    pub shutdown_grace: Duration,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        ServerConfig {
+            models_dir: None,
+            snapshot: None,
+            snapshot_every: Some(Duration::from_secs(DEFAULT_SNAPSHOT_EVERY_SECONDS)),
+            store: StoreConfig {
+                max_streams: DEFAULT_MAX_STREAMS,
+                idle_ttl: Duration::from_secs(DEFAULT_IDLE_TTL_SECONDS),
+                compact_after: COMPACT_AFTER,
+                max_pending: MAX_PENDING_PER_STREAM,
+            },
+            max_body: DEFAULT_MAX_BODY,
+            max_inflight: DEFAULT_MAX_INFLIGHT,
+            shutdown_grace: Duration::from_secs(DEFAULT_SHUTDOWN_GRACE_SECONDS),
+        }
+    }
+}
+
+impl From<&ServeArgs> for ServerConfig {
+    fn from(a: &ServeArgs) -> Self {
+        let defaults = ServerConfig::default();
+        ServerConfig {
+            models_dir: a.models.clone(),
+            snapshot: a.snapshot.clone(),
+            snapshot_every: (a.snapshot_every > 0).then(|| Duration::from_secs(a.snapshot_every)),
+            store: StoreConfig { max_streams: a.max_streams, idle_ttl: Duration::from_secs(a.idle_ttl), ..defaults.store },
+            max_body: a.max_body,
+            max_inflight: a.max_inflight,
+            shutdown_grace: Duration::from_secs(a.shutdown_grace),
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServerError {
+    #[error("loading models: {0}")]
+    Models(#[from] ModelFileError),
+    #[error(transparent)]
+    Snapshot(#[from] SnapshotError),
+    #[error("metrics: {0}")]
+    Metrics(String),
+    #[error("{what}: {source}")]
+    Io { what: String, source: std::io::Error },
+    #[error("--max-streams, --max-body and --max-inflight must be at least 1")]
+    Config,
+}
+
+/// What every handler shares.
+pub struct App {
+    catalog: Catalog,
+    store: Store,
+    metrics: metrics::Metrics,
+    max_body: usize,
+    inflight: Semaphore,
+    /// Becomes `true` when shutdown begins.
+    shutdown: watch::Receiver<bool>,
+}
+
+fn router(app: Arc<App>) -> Router {
+    Router::new()
+        .route("/v1/streams/{stream}/frames", post(routes::post_frame))
+        .route("/v1/streams/{stream}/ws", get(ws::upgrade))
+        .route("/v1/streams/{stream}/view.png", get(routes::view))
+        .route("/v1/streams/{stream}", get(routes::get_stream).delete(routes::delete_stream))
+        .route("/v1/streams", get(routes::list_streams))
+        .route("/v1/models", get(routes::models))
+        .route("/healthz", get(routes::healthz))
+        .route("/readyz", get(routes::readyz))
+        .route("/metrics", get(routes::metrics))
+        .route_layer(axum::middleware::from_fn_with_state(app.clone(), metrics::track))
+        .fallback(routes::not_found)
+        .method_not_allowed_fallback(routes::method_not_allowed)
+        .layer(DefaultBodyLimit::max(app.max_body))
+        .layer(CatchPanicLayer::custom(|_| {
+            error!("Handler panicked.");
+            axum::response::IntoResponse::into_response(ApiError::Internal)
+        }))
+        .with_state(app)
+}
+
+/// Serves on `listener` until `shutdown` resolves, then lets in-flight requests finish (up to
+/// the grace period), closes WebSockets and writes the snapshot.
+pub async fn run(
+    listener: TcpListener,
+    config: ServerConfig,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<(), ServerError> {
+    if config.store.max_streams == 0 || config.max_body == 0 || config.max_inflight == 0 {
+        return Err(ServerError::Config);
+    }
+    let catalog = Catalog::new(builtin::models(config.models_dir.as_deref())?)?;
+    let store = Store::new(config.store);
+    if let Some(path) = config.snapshot.as_ref().filter(|p| p.exists()) {
+        let load = store.load_snapshot(path, &catalog)?;
+        info!(path = %path.display(), restored = load.restored, dropped = load.dropped, "Snapshot loaded.");
+    }
+    let metrics = metrics::Metrics::new(&catalog).map_err(ServerError::Metrics)?;
+    let (stop, stopping) = watch::channel(false);
+    let app = Arc::new(App {
+        catalog,
+        store: store.clone(),
+        metrics,
+        max_body: config.max_body,
+        inflight: Semaphore::new(config.max_inflight),
+        shutdown: stopping.clone(),
+    });
+    let addr = listener.local_addr().map_err(|source| ServerError::Io { what: "listener".into(), source })?;
+    info!(%addr, models = app.catalog.len(), "Serving.");
+
+    let sweeper = tokio::spawn(sweep_every(store.clone(), sweep_interval(config.store.idle_ttl), stopping.clone()));
+    let snapshotter = match (&config.snapshot, config.snapshot_every) {
+        (Some(path), Some(every)) => Some(tokio::spawn(snapshot_every(store.clone(), path.clone(), every, stopping.clone()))),
+        _ => None,
+    };
+
+    let server = axum::serve(listener, router(app)).with_graceful_shutdown(stopped(stopping.clone())).into_future();
+    tokio::pin!(server);
+    tokio::select! {
+        result = &mut server => {
+            result.map_err(|source| ServerError::Io { what: "serving".into(), source })?;
+        }
+        _ = shutdown => {
+            info!("Shutting down.");
+            let _ = stop.send(true);
+            if tokio::time::timeout(config.shutdown_grace, &mut server).await.is_err() {
+                warn!(grace_seconds = config.shutdown_grace.as_secs(), "In-flight requests did not finish in time.");
+            }
+        }
+    }
+    let _ = stop.send(true);
+    sweeper.abort();
+    if let Some(task) = snapshotter {
+        task.abort();
+    }
+    if let Some(path) = config.snapshot {
+        let written = write_snapshot(store, path.clone()).await?;
+        info!(path = %path.display(), streams = written, "Snapshot written.");
+    }
+    Ok(())
+}
+
+fn sweep_interval(idle_ttl: Duration) -> Duration {
+    (idle_ttl / 4).clamp(Duration::from_millis(50), Duration::from_secs(5))
+}
+
+async fn sweep_every(store: Store, every: Duration, stopping: watch::Receiver<bool>) {
+    let mut tick = tokio::time::interval(every);
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {}
+            _ = stopped(stopping.clone()) => return,
+        }
+        let swept = store.clone();
+        if let Ok(forgotten) = tokio::task::spawn_blocking(move || swept.sweep()).await {
+            if forgotten > 0 {
+                info!(forgotten, "Idle streams forgotten.");
+            }
+        }
+    }
+}
+
+async fn snapshot_every(store: Store, path: PathBuf, every: Duration, stopping: watch::Receiver<bool>) {
+    let mut tick = tokio::time::interval(every);
+    tick.tick().await;
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {}
+            _ = stopped(stopping.clone()) => return,
+        }
+        if let Err(e) = write_snapshot(store.clone(), path.clone()).await {
+            error!(error = %e, "Snapshot failed.");
+        }
+    }
+}
+
+async fn write_snapshot(store: Store, path: PathBuf) -> Result<usize, ServerError> {
+    tokio::task::spawn_blocking(move || store.save_snapshot(&path))
+        .await
+        .map_err(|e| ServerError::Io { what: "snapshot task".into(), source: std::io::Error::other(e) })?
+        .map_err(ServerError::from)
+}
+
+/// Resolves once shutdown has begun.
+pub(crate) async fn stopped(mut stopping: watch::Receiver<bool>) {
+    let _ = stopping.wait_for(|s| *s).await;
+}
+
+/// Resolves on SIGINT or SIGTERM.
+pub async fn shutdown_signal() {
+    let interrupt = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut terminate) => {
+                tokio::select! {
+                    _ = interrupt => {}
+                    _ = terminate.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = interrupt.await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = interrupt.await;
+    }
+}
+
+fn init_tracing(format: LogFormat) {
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    let _ = match format {
+        LogFormat::Human => builder.try_init(),
+        LogFormat::Json => builder.json().try_init(),
+    };
+}
+
+/// `expectd serve`.
+pub fn serve(args: &ServeArgs) -> Result<(), Error> {
+    init_tracing(args.log_format);
+    let mut runtime = tokio::runtime::Builder::new_multi_thread();
+    if let Some(workers) = args.workers.filter(|&w| w > 0) {
+        runtime.worker_threads(workers);
+    }
+    let runtime = runtime.enable_all().build().map_err(|source| ServerError::Io { what: "runtime".into(), source })?;
+    runtime.block_on(async {
+        let listener = TcpListener::bind(args.addr)
+            .await
+            .map_err(|source| ServerError::Io { what: format!("binding {}", args.addr), source })?;
+        run(listener, ServerConfig::from(args), shutdown_signal()).await
+    })?;
+    Ok(())
 }

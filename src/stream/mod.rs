@@ -1,1 +1,524 @@
-//! Per-stream state and its stores (placeholder until the server lands).
+//! Per-stream state: which model a stream is bound to, where its sequence is, and what the
+//! filter carries from one frame to the next. Knows nothing of HTTP.
+//!
+//! Invariants:
+//! - One stream is strictly serial (its own mutex, held only for the step itself); different
+//!   streams never wait for each other except for a short map lookup in one of [`SHARDS`] shards.
+//! - A rejected frame leaves the stream exactly as it was.
+//! - A stream keeps the state *before* its last frame and the last frame itself: the reply to a
+//!   retried seq and the maps of `view.png` are that step run again (it is pure), and the state
+//!   after the last frame is cached while the stream is active and dropped when it idles, so an
+//!   idle stream holds two frames' worth of floats.
+//! - Lock order: a shard, then a stream; never the reverse.
+
+mod catalog;
+mod snapshot;
+
+pub use catalog::{Catalog, CatalogModel};
+pub use snapshot::{SnapshotError, SnapshotLoad};
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant, SystemTime};
+
+use crate::filter::{self, FrameError, StepResult, StreamState};
+
+/// Number of independently locked parts of the stream map.
+pub const SHARDS: usize = 64;
+/// Longest stream name, in bytes.
+pub const MAX_ID_LEN: usize = 128;
+
+/// A checked stream name: 1 to [`MAX_ID_LEN`] characters from `[A-Za-z0-9._~-]`.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct StreamId(Box<str>);
+
+impl StreamId {
+    pub fn parse(name: &str) -> Result<Self, StreamError> {
+        let ok = !name.is_empty()
+            && name.len() <= MAX_ID_LEN
+            && name.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-' | b'~'));
+        if ok {
+            Ok(StreamId(name.into()))
+        } else {
+            Err(StreamError::BadId { len: name.len() })
+        }
+    }
+
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+pub struct StoreConfig {
+    pub max_streams: usize,
+    /// A stream not seen for this long is forgotten.
+    pub idle_ttl: Duration,
+    /// A stream not seen for this long drops its cached next state (see the module invariants).
+    pub compact_after: Duration,
+    /// Frames of one stream allowed to wait for it at once; more are refused as [`StreamError::Busy`].
+    pub max_pending: usize,
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum StreamError {
+    #[error("stream names are 1 to {MAX_ID_LEN} characters from A-Z a-z 0-9 . _ ~ - (got {len} bytes)")]
+    BadId { len: usize },
+    #[error("stream is bound to model {bound:?}; delete it to use {requested:?}")]
+    ModelConflict { bound: String, requested: String },
+    #[error("seq {seq} is older than the stream's last seq {last}")]
+    StaleSeq { seq: u64, last: u64 },
+    #[error(transparent)]
+    Frame(#[from] FrameError),
+    #[error("too many frames are waiting for this stream")]
+    Busy,
+}
+
+/// The outcome of one frame.
+#[derive(Debug)]
+pub struct Processed {
+    pub seq: u64,
+    /// The seq skipped ahead, so the stale expectation was not used.
+    pub gap: bool,
+    /// The seq was the last one again: this is the earlier reply, and nothing stepped.
+    pub replayed: bool,
+    pub result: StepResult,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct StreamSummary {
+    pub id: StreamId,
+    pub model: String,
+    pub last_seq: u64,
+    pub frames_seen: u64,
+    pub last_seen: SystemTime,
+    pub last_fault_score: f32,
+}
+
+/// The last frame's step, run again: its input, and what the filter made of it.
+#[derive(Debug)]
+pub struct LastFrame {
+    pub model: Arc<CatalogModel>,
+    pub frame: Box<[f32]>,
+    pub result: StepResult,
+}
+
+/// Counts kept by the store for the server to report.
+#[derive(Debug, Default)]
+pub struct StoreCounters {
+    pub evicted_idle: AtomicU64,
+    pub evicted_capacity: AtomicU64,
+}
+
+/// A cheap-to-clone handle on the shared stream map.
+#[derive(Clone)]
+pub struct Store {
+    shared: Arc<Shared>,
+}
+
+struct Shared {
+    shards: Box<[Mutex<Shard>]>,
+    config: StoreConfig,
+    len: AtomicUsize,
+    /// Recency order: every use of a stream takes the next tick.
+    clock: AtomicU64,
+    epoch: Instant,
+    counters: StoreCounters,
+}
+
+#[derive(Default)]
+struct Shard {
+    map: HashMap<StreamId, Entry>,
+    /// tick → stream, oldest first: the LRU order, and the idle order.
+    order: BTreeMap<u64, StreamId>,
+    /// Streams whose tick is below this have been compacted.
+    compacted_below: u64,
+}
+
+struct Entry {
+    slot: Arc<Slot>,
+    tick: u64,
+    /// Milliseconds since the store's epoch.
+    seen_ms: u64,
+}
+
+struct Slot {
+    pending: AtomicUsize,
+    state: Mutex<SlotState>,
+}
+
+enum SlotState {
+    /// Created for a first frame that has not been accepted yet.
+    Empty,
+    Live(Box<Stream>),
+    /// Removed from the map (deleted or evicted): a waiter must look the stream up again.
+    Gone,
+}
+
+struct Stream {
+    model: Arc<CatalogModel>,
+    last_seq: u64,
+    frames_seen: u64,
+    last_seen: SystemTime,
+    last_fault_score: f32,
+    gap: bool,
+    /// The state the last frame was stepped from.
+    prev: StreamState,
+    last_frame: Box<[f32]>,
+    /// The state after the last frame; `None` once compacted (recomputed on the next frame).
+    next: Option<StreamState>,
+}
+
+impl Stream {
+    /// The last frame's step again (it is pure, and this frame was accepted before).
+    fn replay(&self) -> Result<filter::Step, FrameError> {
+        filter::step(&self.model.model, &self.prev, &self.last_frame)
+    }
+
+    fn recompute_next(&self) -> StreamState {
+        self.replay().map(|s| s.state).unwrap_or_default()
+    }
+
+    fn summary(&self, id: &StreamId) -> StreamSummary {
+        StreamSummary {
+            id: id.clone(),
+            model: self.model.model.name.clone(),
+            last_seq: self.last_seq,
+            frames_seen: self.frames_seen,
+            last_seen: self.last_seen,
+            last_fault_score: self.last_fault_score,
+        }
+    }
+}
+
+/// A poisoned lock only means a panic happened elsewhere while it was held; the data behind
+/// these locks is only ever replaced whole, after the step succeeded, so it is still consistent.
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Decrements a stream's waiting count when the frame is done, however it ends.
+struct Pending<'a>(&'a AtomicUsize);
+
+impl Drop for Pending<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+impl Store {
+    pub fn new(config: StoreConfig) -> Self {
+        Store {
+            shared: Arc::new(Shared {
+                shards: (0..SHARDS).map(|_| Mutex::new(Shard::default())).collect(),
+                config,
+                len: AtomicUsize::new(0),
+                clock: AtomicU64::new(1),
+                epoch: Instant::now(),
+                counters: StoreCounters::default(),
+            }),
+        }
+    }
+
+    pub fn config(&self) -> &StoreConfig {
+        &self.shared.config
+    }
+
+    pub fn counters(&self) -> &StoreCounters {
+        &self.shared.counters
+    }
+
+    /// Streams held (including ones whose first frame is being processed).
+    pub fn len(&self) -> usize {
+        self.shared.len.load(Ordering::Relaxed)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Locks every shard in turn: a wedged store hangs here (and a readiness probe times out).
+    pub fn reachable(&self) -> bool {
+        self.shared.shards.iter().for_each(|s| drop(lock(s)));
+        true
+    }
+
+    fn shard(&self, id: &StreamId) -> &Mutex<Shard> {
+        use std::hash::BuildHasher;
+        // A fixed hasher: the shard of a name does not need to be secret, only spread.
+        let hash = std::hash::BuildHasherDefault::<std::collections::hash_map::DefaultHasher>::default().hash_one(id);
+        &self.shared.shards[(hash as usize) % SHARDS]
+    }
+
+    fn now_ms(&self) -> u64 {
+        self.shared.epoch.elapsed().as_millis() as u64
+    }
+
+    /// The stream's slot, created when absent, and marked as just used; `true` when created.
+    fn touch(&self, id: &StreamId) -> (Arc<Slot>, bool) {
+        let tick = self.shared.clock.fetch_add(1, Ordering::Relaxed);
+        let seen_ms = self.now_ms();
+        let mut shard = lock(self.shard(id));
+        let shard = &mut *shard;
+        if let Some(entry) = shard.map.get_mut(id) {
+            shard.order.remove(&entry.tick);
+            shard.order.insert(tick, id.clone());
+            entry.tick = tick;
+            entry.seen_ms = seen_ms;
+            return (entry.slot.clone(), false);
+        }
+        let slot = Arc::new(Slot { pending: AtomicUsize::new(0), state: Mutex::new(SlotState::Empty) });
+        shard.map.insert(id.clone(), Entry { slot: slot.clone(), tick, seen_ms });
+        shard.order.insert(tick, id.clone());
+        self.shared.len.fetch_add(1, Ordering::Relaxed);
+        (slot, true)
+    }
+
+    /// Runs one frame of stream `id` through `model`.
+    pub fn submit(
+        &self,
+        id: &StreamId,
+        model: &Arc<CatalogModel>,
+        seq: Option<u64>,
+        frame: &[f32],
+    ) -> Result<Processed, StreamError> {
+        loop {
+            let (slot, created) = self.touch(id);
+            if created {
+                self.enforce_capacity(id);
+            }
+            if slot.pending.fetch_add(1, Ordering::Relaxed) >= self.shared.config.max_pending {
+                slot.pending.fetch_sub(1, Ordering::Relaxed);
+                return Err(StreamError::Busy);
+            }
+            let pending = Pending(&slot.pending);
+            let mut state = lock(&slot.state);
+            let stream = match &mut *state {
+                SlotState::Gone => continue,
+                SlotState::Live(stream) => stream,
+                SlotState::Empty => {
+                    let step = filter::step(&model.model, &StreamState::default(), frame);
+                    let step = match step {
+                        Ok(step) => step,
+                        Err(e) => {
+                            drop(state);
+                            drop(pending);
+                            self.remove_if_empty(id, &slot);
+                            return Err(e.into());
+                        }
+                    };
+                    let seq = seq.unwrap_or(0);
+                    *state = SlotState::Live(Box::new(Stream {
+                        model: model.clone(),
+                        last_seq: seq,
+                        frames_seen: 1,
+                        last_seen: SystemTime::now(),
+                        last_fault_score: step.result.fault_score,
+                        gap: false,
+                        prev: StreamState::default(),
+                        last_frame: frame.into(),
+                        next: Some(step.state),
+                    }));
+                    return Ok(Processed { seq, gap: false, replayed: false, result: step.result });
+                }
+            };
+            if stream.model.model.name != model.model.name {
+                return Err(StreamError::ModelConflict {
+                    bound: stream.model.model.name.clone(),
+                    requested: model.model.name.clone(),
+                });
+            }
+            let following = stream.last_seq.checked_add(1);
+            let seq = match (seq, following) {
+                (Some(s), _) if s == stream.last_seq => {
+                    return Ok(Processed { seq: s, gap: stream.gap, replayed: true, result: stream.replay()?.result });
+                }
+                (Some(s), _) if s < stream.last_seq => return Err(StreamError::StaleSeq { seq: s, last: stream.last_seq }),
+                (Some(s), _) => s,
+                (None, Some(next)) => next,
+                (None, None) => return Err(StreamError::StaleSeq { seq: stream.last_seq, last: stream.last_seq }),
+            };
+            let gap = Some(seq) != following;
+            let fresh = StreamState::default();
+            if !gap && stream.next.is_none() {
+                stream.next = Some(stream.recompute_next());
+            }
+            let from = if gap { &fresh } else { stream.next.as_ref().unwrap_or(&fresh) };
+            let step = filter::step(&model.model, from, frame)?;
+            stream.prev = if gap { fresh } else { stream.next.take().unwrap_or_default() };
+            stream.last_frame.copy_from_slice(frame);
+            stream.next = Some(step.state);
+            stream.gap = gap;
+            stream.last_seq = seq;
+            stream.frames_seen += 1;
+            stream.last_seen = SystemTime::now();
+            stream.last_fault_score = step.result.fault_score;
+            return Ok(Processed { seq, gap, replayed: false, result: step.result });
+        }
+    }
+
+    fn remove_if_empty(&self, id: &StreamId, slot: &Arc<Slot>) {
+        let mut shard = lock(self.shard(id));
+        let Some(entry) = shard.map.get(id) else { return };
+        if !Arc::ptr_eq(&entry.slot, slot) {
+            return;
+        }
+        let mut state = lock(&slot.state);
+        if matches!(*state, SlotState::Empty) && slot.pending.load(Ordering::Relaxed) == 0 {
+            *state = SlotState::Gone;
+            let tick = entry.tick;
+            shard.map.remove(id);
+            shard.order.remove(&tick);
+            self.shared.len.fetch_sub(1, Ordering::Relaxed);
+        }
+    }
+
+    /// The model a stream is bound to, if it exists.
+    pub fn model_of(&self, id: &StreamId) -> Option<Arc<CatalogModel>> {
+        let slot = self.peek(id)?;
+        let state = lock(&slot.state);
+        match &*state {
+            SlotState::Live(s) => Some(s.model.clone()),
+            _ => None,
+        }
+    }
+
+    pub fn summary(&self, id: &StreamId) -> Option<StreamSummary> {
+        let slot = self.peek(id)?;
+        let state = lock(&slot.state);
+        match &*state {
+            SlotState::Live(s) => Some(s.summary(id)),
+            _ => None,
+        }
+    }
+
+    /// The last frame's step, run again, for pictures and inspection.
+    pub fn last_frame(&self, id: &StreamId) -> Option<LastFrame> {
+        let slot = self.peek(id)?;
+        let state = lock(&slot.state);
+        match &*state {
+            SlotState::Live(s) => {
+                s.replay().ok().map(|step| LastFrame { model: s.model.clone(), frame: s.last_frame.clone(), result: step.result })
+            }
+            _ => None,
+        }
+    }
+
+    /// The slot without marking the stream as used.
+    fn peek(&self, id: &StreamId) -> Option<Arc<Slot>> {
+        lock(self.shard(id)).map.get(id).map(|e| e.slot.clone())
+    }
+
+    /// Forgets a stream; `false` when there was none.
+    pub fn delete(&self, id: &StreamId) -> bool {
+        let removed = {
+            let mut shard = lock(self.shard(id));
+            let removed = shard.map.remove(id);
+            if let Some(entry) = &removed {
+                shard.order.remove(&entry.tick);
+            }
+            removed
+        };
+        let Some(entry) = removed else { return false };
+        self.shared.len.fetch_sub(1, Ordering::Relaxed);
+        let mut state = lock(&entry.slot.state);
+        let live = matches!(*state, SlotState::Live(_));
+        *state = SlotState::Gone;
+        live
+    }
+
+    /// Up to `limit` streams whose names sort after `after`, in name order.
+    pub fn list(&self, after: Option<&str>, limit: usize) -> Vec<StreamSummary> {
+        let mut slots: Vec<(StreamId, Arc<Slot>)> = Vec::new();
+        for shard in self.shared.shards.iter() {
+            let shard = lock(shard);
+            slots.extend(
+                shard
+                    .map
+                    .iter()
+                    .filter(|(id, _)| after.is_none_or(|a| id.as_str() > a))
+                    .map(|(id, e)| (id.clone(), e.slot.clone())),
+            );
+        }
+        slots.sort_unstable_by(|a, b| a.0.cmp(&b.0));
+        slots
+            .iter()
+            .filter_map(|(id, slot)| match &*lock(&slot.state) {
+                SlotState::Live(s) => Some(s.summary(id)),
+                _ => None,
+            })
+            .take(limit)
+            .collect()
+    }
+
+    /// Evicts least recently used streams (never `keep`) while over capacity.
+    fn enforce_capacity(&self, keep: &StreamId) {
+        while self.len() > self.shared.config.max_streams {
+            // The oldest stream is the oldest of the shards' oldest.
+            let oldest = self
+                .shared
+                .shards
+                .iter()
+                .enumerate()
+                .filter_map(|(i, s)| lock(s).order.iter().find(|(_, id)| *id != keep).map(|(t, _)| (*t, i)))
+                .min();
+            let Some((tick, shard)) = oldest else { return };
+            if self.evict(shard, tick) {
+                self.shared.counters.evicted_capacity.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// Removes the stream with `tick` from `shard` if it is still there.
+    fn evict(&self, shard: usize, tick: u64) -> bool {
+        let entry = {
+            let mut shard = lock(&self.shared.shards[shard]);
+            let Some(id) = shard.order.remove(&tick) else { return false };
+            shard.map.remove(&id)
+        };
+        let Some(entry) = entry else { return false };
+        self.shared.len.fetch_sub(1, Ordering::Relaxed);
+        *lock(&entry.slot.state) = SlotState::Gone;
+        true
+    }
+
+    /// Forgets streams idle past the TTL and compacts those idle past `compact_after`.
+    /// Returns how many were forgotten.
+    pub fn sweep(&self) -> usize {
+        let now = self.now_ms();
+        let ttl_ms = self.shared.config.idle_ttl.as_millis() as u64;
+        let compact_ms = self.shared.config.compact_after.as_millis() as u64;
+        let mut forgotten = 0;
+        for index in 0..SHARDS {
+            let expired: Vec<u64> = {
+                let shard = lock(&self.shared.shards[index]);
+                shard
+                    .order
+                    .iter()
+                    .map_while(|(tick, id)| shard.map.get(id).filter(|e| now.saturating_sub(e.seen_ms) >= ttl_ms).map(|_| *tick))
+                    .collect()
+            };
+            forgotten += expired.into_iter().filter(|&tick| self.evict(index, tick)).count();
+            let mut shard = lock(&self.shared.shards[index]);
+            let shard = &mut *shard;
+            let mut compacted_below = shard.compacted_below;
+            for (tick, id) in shard.order.range(shard.compacted_below..) {
+                let Some(entry) = shard.map.get(id) else { continue };
+                if now.saturating_sub(entry.seen_ms) < compact_ms {
+                    break;
+                }
+                if let SlotState::Live(stream) = &mut *lock(&entry.slot.state) {
+                    stream.next = None;
+                }
+                compacted_below = tick + 1;
+            }
+            shard.compacted_below = compacted_below;
+        }
+        self.shared.counters.evicted_idle.fetch_add(forgotten as u64, Ordering::Relaxed);
+        forgotten
+    }
+}
+
+#[cfg(test)]
+mod tests;

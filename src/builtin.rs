@@ -1,0 +1,74 @@
+//! The models that ship inside the binary, and extra or replacement ones from a folder.
+//!
+//! Each built-in model is a `models/<name>.model` file written by `expectd train <name>` with a
+//! fixed seed and embedded at compile time. To add one, train it and add a line to [`BUILTIN`].
+
+use std::path::Path;
+
+use crate::filter::Model;
+use crate::modelfile::{self, ModelFileError};
+
+/// (file name, encoded model file) for every built-in model.
+pub const BUILTIN: &[(&str, &[u8])] = &[("cross.model", include_bytes!("../models/cross.model"))];
+
+/// The built-in models, decoded and validated.
+pub fn builtin_models() -> Result<Vec<Model>, ModelFileError> {
+    BUILTIN.iter().map(|(_, bytes)| modelfile::decode(bytes)).collect()
+}
+
+/// Every `*.model` file in `dir`, in file-name order.
+pub fn load_dir(dir: &Path) -> Result<Vec<Model>, ModelFileError> {
+    let io = |source| ModelFileError::Io { path: dir.display().to_string(), source };
+    let mut paths: Vec<_> = std::fs::read_dir(dir)
+        .map_err(io)?
+        .map(|entry| entry.map(|e| e.path()))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(io)?
+        .into_iter()
+        .filter(|p| p.extension().is_some_and(|e| e == "model") && p.is_file())
+        .collect();
+    paths.sort();
+    paths.iter().map(|p| modelfile::load(p)).collect()
+}
+
+/// The built-in models, then those in `dir` (if any); a model from `dir` replaces a built-in
+/// one of the same name.
+pub fn models(dir: Option<&Path>) -> Result<Vec<Model>, ModelFileError> {
+    let mut models = builtin_models()?;
+    for model in dir.map(load_dir).transpose()?.unwrap_or_default() {
+        match models.iter_mut().find(|m| m.name == model.name) {
+            Some(existing) => *existing = model,
+            None => models.push(model),
+        }
+    }
+    Ok(models)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_builtin_model_decodes_and_is_named_for_its_file() {
+        let models = builtin_models().expect("built-in models decode");
+        for ((file, _), model) in BUILTIN.iter().zip(&models) {
+            assert_eq!(format!("{}.model", model.name), *file);
+        }
+    }
+
+    #[test]
+    fn a_model_from_the_folder_replaces_the_builtin_of_the_same_name() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let mut model = builtin_models().expect("decode").remove(0);
+        model.background[0] = 0.123;
+        modelfile::save(&model, &dir.path().join("mine.model")).expect("save");
+        let mut other = model.clone();
+        other.name = "other".into();
+        modelfile::save(&other, &dir.path().join("other.model")).expect("save");
+        std::fs::write(dir.path().join("notes.txt"), "ignored").expect("write");
+        let all = models(Some(dir.path())).expect("load");
+        assert_eq!(all.len(), BUILTIN.len() + 1);
+        assert_eq!(all.iter().find(|m| m.name == model.name).map(|m| m.background[0]), Some(0.123));
+        assert!(load_dir(&dir.path().join("missing")).is_err());
+    }
+}

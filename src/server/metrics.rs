@@ -1,0 +1,151 @@
+//! Prometheus metrics. Each server owns its recorder (no global one), so several servers can run
+//! in one process, as the tests do. Labels are bounded: the matched route template, the method,
+//! the status, the model name, the transport and the error code, never a stream name.
+
+use std::collections::HashMap;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Instant;
+
+use axum::extract::{MatchedPath, Request, State};
+use axum::middleware::Next;
+use axum::response::Response;
+use metrics::{Counter, Gauge, Histogram, Key, Label, Metadata, Recorder};
+use metrics_exporter_prometheus::{PrometheusBuilder, PrometheusHandle, PrometheusRecorder};
+
+use super::App;
+use crate::stream::{Catalog, Store};
+
+/// A frame whose fault score reaches this counts as a fault alarm.
+pub const FAULT_ALARM_SCORE: f32 = 0.99;
+
+/// Latency buckets in seconds: 50 µs to 5 s.
+const BUCKETS: &[f64] = &[0.00005, 0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 5.0];
+
+static METADATA: Metadata<'static> = Metadata::new(module_path!(), metrics::Level::INFO, Some(module_path!()));
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Transport {
+    Http,
+    WebSocket,
+}
+
+impl Transport {
+    fn name(self) -> &'static str {
+        match self {
+            Transport::Http => "http",
+            Transport::WebSocket => "ws",
+        }
+    }
+}
+
+/// Per-model handles, registered once so the frame path does no key lookups.
+struct ModelCounters {
+    http_frames: Counter,
+    ws_frames: Counter,
+    alarms: Counter,
+}
+
+pub struct Metrics {
+    recorder: PrometheusRecorder,
+    handle: PrometheusHandle,
+    models: HashMap<String, ModelCounters>,
+    ws_message_seconds: Histogram,
+    ws_connections: Gauge,
+    active_streams: Gauge,
+    evicted_idle: Counter,
+    evicted_capacity: Counter,
+}
+
+impl Metrics {
+    pub fn new(catalog: &Catalog) -> Result<Self, String> {
+        let recorder = PrometheusBuilder::new().set_buckets(BUCKETS).map_err(|e| e.to_string())?.build_recorder();
+        let handle = recorder.handle();
+        let counter =
+            |name: &'static str, labels: Vec<Label>| recorder.register_counter(&Key::from_parts(name, labels), &METADATA);
+        let models = catalog
+            .iter()
+            .map(|m| {
+                let name = m.model.name.clone();
+                let frames = |transport: Transport| {
+                    counter(
+                        "expectd_frames_total",
+                        vec![Label::new("model", name.clone()), Label::new("transport", transport.name())],
+                    )
+                };
+                let counters = ModelCounters {
+                    http_frames: frames(Transport::Http),
+                    ws_frames: frames(Transport::WebSocket),
+                    alarms: counter("expectd_fault_alarms_total", vec![Label::new("model", name.clone())]),
+                };
+                (name, counters)
+            })
+            .collect();
+        let evicted = |reason: &'static str| counter("expectd_stream_evictions_total", vec![Label::new("reason", reason)]);
+        Ok(Metrics {
+            models,
+            ws_message_seconds: recorder.register_histogram(&Key::from_name("expectd_ws_message_duration_seconds"), &METADATA),
+            ws_connections: recorder.register_gauge(&Key::from_name("expectd_ws_connections"), &METADATA),
+            active_streams: recorder.register_gauge(&Key::from_name("expectd_active_streams"), &METADATA),
+            evicted_idle: evicted("idle"),
+            evicted_capacity: evicted("capacity"),
+            recorder,
+            handle,
+        })
+    }
+
+    /// A frame that was stepped (not a replayed retry).
+    pub fn frame(&self, model: &str, transport: Transport, fault_score: f32) {
+        if let Some(c) = self.models.get(model) {
+            match transport {
+                Transport::Http => c.http_frames.increment(1),
+                Transport::WebSocket => c.ws_frames.increment(1),
+            }
+            if fault_score >= FAULT_ALARM_SCORE {
+                c.alarms.increment(1);
+            }
+        }
+    }
+
+    pub fn rejected(&self, reason: &'static str) {
+        let key = Key::from_parts("expectd_frames_rejected_total", vec![Label::new("reason", reason)]);
+        self.recorder.register_counter(&key, &METADATA).increment(1);
+    }
+
+    pub fn ws_message(&self, seconds: f64) {
+        self.ws_message_seconds.record(seconds);
+    }
+
+    pub fn ws_connections(&self) -> &Gauge {
+        &self.ws_connections
+    }
+
+    fn request(&self, route: &str, method: &str, status: u16, seconds: f64) {
+        let labels = vec![
+            Label::new("route", route.to_owned()),
+            Label::new("method", method.to_owned()),
+            Label::new("status", status.to_string()),
+        ];
+        let key = Key::from_parts("expectd_http_request_duration_seconds", labels);
+        self.recorder.register_histogram(&key, &METADATA).record(seconds);
+    }
+
+    /// The text exposition, with the store's figures read now.
+    pub fn render(&self, store: &Store) -> String {
+        self.active_streams.set(store.len() as f64);
+        self.evicted_idle.absolute(store.counters().evicted_idle.load(Ordering::Relaxed));
+        self.evicted_capacity.absolute(store.counters().evicted_capacity.load(Ordering::Relaxed));
+        self.handle.render()
+    }
+}
+
+/// Times every matched request, labelled by its route template.
+pub async fn track(State(app): State<Arc<App>>, request: Request, next: Next) -> Response {
+    let start = Instant::now();
+    let route = request.extensions().get::<MatchedPath>().map(|p| p.as_str().to_owned());
+    let method = request.method().clone();
+    let response = next.run(request).await;
+    let route = route.as_deref().unwrap_or("unmatched");
+    app.metrics.request(route, method.as_str(), response.status().as_u16(), start.elapsed().as_secs_f64());
+    response
+}

@@ -1,0 +1,259 @@
+//! The JSON messages of the wire contract (`proto/openapi.yaml`). Separate from the domain
+//! types: these borrow from them and decide field names, order and optionality.
+
+use serde::ser::{SerializeMap, Serializer};
+use serde::{Deserialize, Serialize};
+
+use super::error::ApiError;
+use crate::filter::{Expectation, Model, Readout, Role, TaskOutput};
+use crate::stream::{CatalogModel, Processed, StreamSummary};
+
+/// A JSON frame: the body of a POST and a WebSocket text message.
+#[derive(Debug, Deserialize)]
+pub struct FrameRequest {
+    pub model: Option<String>,
+    pub seq: Option<u64>,
+    pub frame: Vec<f32>,
+}
+
+/// `?model=..&seq=..&fields=..` on the frame routes.
+#[derive(Debug, Default, Deserialize)]
+pub struct FrameQuery {
+    pub model: Option<String>,
+    pub seq: Option<u64>,
+    pub fields: Option<String>,
+}
+
+/// Which of a reply's optional members to send; `stream`, `seq`, `model` and `gap` always are.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Fields {
+    pub output: bool,
+    pub expectation: bool,
+    pub difference: bool,
+    pub fault_score: bool,
+}
+
+impl Fields {
+    pub const ALL: Fields = Fields { output: true, expectation: true, difference: true, fault_score: true };
+
+    /// `None` is every field; otherwise a comma-separated list.
+    pub fn parse(list: Option<&str>) -> Result<Fields, ApiError> {
+        let Some(list) = list else { return Ok(Fields::ALL) };
+        let mut fields = Fields { output: false, expectation: false, difference: false, fault_score: false };
+        for name in list.split(',').map(str::trim).filter(|n| !n.is_empty()) {
+            match name {
+                "output" => fields.output = true,
+                "expectation" => fields.expectation = true,
+                "difference" => fields.difference = true,
+                "fault_score" => fields.fault_score = true,
+                other => {
+                    return Err(ApiError::BadQuery(format!(
+                        "unknown field {other:?} (choose from output, expectation, difference, fault_score)"
+                    )))
+                }
+            }
+        }
+        Ok(fields)
+    }
+}
+
+/// The reply to one frame.
+pub struct FrameReply<'a> {
+    pub stream: &'a str,
+    pub model: &'a Model,
+    pub processed: &'a Processed,
+    pub fields: Fields,
+}
+
+impl Serialize for FrameReply<'_> {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        let result = &self.processed.result;
+        let mut map = serializer.serialize_map(None)?;
+        map.serialize_entry("stream", self.stream)?;
+        map.serialize_entry("seq", &self.processed.seq)?;
+        map.serialize_entry("model", &self.model.name)?;
+        map.serialize_entry("gap", &self.processed.gap)?;
+        if self.fields.output {
+            map.serialize_entry("output", &OutputWire { model: self.model, output: &result.output })?;
+        }
+        if self.fields.expectation {
+            map.serialize_entry("expectation", &result.expectation)?;
+        }
+        if self.fields.difference {
+            map.serialize_entry("difference", &result.difference)?;
+        }
+        if self.fields.fault_score {
+            map.serialize_entry("fault_score", &result.fault_score)?;
+        }
+        map.end()
+    }
+}
+
+/// The task output, named by the model's readout: `{"class","label","probabilities"}`,
+/// `{"<axis>":..,"fit_errors","units"}`, or `{"fault","fault_type","probabilities"}`.
+struct OutputWire<'a> {
+    model: &'a Model,
+    output: &'a TaskOutput,
+}
+
+impl Serialize for OutputWire<'_> {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        let mut map = serializer.serialize_map(None)?;
+        let readout = self.model.task.as_ref().map(|t| &t.readout);
+        match self.output {
+            TaskOutput::Class { index, probabilities } => {
+                let label = match readout {
+                    Some(Readout::Classes { labels }) => labels.get(*index).map(String::as_str),
+                    _ => None,
+                };
+                map.serialize_entry("class", index)?;
+                map.serialize_entry("label", &label)?;
+                map.serialize_entry("probabilities", probabilities)?;
+            }
+            TaskOutput::Position { values, fit_errors, units } => {
+                if let Some(Readout::Gaussian { axes }) = readout {
+                    for (axis, value) in axes.iter().zip(values) {
+                        map.serialize_entry(&axis.name, value)?;
+                    }
+                }
+                map.serialize_entry("fit_errors", fit_errors)?;
+                map.serialize_entry("units", units)?;
+            }
+            TaskOutput::Fault { fault_type, probabilities } => {
+                let name = match (&self.model.role, fault_type) {
+                    (Role::Emphasize { detector: Some(d) }, Some(i)) => d.fault_types.get(*i).map(String::as_str),
+                    _ => None,
+                };
+                map.serialize_entry("fault", &fault_type.is_some())?;
+                map.serialize_entry("fault_type", &name)?;
+                map.serialize_entry("probabilities", probabilities)?;
+            }
+            TaskOutput::None => {}
+        }
+        map.end()
+    }
+}
+
+#[derive(Serialize)]
+pub struct ErrorBody<'a> {
+    error: ErrorDetail<'a>,
+}
+
+#[derive(Serialize)]
+struct ErrorDetail<'a> {
+    code: &'a str,
+    message: &'a str,
+}
+
+impl<'a> ErrorBody<'a> {
+    pub fn new(code: &'a str, message: &'a str) -> Self {
+        ErrorBody { error: ErrorDetail { code, message } }
+    }
+}
+
+#[derive(Serialize)]
+pub struct StreamWire<'a> {
+    stream: &'a str,
+    model: &'a str,
+    last_seq: u64,
+    frames_seen: u64,
+    last_seen_unix_ms: u64,
+    last_fault_score: f32,
+}
+
+impl<'a> From<&'a StreamSummary> for StreamWire<'a> {
+    fn from(s: &'a StreamSummary) -> Self {
+        StreamWire {
+            stream: s.id.as_str(),
+            model: &s.model,
+            last_seq: s.last_seq,
+            frames_seen: s.frames_seen,
+            last_seen_unix_ms: s.last_seen.duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64),
+            last_fault_score: s.last_fault_score,
+        }
+    }
+}
+
+#[derive(Serialize)]
+pub struct StreamPage<'a> {
+    pub streams: Vec<StreamWire<'a>>,
+    /// Pass as `?after=` for the next page; `null` on the last page.
+    pub next: Option<&'a str>,
+}
+
+/// `?after=..&limit=..` on the stream list.
+#[derive(Debug, Deserialize)]
+pub struct PageQuery {
+    pub after: Option<String>,
+    pub limit: Option<usize>,
+}
+
+#[derive(Debug, Deserialize)]
+pub struct ViewQuery {
+    pub layer: Option<String>,
+}
+
+#[derive(Serialize)]
+pub struct ModelWire<'a> {
+    name: &'a str,
+    kind: &'a str,
+    input: InputWire,
+    role: &'a str,
+    expectation: &'a str,
+    version: &'a str,
+    output: ReadoutWire<'a>,
+}
+
+#[derive(Serialize)]
+struct InputWire {
+    rows: usize,
+    cols: usize,
+    len: usize,
+    range: [f32; 2],
+}
+
+#[derive(Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+enum ReadoutWire<'a> {
+    Classes { labels: &'a [String] },
+    Positions { axes: Vec<&'a str> },
+    Fault { fault_types: &'a [String] },
+    None,
+}
+
+impl<'a> From<&'a CatalogModel> for ModelWire<'a> {
+    fn from(c: &'a CatalogModel) -> Self {
+        let m = &c.model;
+        let output = match (m.task.as_ref().map(|t| &t.readout), &m.role) {
+            (Some(Readout::Classes { labels }), _) => ReadoutWire::Classes { labels },
+            (Some(Readout::Gaussian { axes }), _) => {
+                ReadoutWire::Positions { axes: axes.iter().map(|a| a.name.as_str()).collect() }
+            }
+            (None, Role::Emphasize { detector: Some(d) }) => ReadoutWire::Fault { fault_types: &d.fault_types },
+            (None, _) => ReadoutWire::None,
+        };
+        ModelWire {
+            name: &m.name,
+            kind: m.kind.name(),
+            input: InputWire {
+                rows: m.shape.rows(),
+                cols: m.shape.cols(),
+                len: m.shape.len(),
+                range: [m.range.low, m.range.high],
+            },
+            role: m.role.name(),
+            expectation: match m.expectation {
+                Expectation::TaskHidden { .. } => "task_hidden",
+                Expectation::Predictor { .. } => "predictor",
+                Expectation::APriori => "a_priori",
+            },
+            version: &c.version,
+            output,
+        }
+    }
+}
+
+#[derive(Serialize)]
+pub struct ModelList<'a> {
+    pub models: Vec<ModelWire<'a>>,
+}

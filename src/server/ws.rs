@@ -1,0 +1,120 @@
+//! `GET /v1/streams/{stream}/ws`: one WebSocket per stream. Messages are handled one at a time
+//! in arrival order, so replies come back in order; replies to a burst are written together and
+//! flushed once the burst is read.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use axum::extract::rejection::{PathRejection, QueryRejection};
+use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
+use axum::extract::{Path, Query, State};
+use axum::response::Response;
+use futures_util::{FutureExt, SinkExt, StreamExt};
+
+use super::error::ApiError;
+use super::metrics::Transport;
+use super::routes::{process, query, resolve_model, stream_id, FrameBody};
+use super::wire::{Fields, FrameQuery, FrameRequest};
+use super::App;
+use crate::stream::{CatalogModel, StreamId};
+
+/// WebSocket close code "going away", sent when the server shuts down.
+const GOING_AWAY: u16 = 1001;
+
+pub async fn upgrade(
+    State(app): State<Arc<App>>,
+    path: Result<Path<String>, PathRejection>,
+    query_params: Result<Query<FrameQuery>, QueryRejection>,
+    ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
+) -> Result<Response, ApiError> {
+    let id = stream_id(path)?;
+    let q = query(query_params)?;
+    let fields = Fields::parse(q.fields.as_deref())?;
+    let model = resolve_model(&app, q.model.as_deref())?;
+    let ws = ws.map_err(|_| ApiError::NotWebSocket)?;
+    Ok(ws.max_message_size(app.max_body).on_upgrade(move |socket| session(app, id, model, fields, socket)))
+}
+
+struct Session {
+    app: Arc<App>,
+    id: StreamId,
+    model: Option<Arc<CatalogModel>>,
+    fields: Fields,
+}
+
+async fn session(app: Arc<App>, id: StreamId, model: Option<Arc<CatalogModel>>, fields: Fields, socket: WebSocket) {
+    app.metrics.ws_connections().increment(1);
+    let session = Session { app: app.clone(), id, model, fields };
+    let (mut sink, mut incoming) = socket.split();
+    'socket: loop {
+        let first = tokio::select! {
+            message = incoming.next() => message,
+            _ = super::stopped(app.shutdown.clone()) => {
+                let close = CloseFrame { code: GOING_AWAY, reason: "server shutting down".into() };
+                let _ = sink.send(Message::Close(Some(close))).await;
+                break;
+            }
+        };
+        let mut next = first;
+        loop {
+            let message = match next {
+                Some(Ok(message)) => message,
+                // Closed, or the client broke the protocol.
+                _ => break 'socket,
+            };
+            let reply = match message {
+                Message::Text(text) => Some(session.frame(text.as_bytes(), true)),
+                Message::Binary(bytes) => Some(session.frame(&bytes, false)),
+                Message::Close(_) => break 'socket,
+                Message::Ping(_) | Message::Pong(_) => None,
+            };
+            if let Some(reply) = reply {
+                if sink.feed(Message::Text(reply.into())).await.is_err() {
+                    break 'socket;
+                }
+            }
+            match incoming.next().now_or_never() {
+                Some(message) => next = message,
+                None => break,
+            }
+        }
+        if sink.flush().await.is_err() {
+            break;
+        }
+    }
+    app.metrics.ws_connections().decrement(1);
+}
+
+impl Session {
+    /// The reply to one message: the frame's JSON reply or a JSON error.
+    fn frame(&self, payload: &[u8], text: bool) -> String {
+        let start = Instant::now();
+        let reply = self.reply(payload, text).unwrap_or_else(|e| {
+            self.app.metrics.rejected(e.code());
+            e.to_json()
+        });
+        self.app.metrics.ws_message(start.elapsed().as_secs_f64());
+        reply
+    }
+
+    fn reply(&self, payload: &[u8], text: bool) -> Result<String, ApiError> {
+        let app = &self.app;
+        if !text {
+            return process(
+                app,
+                &self.id,
+                self.model.as_ref(),
+                None,
+                FrameBody::Binary(payload),
+                self.fields,
+                Transport::WebSocket,
+            );
+        }
+        let request: FrameRequest = serde_json::from_slice(payload).map_err(|e| ApiError::MalformedJson(e.to_string()))?;
+        let model = match request.model.as_deref() {
+            Some(name) => resolve_model(app, Some(name))?,
+            None => self.model.clone(),
+        };
+        process(app, &self.id, model.as_ref(), request.seq, FrameBody::Values(request.frame), self.fields, Transport::WebSocket)
+    }
+}

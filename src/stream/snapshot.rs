@@ -1,0 +1,193 @@
+//! All stream state in one file, so a restarted server continues every stream.
+//!
+//! Layout: the magic `EXPSNAP\0`, a format version (u16 LE), then one record per stream — its
+//! length (u32 LE), CRC-32 (u32 LE) and a postcard body — and a zero length to end. The file is
+//! written beside its target and renamed over it, so a reader never sees half a snapshot.
+
+use std::borrow::Cow;
+use std::io::{BufReader, BufWriter, Read, Write};
+use std::path::Path;
+use std::sync::atomic::AtomicUsize;
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, UNIX_EPOCH};
+
+use serde::{Deserialize, Serialize};
+
+use super::{lock, Catalog, Entry, Slot, SlotState, Store, Stream, StreamId};
+use crate::filter::{StreamState, Track};
+
+const MAGIC: &[u8; 8] = b"EXPSNAP\0";
+const VERSION: u16 = 1;
+
+#[derive(Debug, thiserror::Error)]
+pub enum SnapshotError {
+    #[error("snapshot {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("snapshot {path} is not an expectd snapshot of version {VERSION}")]
+    Format { path: String },
+    #[error("snapshot {path} is corrupt: {what}")]
+    Corrupt { path: String, what: String },
+}
+
+/// What loading a snapshot did.
+#[derive(Debug, Default, PartialEq, Eq)]
+pub struct SnapshotLoad {
+    pub restored: usize,
+    /// Streams whose model is gone or was replaced by a different version, or over capacity.
+    pub dropped: usize,
+}
+
+#[derive(Serialize, Deserialize)]
+struct StreamV1<'a> {
+    id: Cow<'a, str>,
+    model: Cow<'a, str>,
+    model_version: Cow<'a, str>,
+    last_seq: u64,
+    frames_seen: u64,
+    last_seen_unix_ms: u64,
+    last_fault_score: f32,
+    gap: bool,
+    prev_expected: Option<Cow<'a, [f32]>>,
+    prev_track: Option<(f32, f32, f32)>,
+    last_frame: Cow<'a, [f32]>,
+}
+
+impl<'a> StreamV1<'a> {
+    fn of(id: &'a StreamId, s: &'a Stream) -> Self {
+        StreamV1 {
+            id: Cow::Borrowed(id.as_str()),
+            model: Cow::Borrowed(&s.model.model.name),
+            model_version: Cow::Borrowed(&s.model.version),
+            last_seq: s.last_seq,
+            frames_seen: s.frames_seen,
+            last_seen_unix_ms: s.last_seen.duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64),
+            last_fault_score: s.last_fault_score,
+            gap: s.gap,
+            prev_expected: s.prev.expected.as_deref().map(Cow::Borrowed),
+            prev_track: s.prev.track.map(|t| (t.x, t.y, t.radius)),
+            last_frame: Cow::Borrowed(&s.last_frame),
+        }
+    }
+}
+
+impl Store {
+    /// Writes every stream to `path`; returns how many.
+    pub fn save_snapshot(&self, path: &Path) -> Result<usize, SnapshotError> {
+        let io = |source| SnapshotError::Io { path: path.display().to_string(), source };
+        let tmp = path.with_extension("tmp");
+        let mut out = BufWriter::new(std::fs::File::create(&tmp).map_err(io)?);
+        out.write_all(MAGIC).and_then(|_| out.write_all(&VERSION.to_le_bytes())).map_err(io)?;
+        let mut written = 0;
+        let mut body = Vec::new();
+        for shard in self.shared.shards.iter() {
+            let slots: Vec<_> = lock(shard).map.iter().map(|(id, e)| (id.clone(), e.slot.clone())).collect();
+            for (id, slot) in slots {
+                body.clear();
+                {
+                    let state = lock(&slot.state);
+                    let SlotState::Live(stream) = &*state else { continue };
+                    body = postcard::to_extend(&StreamV1::of(&id, stream), std::mem::take(&mut body))
+                        .map_err(|e| SnapshotError::Corrupt { path: path.display().to_string(), what: e.to_string() })?;
+                }
+                out.write_all(&(body.len() as u32).to_le_bytes())
+                    .and_then(|_| out.write_all(&crc32fast::hash(&body).to_le_bytes()))
+                    .and_then(|_| out.write_all(&body))
+                    .map_err(io)?;
+                written += 1;
+            }
+        }
+        out.write_all(&0u32.to_le_bytes()).map_err(io)?;
+        let file = out.into_inner().map_err(|e| io(e.into_error()))?;
+        file.sync_all().map_err(io)?;
+        std::fs::rename(&tmp, path).map_err(io)?;
+        Ok(written)
+    }
+
+    /// Restores the streams in `path` whose model `catalog` still serves at the same version.
+    /// The store should be empty; streams are restored in their last-seen order, so the least
+    /// recently used stream is still the first evicted, and only the most recent
+    /// `max_streams` are kept.
+    pub fn load_snapshot(&self, path: &Path, catalog: &Catalog) -> Result<SnapshotLoad, SnapshotError> {
+        let p = || path.display().to_string();
+        let io = |source| SnapshotError::Io { path: p(), source };
+        let corrupt = |what: &str| SnapshotError::Corrupt { path: p(), what: what.to_string() };
+        let mut input = BufReader::new(std::fs::File::open(path).map_err(io)?);
+        let mut head = [0u8; 10];
+        input.read_exact(&mut head).map_err(|_| SnapshotError::Format { path: p() })?;
+        if &head[..8] != MAGIC || u16::from_le_bytes([head[8], head[9]]) != VERSION {
+            return Err(SnapshotError::Format { path: p() });
+        }
+        let mut load = SnapshotLoad::default();
+        let mut streams = Vec::new();
+        let mut body = Vec::new();
+        loop {
+            let mut len = [0u8; 4];
+            input.read_exact(&mut len).map_err(|_| corrupt("truncated"))?;
+            let len = u32::from_le_bytes(len) as usize;
+            if len == 0 {
+                break;
+            }
+            let mut crc = [0u8; 4];
+            input.read_exact(&mut crc).map_err(|_| corrupt("truncated"))?;
+            body.resize(len, 0);
+            input.read_exact(&mut body).map_err(|_| corrupt("truncated"))?;
+            if crc32fast::hash(&body) != u32::from_le_bytes(crc) {
+                return Err(corrupt("checksum mismatch"));
+            }
+            let record: StreamV1 = postcard::from_bytes(&body).map_err(|e| corrupt(&e.to_string()))?;
+            match restore(record, catalog) {
+                Some(stream) => streams.push(stream),
+                None => load.dropped += 1,
+            }
+        }
+        streams.sort_by_key(|(_, s)| s.last_seen);
+        let skip = streams.len().saturating_sub(self.shared.config.max_streams);
+        load.dropped += skip;
+        let seen_ms = self.now_ms();
+        for (id, stream) in streams.into_iter().skip(skip) {
+            let tick = self.shared.clock.fetch_add(1, Ordering::Relaxed);
+            let slot = Arc::new(Slot { pending: AtomicUsize::new(0), state: Mutex::new(SlotState::Live(Box::new(stream))) });
+            let mut shard = lock(self.shard(&id));
+            match shard.map.insert(id.clone(), Entry { slot, tick, seen_ms }) {
+                Some(old) => {
+                    shard.order.remove(&old.tick);
+                }
+                None => {
+                    self.shared.len.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            shard.order.insert(tick, id);
+            load.restored += 1;
+        }
+        Ok(load)
+    }
+}
+
+/// A stream from its record, if its model is still served at the same version and the record
+/// fits the model.
+fn restore(record: StreamV1, catalog: &Catalog) -> Option<(StreamId, Stream)> {
+    let id = StreamId::parse(&record.id).ok()?;
+    let model = catalog.get(&record.model).filter(|m| m.version == record.model_version)?.clone();
+    let n = model.model.shape.len();
+    let fits = |v: &[f32]| v.len() == n && v.iter().all(|x| x.is_finite());
+    if !fits(&record.last_frame) || !record.prev_expected.as_deref().is_none_or(fits) {
+        return None;
+    }
+    let prev = StreamState {
+        expected: record.prev_expected.map(|e| e.into_owned().into_boxed_slice()),
+        track: record.prev_track.map(|(x, y, radius)| Track { x, y, radius }),
+    };
+    let stream = Stream {
+        model,
+        last_seq: record.last_seq,
+        frames_seen: record.frames_seen,
+        last_seen: UNIX_EPOCH + Duration::from_millis(record.last_seen_unix_ms),
+        last_fault_score: record.last_fault_score,
+        gap: record.gap,
+        prev,
+        last_frame: record.last_frame.into_owned().into_boxed_slice(),
+        next: None,
+    };
+    Some((id, stream))
+}

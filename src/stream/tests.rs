@@ -1,0 +1,165 @@
+use super::*;
+use crate::builtin::builtin_models;
+
+fn catalog() -> Catalog {
+    Catalog::new(builtin_models().expect("built-in models")).expect("catalog")
+}
+
+fn store(max_streams: usize) -> Store {
+    Store::new(StoreConfig { max_streams, idle_ttl: Duration::from_secs(3600), compact_after: Duration::ZERO, max_pending: 8 })
+}
+
+fn frame(i: usize) -> Vec<f32> {
+    (0..100).map(|j| ((i * 31 + j * 7) % 100) as f32 / 100.0).collect()
+}
+
+fn id(name: &str) -> StreamId {
+    StreamId::parse(name).expect("valid id")
+}
+
+#[test]
+fn stream_names_are_checked() {
+    for good in ["a", "cam-1.left_2~x", &"x".repeat(MAX_ID_LEN)] {
+        assert!(StreamId::parse(good).is_ok(), "{good}");
+    }
+    for bad in ["", "a b", "a/b", "é", &"x".repeat(MAX_ID_LEN + 1)] {
+        assert!(matches!(StreamId::parse(bad), Err(StreamError::BadId { .. })), "{bad}");
+    }
+}
+
+#[test]
+fn a_stream_matches_the_pure_step_frame_by_frame_even_after_compaction() {
+    let catalog = catalog();
+    let cross = catalog.get("cross").expect("cross");
+    let store = store(10);
+    let s = id("s");
+    let mut state = StreamState::default();
+    for i in 0..6 {
+        if i == 3 {
+            // compact_after is zero: the cached next state is dropped and must be recomputed.
+            store.sweep();
+        }
+        let got = store.submit(&s, cross, None, &frame(i)).expect("frame accepted");
+        let want = filter::step(&cross.model, &state, &frame(i)).expect("step");
+        assert_eq!(got.result, want.result, "frame {i}");
+        assert_eq!(got.seq, i as u64);
+        state = want.state;
+    }
+    assert_eq!(store.summary(&s).map(|x| x.frames_seen), Some(6));
+}
+
+#[test]
+fn seq_retry_replays_stale_conflicts_and_gap_drops_the_expectation() {
+    let catalog = catalog();
+    let cross = catalog.get("cross").expect("cross");
+    let store = store(10);
+    let s = id("s");
+    store.submit(&s, cross, Some(5), &frame(0)).expect("first");
+    let second = store.submit(&s, cross, Some(6), &frame(1)).expect("second");
+    assert!(second.result.expectation.is_some() && !second.gap);
+    let retry = store.submit(&s, cross, Some(6), &frame(9)).expect("retry");
+    assert!(retry.replayed);
+    assert_eq!(retry.result, second.result);
+    assert_eq!(store.submit(&s, cross, Some(4), &frame(2)).err(), Some(StreamError::StaleSeq { seq: 4, last: 6 }));
+    let gap = store.submit(&s, cross, Some(9), &frame(2)).expect("gap");
+    assert!(gap.gap && gap.result.expectation.is_none());
+    assert_eq!(store.summary(&s).map(|x| (x.last_seq, x.frames_seen)), Some((9, 3)));
+}
+
+#[test]
+fn a_bad_frame_changes_nothing_and_does_not_create_a_stream() {
+    let catalog = catalog();
+    let cross = catalog.get("cross").expect("cross");
+    let store = store(10);
+    let s = id("s");
+    assert!(matches!(store.submit(&s, cross, None, &[0.5; 99]), Err(StreamError::Frame(_))));
+    assert!(store.is_empty() && store.summary(&s).is_none());
+    store.submit(&s, cross, None, &frame(0)).expect("first");
+    let before = store.last_frame(&s).map(|l| l.result);
+    let mut nan = frame(1);
+    nan[3] = f32::NAN;
+    assert!(matches!(store.submit(&s, cross, None, &nan), Err(StreamError::Frame(FrameError::NotFinite { index: 3 }))));
+    assert_eq!(store.last_frame(&s).map(|l| l.result), before);
+    assert_eq!(store.summary(&s).map(|x| x.frames_seen), Some(1));
+}
+
+#[test]
+fn capacity_evicts_the_least_recently_used_stream() {
+    let catalog = catalog();
+    let cross = catalog.get("cross").expect("cross");
+    let store = store(3);
+    for name in ["a", "b", "c"] {
+        store.submit(&id(name), cross, None, &frame(0)).expect("frame");
+    }
+    store.submit(&id("a"), cross, None, &frame(1)).expect("frame");
+    store.submit(&id("d"), cross, None, &frame(0)).expect("frame");
+    assert_eq!(store.len(), 3);
+    assert!(store.summary(&id("b")).is_none(), "b was the least recently used");
+    assert!(["a", "c", "d"].iter().all(|n| store.summary(&id(n)).is_some()));
+    assert_eq!(store.counters().evicted_capacity.load(Ordering::Relaxed), 1);
+    let names: Vec<String> = store.list(None, 10).into_iter().map(|s| s.id.as_str().to_string()).collect();
+    assert_eq!(names, ["a", "c", "d"]);
+    let page: Vec<String> = store.list(Some("a"), 1).into_iter().map(|s| s.id.as_str().to_string()).collect();
+    assert_eq!(page, ["c"]);
+}
+
+#[test]
+fn idle_streams_are_forgotten_after_the_ttl() {
+    let catalog = catalog();
+    let cross = catalog.get("cross").expect("cross");
+    let store = Store::new(StoreConfig { idle_ttl: Duration::ZERO, ..*store(10).config() });
+    store.submit(&id("a"), cross, None, &frame(0)).expect("frame");
+    assert_eq!(store.sweep(), 1);
+    assert!(store.is_empty());
+    assert_eq!(store.counters().evicted_idle.load(Ordering::Relaxed), 1);
+}
+
+#[test]
+fn a_snapshot_restores_streams_that_continue_as_if_never_stopped() {
+    let catalog = catalog();
+    let cross = catalog.get("cross").expect("cross");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("state.snap");
+    let (first, uninterrupted) = (store(10), store(10));
+    for i in 0..3 {
+        for s in [&first, &uninterrupted] {
+            s.submit(&id("a"), cross, Some(i), &frame(i as usize)).expect("frame");
+        }
+    }
+    first.submit(&id("b"), cross, None, &frame(7)).expect("frame");
+    assert_eq!(first.save_snapshot(&path).expect("save"), 2);
+    let restarted = store(10);
+    assert_eq!(restarted.load_snapshot(&path, &catalog).expect("load"), SnapshotLoad { restored: 2, dropped: 0 });
+    assert_eq!(restarted.summary(&id("a")).map(|s| (s.last_seq, s.frames_seen)), Some((2, 3)));
+    let retry = restarted.submit(&id("a"), cross, Some(2), &frame(2)).expect("retry");
+    assert!(retry.replayed);
+    let next = restarted.submit(&id("a"), cross, Some(3), &frame(3)).expect("next");
+    let want = uninterrupted.submit(&id("a"), cross, Some(3), &frame(3)).expect("next");
+    assert_eq!(next.result, want.result);
+
+    let mut other_models = builtin_models().expect("models");
+    other_models[0].background[0] += 0.5;
+    let replaced = Catalog::new(other_models).expect("catalog");
+    assert_eq!(store(10).load_snapshot(&path, &replaced).expect("load"), SnapshotLoad { restored: 0, dropped: 2 });
+    std::fs::write(&path, b"EXPSNAP\0\x01\x00\x10\x00\x00\x00").expect("write");
+    assert!(matches!(store(10).load_snapshot(&path, &catalog), Err(SnapshotError::Corrupt { .. })));
+}
+
+#[test]
+fn frames_of_one_stream_posted_from_many_threads_are_all_stepped_once_in_some_order() {
+    let catalog = catalog();
+    let cross = catalog.get("cross").expect("cross").clone();
+    let store = Store::new(StoreConfig { max_pending: 1000, ..*store(10).config() });
+    let s = id("s");
+    std::thread::scope(|scope| {
+        for t in 0..4 {
+            let (store, cross, s) = (&store, &cross, &s);
+            scope.spawn(move || {
+                for i in 0..50 {
+                    store.submit(s, cross, None, &frame(t * 50 + i)).expect("frame");
+                }
+            });
+        }
+    });
+    assert_eq!(store.summary(&s).map(|x| (x.frames_seen, x.last_seq)), Some((200, 199)));
+}
