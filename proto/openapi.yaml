@@ -1,0 +1,276 @@
+openapi: 3.0.3
+info:
+  title: expectd
+  version: "1"
+  description: |
+    Filters live data streams with learned expectations. Each stream is bound to the model of
+    its first frame and is processed strictly in order; `expectation` in a reply is the
+    prediction made at the previous frame. Errors are `{"error":{"code":..,"message":..}}` with
+    a stable `code`. The WebSocket messages are described in `schemas/*.schema.json`.
+servers:
+  - url: http://127.0.0.1:8080
+paths:
+  /v1/streams/{stream}/frames:
+    post:
+      summary: One frame for one stream.
+      parameters:
+        - $ref: "#/components/parameters/stream"
+        - name: model
+          in: query
+          description: Model name (binary and image bodies; a JSON body's `model` wins). Optional once the stream exists.
+          schema: { type: string }
+        - name: seq
+          in: query
+          description: Sequence number (binary and image bodies). Must grow; the last seq again replays the last reply.
+          schema: { type: integer, format: int64, minimum: 0 }
+        - $ref: "#/components/parameters/fields"
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: { $ref: "#/components/schemas/FrameRequest" }
+          application/octet-stream:
+            schema: { type: string, format: binary, description: "Little-endian f32, exactly the model's input length." }
+          image/png:
+            schema: { type: string, format: binary, description: "Made grey, resized to the model's input shape, scaled to its range." }
+          image/jpeg:
+            schema: { type: string, format: binary }
+      responses:
+        "200":
+          description: The step's result.
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/FrameReply" }
+        "400": { $ref: "#/components/responses/Error" }
+        "404": { $ref: "#/components/responses/Error" }
+        "409": { $ref: "#/components/responses/Error" }
+        "413": { $ref: "#/components/responses/Error" }
+        "415": { $ref: "#/components/responses/Error" }
+        "503": { $ref: "#/components/responses/Overloaded" }
+  /v1/streams/{stream}/ws:
+    get:
+      summary: WebSocket for one stream.
+      description: |
+        Each text message is a FrameRequest, each binary message a raw little-endian f32 frame
+        (model from `?model=`). One reply per frame, in order, each a FrameReply or an Error
+        message; the socket stays open after an error unless the client breaks the protocol.
+      parameters:
+        - $ref: "#/components/parameters/stream"
+        - name: model
+          in: query
+          schema: { type: string }
+        - $ref: "#/components/parameters/fields"
+      responses:
+        "101": { description: Switching to the WebSocket protocol. }
+        "400": { $ref: "#/components/responses/Error" }
+        "404": { $ref: "#/components/responses/Error" }
+  /v1/streams/{stream}:
+    get:
+      summary: A stream's state summary.
+      parameters: [{ $ref: "#/components/parameters/stream" }]
+      responses:
+        "200":
+          description: The summary.
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/StreamSummary" }
+        "400": { $ref: "#/components/responses/Error" }
+        "404": { $ref: "#/components/responses/Error" }
+    delete:
+      summary: Forget a stream (it may then be bound to another model).
+      parameters: [{ $ref: "#/components/parameters/stream" }]
+      responses:
+        "204": { description: Forgotten. }
+        "400": { $ref: "#/components/responses/Error" }
+        "404": { $ref: "#/components/responses/Error" }
+  /v1/streams:
+    get:
+      summary: Streams in name order, one page at a time.
+      parameters:
+        - name: after
+          in: query
+          description: The `next` of the previous page.
+          schema: { type: string }
+        - name: limit
+          in: query
+          schema: { type: integer, minimum: 1, maximum: 1000, default: 100 }
+      responses:
+        "200":
+          description: One page.
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [streams, next]
+                properties:
+                  streams:
+                    type: array
+                    items: { $ref: "#/components/schemas/StreamSummary" }
+                  next: { type: string, nullable: true }
+        "400": { $ref: "#/components/responses/Error" }
+  /v1/streams/{stream}/view.png:
+    get:
+      summary: The last frame's maps as a grey picture, scaled up.
+      parameters:
+        - $ref: "#/components/parameters/stream"
+        - name: layer
+          in: query
+          schema: { type: string, enum: [input, expectation, difference, filtered], default: input }
+      responses:
+        "200":
+          description: A PNG.
+          content:
+            image/png:
+              schema: { type: string, format: binary }
+        "400": { $ref: "#/components/responses/Error" }
+        "404": { $ref: "#/components/responses/Error" }
+  /v1/models:
+    get:
+      summary: The models served.
+      responses:
+        "200":
+          description: Every model.
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [models]
+                properties:
+                  models:
+                    type: array
+                    items: { $ref: "#/components/schemas/Model" }
+  /healthz:
+    get:
+      summary: Alive.
+      responses:
+        "200": { description: Alive. }
+  /readyz:
+    get:
+      summary: Models loaded, state store reachable, not shutting down.
+      responses:
+        "200": { description: Ready. }
+        "503": { $ref: "#/components/responses/Overloaded" }
+  /metrics:
+    get:
+      summary: Prometheus text format.
+      responses:
+        "200":
+          description: |
+            expectd_http_request_duration_seconds{route,method,status} (histogram),
+            expectd_ws_message_duration_seconds, expectd_frames_total{model,transport},
+            expectd_frames_rejected_total{reason}, expectd_fault_alarms_total{model},
+            expectd_active_streams, expectd_stream_evictions_total{reason}, expectd_ws_connections.
+          content:
+            text/plain:
+              schema: { type: string }
+components:
+  parameters:
+    stream:
+      name: stream
+      in: path
+      required: true
+      description: 1 to 128 characters from A-Z a-z 0-9 . _ ~ -
+      schema: { type: string, pattern: "^[A-Za-z0-9._~-]{1,128}$" }
+    fields:
+      name: fields
+      in: query
+      description: Comma-separated subset of output, expectation, difference, fault_score (stream, seq, model and gap are always sent).
+      schema: { type: string, example: "output,fault_score" }
+  responses:
+    Error:
+      description: A client error.
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
+    Overloaded:
+      description: Busy or not ready; retry after the Retry-After header's seconds.
+      headers:
+        Retry-After:
+          schema: { type: integer }
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
+  schemas:
+    FrameRequest:
+      type: object
+      required: [frame]
+      properties:
+        model: { type: string, description: "Needed on a stream's first frame." }
+        seq: { type: integer, format: int64, minimum: 0 }
+        frame:
+          type: array
+          items: { type: number }
+    FrameReply:
+      type: object
+      required: [stream, seq, model, gap]
+      properties:
+        stream: { type: string }
+        seq: { type: integer, format: int64 }
+        model: { type: string }
+        gap: { type: boolean, description: "The seq skipped ahead: the stale expectation was not used." }
+        output:
+          type: object
+          description: |
+            By the model's readout: classes `{"class","label","probabilities"}`; positions
+            `{"<axis>": pixels, .., "fit_errors", "units"}` (e.g. `x` for lane, `x`,`y` for hand);
+            detectors `{"fault","fault_type","probabilities"}`.
+          additionalProperties: true
+        expectation:
+          type: array
+          nullable: true
+          description: The prediction made at the previous frame; null on a stream's first frame and after a gap.
+          items: { type: number }
+        difference:
+          type: array
+          nullable: true
+          items: { type: number }
+        fault_score: { type: number, minimum: 0, maximum: 1 }
+    StreamSummary:
+      type: object
+      required: [stream, model, last_seq, frames_seen, last_seen_unix_ms, last_fault_score]
+      properties:
+        stream: { type: string }
+        model: { type: string }
+        last_seq: { type: integer, format: int64 }
+        frames_seen: { type: integer, format: int64 }
+        last_seen_unix_ms: { type: integer, format: int64 }
+        last_fault_score: { type: number }
+    Model:
+      type: object
+      required: [name, kind, input, role, expectation, version, output]
+      properties:
+        name: { type: string }
+        kind: { type: string, enum: [cross, lane, wafer, hand, trace] }
+        input:
+          type: object
+          properties:
+            rows: { type: integer }
+            cols: { type: integer }
+            len: { type: integer }
+            range: { type: array, items: { type: number }, minItems: 2, maxItems: 2 }
+        role: { type: string, enum: [deemphasize, emphasize, saliency, observe] }
+        expectation: { type: string, enum: [task_hidden, predictor, a_priori] }
+        version: { type: string, description: "CRC-32 of the model file." }
+        output:
+          type: object
+          required: [type]
+          properties:
+            type: { type: string, enum: [classes, positions, fault, none] }
+            labels: { type: array, items: { type: string } }
+            axes: { type: array, items: { type: string } }
+            fault_types: { type: array, items: { type: string } }
+    Error:
+      type: object
+      required: [error]
+      properties:
+        error:
+          type: object
+          required: [code, message]
+          properties:
+            code:
+              type: string
+              enum: [bad_stream_name, model_conflict, stale_seq, shape_mismatch, not_finite, overloaded, unknown_model,
+                     model_required, malformed_json, bad_query, bad_path, unsupported_media_type, bad_image,
+                     body_too_large, bad_body, stream_not_found, layer_unavailable, not_found, method_not_allowed,
+                     not_websocket, not_ready, internal]
+            message: { type: string }
