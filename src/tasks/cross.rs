@@ -8,7 +8,7 @@
 //! explains at least [`ATTENDED_R2`] of its variance (`R² = 1 − MSE(recon, x) / Var(x)`). Noise
 //! pixels carry nothing the task needs, so their reconstruction is their mean (R² ≈ 0).
 //!
-//! The distractor variant adds a bright bar (length 4, random place and orientation) to every
+//! The distractor variant adds a bright full-length bar (a random row or column) to every
 //! image, unrelated to the label. A bar pixel counts as attended in an image when its
 //! reconstruction is within [`DISTRACTOR_TOLERANCE`] of its value (1), i.e. the network has
 //! spent capacity on the bar.
@@ -34,6 +34,8 @@ const ARM: usize = 2;
 pub const ATTENDED_R2: f32 = 0.2;
 pub const DISTRACTOR_TOLERANCE: f32 = 0.25;
 const HIDDEN: usize = 8;
+/// Length of the distractor bar in pixels.
+const BAR: usize = 10;
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
@@ -96,11 +98,11 @@ impl CrossData {
             if with_bar {
                 let horizontal = rng.random_bool(0.5);
                 let (r0, c0) = if horizontal {
-                    (rng.random_range(0..SIDE), rng.random_range(0..=SIDE - 4))
+                    (rng.random_range(0..SIDE), rng.random_range(0..=SIDE - BAR))
                 } else {
-                    (rng.random_range(0..=SIDE - 4), rng.random_range(0..SIDE))
+                    (rng.random_range(0..=SIDE - BAR), rng.random_range(0..SIDE))
                 };
-                for k in 0..4 {
+                for k in 0..BAR {
                     let p = if horizontal { r0 * SIDE + c0 + k } else { (r0 + k) * SIDE + c0 };
                     row[p] = 1.0;
                     bar.push(p);
