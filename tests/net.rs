@@ -96,7 +96,8 @@ fn same_seed_gives_bit_identical_weights_and_another_seed_does_not() {
         net
     };
     let (a, b, c) = (train(11), train(11), train(12));
-    let bits = |n: &Network| n.layers().iter().flat_map(|l| l.weights().iter().chain(l.bias()).map(|v| v.to_bits())).collect::<Vec<_>>();
+    let bits =
+        |n: &Network| n.layers().iter().flat_map(|l| l.weights().iter().chain(l.bias()).map(|v| v.to_bits())).collect::<Vec<_>>();
     assert_eq!(bits(&a), bits(&b));
     assert_ne!(bits(&a), bits(&c));
 }
@@ -136,5 +137,8 @@ fn bad_configurations_and_shapes_are_errors() {
     let ce = TrainConfig { loss: Loss::SoftmaxCrossEntropy, ..xor_config(Optimizer::adam(0.1), 1) };
     assert_eq!(fit(&mut net, samples, None, &ce), Err(NetError::SoftmaxNeedsLinearOutput));
     let wide = Array2::zeros((4, 3));
-    assert!(matches!(fit(&mut net, Samples::new(wide.view(), t.view()), None, &xor_config(Optimizer::adam(0.1), 1)), Err(NetError::DataWidth { .. })));
+    assert!(matches!(
+        fit(&mut net, Samples::new(wide.view(), t.view()), None, &xor_config(Optimizer::adam(0.1), 1)),
+        Err(NetError::DataWidth { .. })
+    ));
 }
