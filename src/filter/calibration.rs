@@ -47,7 +47,7 @@ mod tests {
         assert_eq!(cal.score(50.0), 0.5);
         assert_eq!(cal.score(1e9), 1.0);
         let alarms = (0..100).filter(|&i| cal.score(i as f32 + 0.5) > 0.95).count();
-        assert_eq!(alarms, 4);
+        assert_eq!(alarms, 5, "a threshold of 1 - 0.05 flags 5% of normal frames");
         assert!(Calibration::from_normal([f32::NAN]).is_none());
     }
 }
