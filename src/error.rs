@@ -2,6 +2,7 @@
 
 use crate::dataset::DatasetError;
 use crate::filter::{FrameError, ModelError};
+use crate::loadgen::LoadError;
 use crate::modelfile::ModelFileError;
 use crate::net::NetError;
 
@@ -17,6 +18,8 @@ pub enum Error {
     Frame(#[from] FrameError),
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    #[error(transparent)]
+    Load(#[from] LoadError),
     #[error("cannot write {path}: {source}")]
     Output { path: String, source: std::io::Error },
     #[error("{0}")]

@@ -1,10 +1,403 @@
-//! Placeholder until `expectd loadgen` lands.
+//! `expectd loadgen`: drives a running expectd over HTTP/1.1 keep-alive or WebSocket with
+//! synthetic frames, and reports throughput, latency percentiles and errors by code.
+//!
+//! Loopback only, and bounded: it stops after `--duration` seconds or `--frames` frames,
+//! whichever comes first.
 
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+
+use bytes::Bytes;
+use futures_util::{SinkExt, StreamExt};
+use hdrhistogram::Histogram;
+use http_body_util::{BodyExt, Full};
+use hyper_util::rt::TokioIo;
+use rand::Rng;
+use serde_json::json;
+use tokio::net::TcpStream;
+use tokio_tungstenite::tungstenite::Message;
+
+use crate::net::rng_from_seed;
 use crate::Error;
 
-#[derive(Debug, clap::Args)]
-pub struct LoadgenArgs {}
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Transport {
+    /// POST /v1/streams/{stream}/frames over keep-alive connections.
+    Http,
+    /// One WebSocket per stream.
+    Ws,
+    /// One frame to each of `--streams` new streams over HTTP, then the server's resident memory
+    /// per stream (needs `--server-pid`).
+    Fill,
+}
 
-pub fn run(_args: &LoadgenArgs) -> Result<(), Error> {
-    Err(Error::NotBuilt("loadgen"))
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Encoding {
+    Json,
+    Binary,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct LoadgenArgs {
+    /// Server address; must be a loopback address.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub addr: SocketAddr,
+    #[arg(long, value_enum, default_value = "http")]
+    pub transport: Transport,
+    #[arg(long, value_enum, default_value = "json")]
+    pub encoding: Encoding,
+    /// Model name the frames are for.
+    #[arg(long, default_value = "lane")]
+    pub model: String,
+    /// Values per frame (the model's input length).
+    #[arg(long, default_value_t = 960)]
+    pub frame_len: usize,
+    /// Distinct streams the frames go to.
+    #[arg(long, default_value_t = 1000)]
+    pub streams: usize,
+    /// Concurrent HTTP connections (WebSocket: one connection per stream).
+    #[arg(long, default_value_t = 32)]
+    pub connections: usize,
+    /// WebSocket frames in flight per stream before waiting for a reply.
+    #[arg(long, default_value_t = 1)]
+    pub window: usize,
+    /// Query string added to each request, e.g. `fields=output,fault_score`.
+    #[arg(long)]
+    pub query: Option<String>,
+    /// Seconds to run (at most 600).
+    #[arg(long, default_value_t = 10.0)]
+    pub duration: f64,
+    /// Stop after this many frames in all.
+    #[arg(long, default_value_t = 10_000_000)]
+    pub frames: u64,
+    /// Client threads.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// The server's process id, to read its resident memory (fill transport).
+    #[arg(long)]
+    pub server_pid: Option<u32>,
+    #[arg(long)]
+    pub json: bool,
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    #[error("refusing to load {0}: the load generator only targets loopback addresses")]
+    NotLoopback(SocketAddr),
+    #[error("{0}")]
+    Args(&'static str),
+    #[error("cannot connect to {addr}: {message}")]
+    Connect { addr: SocketAddr, message: String },
+    #[error("cannot read the server's memory: {0}")]
+    Memory(String),
+}
+
+/// What one worker saw.
+struct Tally {
+    latency: Histogram<u64>,
+    by_code: BTreeMap<String, u64>,
+    frames: u64,
+}
+
+impl Tally {
+    /// Latencies in µs from 1 µs to 60 s, at 3 significant figures.
+    fn new() -> Result<Self, LoadError> {
+        let latency = Histogram::new_with_bounds(1, 60_000_000, 3).map_err(|_| LoadError::Args("histogram bounds"))?;
+        Ok(Tally { latency, by_code: BTreeMap::new(), frames: 0 })
+    }
+
+    fn record(&mut self, started: Instant, code: &str) {
+        let _ = self.latency.record((started.elapsed().as_micros() as u64).max(1));
+        self.frames += 1;
+        *self.by_code.entry(code.to_string()).or_default() += 1;
+    }
+
+    fn merge(&mut self, other: Tally) {
+        let _ = self.latency.add(&other.latency);
+        self.frames += other.frames;
+        for (k, v) in other.by_code {
+            *self.by_code.entry(k).or_default() += v;
+        }
+    }
+}
+
+/// Shared limits: a deadline and a frame budget.
+#[derive(Clone)]
+struct Budget {
+    deadline: Instant,
+    remaining: std::sync::Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl Budget {
+    fn take(&self) -> bool {
+        use std::sync::atomic::Ordering;
+        Instant::now() < self.deadline
+            && self.remaining.fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| n.checked_sub(1)).is_ok()
+    }
+}
+
+pub fn run(args: &LoadgenArgs) -> Result<(), Error> {
+    if !args.addr.ip().is_loopback() {
+        return Err(LoadError::NotLoopback(args.addr).into());
+    }
+    if args.streams == 0 || args.connections == 0 || args.window == 0 || args.frame_len == 0 {
+        return Err(LoadError::Args("streams, connections, window and frame length must be positive").into());
+    }
+    if !(args.duration > 0.0 && args.duration <= 600.0) {
+        return Err(LoadError::Args("--duration must be in (0, 600] seconds").into());
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(args.threads.max(1))
+        .enable_all()
+        .build()
+        .map_err(|e| Error::output(std::path::Path::new("tokio runtime"), e))?;
+    runtime.block_on(drive(args))
+}
+
+/// A few different frames, so the server never sees one body over and over.
+fn frame_bodies(args: &LoadgenArgs) -> Vec<Bytes> {
+    let mut rng = rng_from_seed(args.seed);
+    (0..8)
+        .map(|_| {
+            let values: Vec<f32> = (0..args.frame_len).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+            match args.encoding {
+                Encoding::Json => {
+                    let rounded: Vec<f64> = values.iter().map(|v| (f64::from(*v) * 1e4).round() / 1e4).collect();
+                    Bytes::from(json!({"model": args.model, "frame": rounded}).to_string())
+                }
+                Encoding::Binary => Bytes::from(values.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>()),
+            }
+        })
+        .collect()
+}
+
+async fn drive(args: &LoadgenArgs) -> Result<(), Error> {
+    let bodies = frame_bodies(args);
+    let rss_before = args.server_pid.map(resident_bytes).transpose()?;
+    let started = Instant::now();
+    let budget = Budget {
+        deadline: started + Duration::from_secs_f64(args.duration),
+        remaining: std::sync::Arc::new(std::sync::atomic::AtomicU64::new(match args.transport {
+            Transport::Fill => args.streams as u64,
+            _ => args.frames,
+        })),
+    };
+    let workers = match args.transport {
+        Transport::Http | Transport::Fill => args.connections,
+        Transport::Ws => args.streams,
+    };
+    let mut tasks = Vec::with_capacity(workers);
+    for worker in 0..workers {
+        let (args, bodies, budget) = (args.clone(), bodies.clone(), budget.clone());
+        tasks.push(tokio::spawn(async move {
+            match args.transport {
+                Transport::Http => http_worker(&args, worker, &bodies, &budget).await,
+                Transport::Fill => fill_worker(&args, worker, &bodies, &budget).await,
+                Transport::Ws => ws_worker(&args, worker, &bodies, &budget).await,
+            }
+        }));
+    }
+    let mut total = Tally::new()?;
+    let mut first_error = None;
+    for task in tasks {
+        match task.await {
+            Ok(Ok(t)) => total.merge(t),
+            Ok(Err(e)) => first_error = first_error.or(Some(e)),
+            Err(e) => first_error = first_error.or(Some(LoadError::Connect { addr: args.addr, message: e.to_string() })),
+        }
+    }
+    let elapsed = started.elapsed().as_secs_f64();
+    if total.frames == 0 {
+        if let Some(e) = first_error {
+            return Err(e.into());
+        }
+    }
+    let rss_after = args.server_pid.map(resident_bytes).transpose()?;
+    report(args, &total, elapsed, rss_before.zip(rss_after));
+    Ok(())
+}
+
+fn report(args: &LoadgenArgs, t: &Tally, elapsed: f64, rss: Option<(u64, u64)>) {
+    let q = |p: f64| t.latency.value_at_quantile(p) as f64 / 1000.0;
+    let rate = t.frames as f64 / elapsed.max(1e-9);
+    let per_stream = rss.map(|(before, after)| after.saturating_sub(before) as f64 / args.streams as f64);
+    if args.json {
+        println!(
+            "{}",
+            json!({
+                "transport": format!("{:?}", args.transport).to_lowercase(),
+                "encoding": format!("{:?}", args.encoding).to_lowercase(),
+                "streams": args.streams, "connections": args.connections, "window": args.window,
+                "frames": t.frames, "seconds": elapsed, "frames_per_second": rate,
+                "latency_ms": {"p50": q(0.5), "p99": q(0.99), "p999": q(0.999), "max": t.latency.max() as f64 / 1000.0},
+                "codes": t.by_code,
+                "server_rss_bytes": rss.map(|r| r.1), "bytes_per_stream": per_stream,
+            })
+        );
+    } else {
+        println!("{} frames in {elapsed:.2} s: {rate:.0} frames/s", t.frames);
+        println!(
+            "latency ms: p50 {:.3}  p99 {:.3}  p99.9 {:.3}  max {:.3}",
+            q(0.5),
+            q(0.99),
+            q(0.999),
+            t.latency.max() as f64 / 1000.0
+        );
+        println!("replies by code: {:?}", t.by_code);
+        if let (Some((before, after)), Some(per)) = (rss, per_stream) {
+            println!("server resident memory: {before} -> {after} bytes, {per:.0} bytes per stream");
+        }
+    }
+}
+
+async fn connect(addr: SocketAddr) -> Result<TcpStream, LoadError> {
+    let stream = TcpStream::connect(addr).await.map_err(|e| LoadError::Connect { addr, message: e.to_string() })?;
+    let _ = stream.set_nodelay(true);
+    Ok(stream)
+}
+
+type Sender = hyper::client::conn::http1::SendRequest<Full<Bytes>>;
+
+async fn http_connection(addr: SocketAddr) -> Result<Sender, LoadError> {
+    let io = TokioIo::new(connect(addr).await?);
+    let (sender, conn) =
+        hyper::client::conn::http1::handshake(io).await.map_err(|e| LoadError::Connect { addr, message: e.to_string() })?;
+    tokio::spawn(conn);
+    Ok(sender)
+}
+
+/// Posts one frame; the reply's status code, or `io` when the connection failed.
+async fn post(sender: &mut Sender, args: &LoadgenArgs, stream: usize, body: Bytes) -> String {
+    let content_type = match args.encoding {
+        Encoding::Json => "application/json",
+        Encoding::Binary => "application/octet-stream",
+    };
+    let mut query = match args.encoding {
+        Encoding::Binary => format!("model={}", args.model),
+        Encoding::Json => String::new(),
+    };
+    if let Some(extra) = &args.query {
+        if !query.is_empty() {
+            query.push('&');
+        }
+        query.push_str(extra);
+    }
+    let uri =
+        if query.is_empty() { format!("/v1/streams/s{stream}/frames") } else { format!("/v1/streams/s{stream}/frames?{query}") };
+    let request = hyper::Request::post(uri)
+        .header("host", args.addr.to_string())
+        .header("content-type", content_type)
+        .body(Full::new(body));
+    let Ok(request) = request else { return "bad_request".into() };
+    match sender.send_request(request).await {
+        Ok(response) => {
+            let status = response.status().as_u16().to_string();
+            match response.into_body().collect().await {
+                Ok(_) => status,
+                Err(_) => "io".into(),
+            }
+        }
+        Err(_) => "io".into(),
+    }
+}
+
+async fn http_worker(args: &LoadgenArgs, worker: usize, bodies: &[Bytes], budget: &Budget) -> Result<Tally, LoadError> {
+    let mut sender = http_connection(args.addr).await?;
+    let mut rng = rng_from_seed(args.seed ^ worker as u64);
+    let mut tally = Tally::new()?;
+    while budget.take() {
+        let stream = rng.random_range(0..args.streams);
+        let body = bodies[rng.random_range(0..bodies.len())].clone();
+        let started = Instant::now();
+        let code = post(&mut sender, args, stream, body).await;
+        tally.record(started, &code);
+        if code == "io" {
+            sender = http_connection(args.addr).await?;
+        }
+    }
+    Ok(tally)
+}
+
+/// Worker `w` of `c` fills streams w, w + c, w + 2c, ...
+async fn fill_worker(args: &LoadgenArgs, worker: usize, bodies: &[Bytes], budget: &Budget) -> Result<Tally, LoadError> {
+    let mut sender = http_connection(args.addr).await?;
+    let mut tally = Tally::new()?;
+    let mut stream = worker;
+    while stream < args.streams && budget.take() {
+        let started = Instant::now();
+        let code = post(&mut sender, args, stream, bodies[stream % bodies.len()].clone()).await;
+        tally.record(started, &code);
+        if code == "io" {
+            sender = http_connection(args.addr).await?;
+        }
+        stream += args.connections;
+    }
+    Ok(tally)
+}
+
+async fn ws_worker(args: &LoadgenArgs, stream: usize, bodies: &[Bytes], budget: &Budget) -> Result<Tally, LoadError> {
+    let url = format!("ws://{}/v1/streams/s{stream}/ws?model={}", args.addr, args.model);
+    let tcp = connect(args.addr).await?;
+    let (mut ws, _) = tokio_tungstenite::client_async(url, tcp)
+        .await
+        .map_err(|e| LoadError::Connect { addr: args.addr, message: e.to_string() })?;
+    let mut tally = Tally::new()?;
+    let mut in_flight = std::collections::VecDeque::with_capacity(args.window);
+    let mut next = stream;
+    let mut more = true;
+    loop {
+        while more && in_flight.len() < args.window {
+            if !budget.take() {
+                more = false;
+                break;
+            }
+            let body = bodies[next % bodies.len()].clone();
+            next += 1;
+            let message = match args.encoding {
+                Encoding::Binary => Message::Binary(body),
+                Encoding::Json => Message::Text(String::from_utf8_lossy(&body).into_owned().into()),
+            };
+            if ws.feed(message).await.is_err() {
+                more = false;
+                break;
+            }
+            in_flight.push_back(Instant::now());
+        }
+        if ws.flush().await.is_err() || in_flight.is_empty() {
+            break;
+        }
+        match ws.next().await {
+            Some(Ok(Message::Text(reply))) => {
+                let code = if reply.starts_with("{\"error\"") { error_code(&reply) } else { "ok".into() };
+                if let Some(sent) = in_flight.pop_front() {
+                    tally.record(sent, &code);
+                }
+            }
+            Some(Ok(Message::Close(_))) | None | Some(Err(_)) => break,
+            Some(Ok(_)) => {}
+        }
+    }
+    let _ = ws.close(None).await;
+    Ok(tally)
+}
+
+fn error_code(reply: &str) -> String {
+    serde_json::from_str::<serde_json::Value>(reply)
+        .ok()
+        .and_then(|v| v.pointer("/error/code").and_then(|c| c.as_str()).map(str::to_string))
+        .unwrap_or_else(|| "error".into())
+}
+
+/// Resident set size of a process, from /proc.
+fn resident_bytes(pid: u32) -> Result<u64, LoadError> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).map_err(|e| LoadError::Memory(e.to_string()))?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+        .map(|kb| kb * 1024)
+        .ok_or_else(|| LoadError::Memory("no VmRSS line".into()))
 }
