@@ -12,7 +12,7 @@ use super::error::ApiError;
 use super::metrics::Transport;
 use super::view::{self, Layer};
 use super::wire::{
-    Fields, FrameQuery, FrameReply, FrameRequest, ModelList, ModelWire, PageQuery, StreamPage, StreamWire, ViewQuery,
+    self, Fields, FrameQuery, FrameReply, FrameRequest, ModelList, ModelWire, PageQuery, StreamPage, StreamWire, ViewQuery,
 };
 use super::App;
 use crate::dataset::{decode_image, image_to_input};
@@ -83,7 +83,7 @@ fn step_frame(
     };
     let processed = app.store.submit(id, &model, seq, &values)?;
     let reply = FrameReply { stream: id.as_str(), model: &model.model, processed: &processed, fields };
-    let json = serde_json::to_string(&reply).map_err(|_| ApiError::Internal)?;
+    let json = wire::to_json(&reply, reply.size_hint()).map_err(|_| ApiError::Internal)?;
     Ok((model, processed.result.fault_score, processed.replayed, json))
 }
 

@@ -8,6 +8,28 @@ use super::error::ApiError;
 use crate::filter::{Expectation, Model, Readout, Role, TaskOutput};
 use crate::stream::{CatalogModel, Processed, StreamSummary};
 
+/// serde_json's own formatting, except floats: replies are mostly f32 arrays, and `ryu` writes
+/// them about twice as fast as serde_json's default float writer did in the profile.
+struct FloatFormatter;
+
+impl serde_json::ser::Formatter for FloatFormatter {
+    fn write_f32<W: ?Sized + std::io::Write>(&mut self, writer: &mut W, value: f32) -> std::io::Result<()> {
+        if value.is_finite() {
+            writer.write_all(ryu::Buffer::new().format_finite(value).as_bytes())
+        } else {
+            writer.write_all(b"null")
+        }
+    }
+}
+
+/// `value` as JSON text, into a buffer of about `size_hint` bytes.
+pub fn to_json<T: Serialize>(value: &T, size_hint: usize) -> Result<String, serde_json::Error> {
+    let mut out = Vec::with_capacity(size_hint);
+    value.serialize(&mut serde_json::Serializer::with_formatter(&mut out, FloatFormatter))?;
+    // serde_json writes only UTF-8.
+    String::from_utf8(out).map_err(serde::ser::Error::custom)
+}
+
 /// A JSON frame: the body of a POST and a WebSocket text message.
 #[derive(Debug, Deserialize)]
 pub struct FrameRequest {
@@ -63,6 +85,20 @@ pub struct FrameReply<'a> {
     pub model: &'a Model,
     pub processed: &'a Processed,
     pub fields: Fields,
+}
+
+impl FrameReply<'_> {
+    /// Bytes the reply will take, roughly: its float arrays at ~12 bytes a value.
+    pub fn size_hint(&self) -> usize {
+        let result = &self.processed.result;
+        let arrays = result.expectation.as_ref().map_or(0, Vec::len) + result.difference.as_ref().map_or(0, Vec::len);
+        let output = match &result.output {
+            TaskOutput::Class { probabilities, .. } | TaskOutput::Fault { probabilities, .. } => probabilities.len(),
+            TaskOutput::Position { units, .. } => units.len(),
+            TaskOutput::None => 0,
+        };
+        256 + 12 * (output + if self.fields.expectation || self.fields.difference { arrays } else { 0 })
+    }
 }
 
 impl Serialize for FrameReply<'_> {

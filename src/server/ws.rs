@@ -18,6 +18,10 @@ use super::wire::{Fields, FrameQuery, FrameRequest};
 use super::App;
 use crate::stream::{CatalogModel, StreamId};
 
+/// tungstenite zero-fills its read buffer's spare room before every read; its 128 KiB default
+/// made that a tenth of the profile for small frames.
+const READ_BUFFER: usize = 32 * 1024;
+
 /// WebSocket close code "going away", sent when the server shuts down.
 const GOING_AWAY: u16 = 1001;
 
@@ -32,7 +36,10 @@ pub async fn upgrade(
     let fields = Fields::parse(q.fields.as_deref())?;
     let model = resolve_model(&app, q.model.as_deref())?;
     let ws = ws.map_err(|_| ApiError::NotWebSocket)?;
-    Ok(ws.max_message_size(app.max_body).on_upgrade(move |socket| session(app, id, model, fields, socket)))
+    Ok(ws
+        .max_message_size(app.max_body)
+        .read_buffer_size(READ_BUFFER)
+        .on_upgrade(move |socket| session(app, id, model, fields, socket)))
 }
 
 struct Session {
