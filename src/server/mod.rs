@@ -42,7 +42,8 @@ pub const DEFAULT_SHUTDOWN_GRACE_SECONDS: u64 = 10;
 /// Frames of one stream that may wait for it at once before more get 503.
 pub const MAX_PENDING_PER_STREAM: usize = 64;
 /// An active stream keeps its next state cached; one idle this long drops it (see `stream`).
-pub const COMPACT_AFTER: Duration = Duration::from_secs(30);
+/// Short, because the cost of compacting an active stream is one extra step per sweep.
+pub const COMPACT_AFTER: Duration = Duration::from_secs(10);
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum LogFormat {

@@ -49,8 +49,18 @@ struct Session {
     fields: Fields,
 }
 
+/// Counts an open socket until dropped, so a panicking session still uncounts itself.
+struct Open(Arc<App>);
+
+impl Drop for Open {
+    fn drop(&mut self) {
+        self.0.metrics.ws_connections().decrement(1);
+    }
+}
+
 async fn session(app: Arc<App>, id: StreamId, model: Option<Arc<CatalogModel>>, fields: Fields, socket: WebSocket) {
     app.metrics.ws_connections().increment(1);
+    let _open = Open(app.clone());
     let session = Session { app: app.clone(), id, model, fields };
     let (mut sink, mut incoming) = socket.split();
     'socket: loop {
@@ -89,7 +99,6 @@ async fn session(app: Arc<App>, id: StreamId, model: Option<Arc<CatalogModel>>, 
             break;
         }
     }
-    app.metrics.ws_connections().decrement(1);
 }
 
 impl Session {
