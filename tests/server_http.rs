@@ -349,10 +349,12 @@ async fn an_overloaded_stream_answers_503_with_retry_after() {
     let mut config = config();
     config.store.max_pending = 0;
     let server = TestServer::start(config).await;
-    let reply = server.frame("s", "cross", None, &frame(0)).await;
+    // No frame may wait for a stream: a new stream's first frame needs no wait, the next does.
+    assert_eq!(server.frame("s", "cross", None, &frame(0)).await.status, StatusCode::OK);
+    let reply = server.frame("s", "cross", None, &frame(1)).await;
     assert_eq!((reply.status, reply.code().as_str()), (StatusCode::SERVICE_UNAVAILABLE, "overloaded"));
     assert_eq!(reply.headers.get("retry-after").and_then(|v| v.to_str().ok()), Some("1"));
-    assert_eq!(server.get("/v1/streams/s").await.status, StatusCode::NOT_FOUND);
+    assert_eq!(server.get("/v1/streams/s").await.json()["frames_seen"], 1);
 }
 
 /// Every operation in `proto/openapi.yaml` is served, and nothing else is.

@@ -149,8 +149,6 @@ struct Slot {
 }
 
 enum SlotState {
-    /// Created for a first frame that has not been accepted yet.
-    Empty,
     Live(Box<Stream>),
     /// Removed from the map (deleted or evicted): a waiter must look the stream up again.
     Gone,
@@ -229,7 +227,7 @@ impl Store {
         &self.shared.counters
     }
 
-    /// Streams held (including ones whose first frame is being processed).
+    /// Streams held.
     pub fn len(&self) -> usize {
         self.shared.len.load(Ordering::Relaxed)
     }
@@ -255,24 +253,54 @@ impl Store {
         self.shared.epoch.elapsed().as_millis() as u64
     }
 
-    /// The stream's slot, created when absent, and marked as just used; `true` when created.
-    fn touch(&self, id: &StreamId) -> (Arc<Slot>, bool) {
+    /// The stream's slot, marked as just used.
+    fn touch(&self, id: &StreamId) -> Option<Arc<Slot>> {
         let tick = self.shared.clock.fetch_add(1, Ordering::Relaxed);
         let seen_ms = self.now_ms();
         let mut shard = lock(self.shard(id));
         let shard = &mut *shard;
-        if let Some(entry) = shard.map.get_mut(id) {
-            shard.order.remove(&entry.tick);
-            shard.order.insert(tick, id.clone());
-            entry.tick = tick;
-            entry.seen_ms = seen_ms;
-            return (entry.slot.clone(), false);
+        let entry = shard.map.get_mut(id)?;
+        shard.order.remove(&entry.tick);
+        shard.order.insert(tick, id.clone());
+        entry.tick = tick;
+        entry.seen_ms = seen_ms;
+        Some(entry.slot.clone())
+    }
+
+    /// Adds stream `id` with its first frame already stepped (taking `first`); `None`, and
+    /// `first` left alone, if the stream exists by now.
+    fn create(
+        &self,
+        id: &StreamId,
+        model: &Arc<CatalogModel>,
+        seq: Option<u64>,
+        frame: &[f32],
+        first: &mut Option<filter::Step>,
+    ) -> Option<Processed> {
+        let tick = self.shared.clock.fetch_add(1, Ordering::Relaxed);
+        let seen_ms = self.now_ms();
+        let mut shard = lock(self.shard(id));
+        if shard.map.contains_key(id) {
+            return None;
         }
-        let slot = Arc::new(Slot { pending: AtomicUsize::new(0), state: Mutex::new(SlotState::Empty) });
-        shard.map.insert(id.clone(), Entry { slot: slot.clone(), tick, seen_ms });
+        let step = first.take()?;
+        let seq = seq.unwrap_or(0);
+        let stream = Stream {
+            model: model.clone(),
+            last_seq: seq,
+            frames_seen: 1,
+            last_seen: SystemTime::now(),
+            last_fault_score: step.result.fault_score,
+            gap: false,
+            prev: StreamState::default(),
+            last_frame: frame.into(),
+            next: Some(step.state),
+        };
+        let slot = Arc::new(Slot { pending: AtomicUsize::new(0), state: Mutex::new(SlotState::Live(Box::new(stream))) });
+        shard.map.insert(id.clone(), Entry { slot, tick, seen_ms });
         shard.order.insert(tick, id.clone());
         self.shared.len.fetch_add(1, Ordering::Relaxed);
-        (slot, true)
+        Some(Processed { seq, gap: false, replayed: false, result: step.result })
     }
 
     /// Runs one frame of stream `id` through `model`.
@@ -283,45 +311,30 @@ impl Store {
         seq: Option<u64>,
         frame: &[f32],
     ) -> Result<Processed, StreamError> {
+        // A new stream's first step, made before anything is created, so a bad first frame
+        // neither creates a stream nor evicts one.
+        let mut first: Option<filter::Step> = None;
         loop {
-            let (slot, created) = self.touch(id);
-            if created {
-                self.enforce_capacity(id);
-            }
+            let Some(slot) = self.touch(id) else {
+                if first.is_none() {
+                    first = Some(filter::step(&model.model, &StreamState::default(), frame)?);
+                }
+                if let Some(processed) = self.create(id, model, seq, frame, &mut first) {
+                    self.enforce_capacity(id);
+                    return Ok(processed);
+                }
+                // Another frame created the stream meanwhile: this one follows it.
+                continue;
+            };
             if slot.pending.fetch_add(1, Ordering::Relaxed) >= self.shared.config.max_pending {
                 slot.pending.fetch_sub(1, Ordering::Relaxed);
                 return Err(StreamError::Busy);
             }
-            let pending = Pending(&slot.pending);
+            let _pending = Pending(&slot.pending);
             let mut state = lock(&slot.state);
             let stream = match &mut *state {
                 SlotState::Gone => continue,
                 SlotState::Live(stream) => stream,
-                SlotState::Empty => {
-                    let step = filter::step(&model.model, &StreamState::default(), frame);
-                    let step = match step {
-                        Ok(step) => step,
-                        Err(e) => {
-                            drop(state);
-                            drop(pending);
-                            self.remove_if_empty(id, &slot);
-                            return Err(e.into());
-                        }
-                    };
-                    let seq = seq.unwrap_or(0);
-                    *state = SlotState::Live(Box::new(Stream {
-                        model: model.clone(),
-                        last_seq: seq,
-                        frames_seen: 1,
-                        last_seen: SystemTime::now(),
-                        last_fault_score: step.result.fault_score,
-                        gap: false,
-                        prev: StreamState::default(),
-                        last_frame: frame.into(),
-                        next: Some(step.state),
-                    }));
-                    return Ok(Processed { seq, gap: false, replayed: false, result: step.result });
-                }
             };
             if stream.model.model.name != model.model.name {
                 return Err(StreamError::ModelConflict {
@@ -355,22 +368,6 @@ impl Store {
             stream.last_seen = SystemTime::now();
             stream.last_fault_score = step.result.fault_score;
             return Ok(Processed { seq, gap, replayed: false, result: step.result });
-        }
-    }
-
-    fn remove_if_empty(&self, id: &StreamId, slot: &Arc<Slot>) {
-        let mut shard = lock(self.shard(id));
-        let Some(entry) = shard.map.get(id) else { return };
-        if !Arc::ptr_eq(&entry.slot, slot) {
-            return;
-        }
-        let mut state = lock(&slot.state);
-        if matches!(*state, SlotState::Empty) && slot.pending.load(Ordering::Relaxed) == 0 {
-            *state = SlotState::Gone;
-            let tick = entry.tick;
-            shard.map.remove(id);
-            shard.order.remove(&tick);
-            self.shared.len.fetch_sub(1, Ordering::Relaxed);
         }
     }
 

@@ -92,6 +92,12 @@ fn capacity_evicts_the_least_recently_used_stream() {
         store.submit(&id(name), cross, None, &frame(0)).expect("frame");
     }
     store.submit(&id("a"), cross, None, &frame(1)).expect("frame");
+    assert!(store.submit(&id("bad"), cross, None, &[0.5; 3]).is_err());
+    assert_eq!(
+        (store.len(), store.counters().evicted_capacity.load(Ordering::Relaxed)),
+        (3, 0),
+        "a rejected first frame evicts nothing"
+    );
     store.submit(&id("d"), cross, None, &frame(0)).expect("frame");
     assert_eq!(store.len(), 3);
     assert!(store.summary(&id("b")).is_none(), "b was the least recently used");
