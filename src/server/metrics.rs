@@ -146,6 +146,12 @@ pub async fn track(State(app): State<Arc<App>>, request: Request, next: Next) ->
     let method = request.method().clone();
     let response = next.run(request).await;
     let route = route.as_deref().unwrap_or("unmatched");
-    app.metrics.request(route, method.as_str(), response.status().as_u16(), start.elapsed().as_secs_f64());
+    let (status, seconds) = (response.status(), start.elapsed().as_secs_f64());
+    app.metrics.request(route, method.as_str(), status.as_u16(), seconds);
+    if status == axum::http::StatusCode::INTERNAL_SERVER_ERROR {
+        tracing::warn!(route, %method, status = status.as_u16(), seconds, "Request failed.");
+    } else {
+        tracing::trace!(route, %method, status = status.as_u16(), seconds, "Request.");
+    }
     response
 }

@@ -115,7 +115,16 @@ pub async fn post_frame(
     headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    let outcome = frame_request(&app, path, query_params, &headers, body);
+    let image = headers.get(header::CONTENT_TYPE).is_some_and(|v| v.as_bytes().starts_with(b"image/"));
+    let outcome = if image {
+        // Decoding an image can take milliseconds: keep it off the threads serving other streams.
+        let worker = app.clone();
+        tokio::task::spawn_blocking(move || frame_request(&worker, path, query_params, &headers, body))
+            .await
+            .unwrap_or(Err(ApiError::Internal))
+    } else {
+        frame_request(&app, path, query_params, &headers, body)
+    };
     if let Err(e) = &outcome {
         app.metrics.rejected(e.code());
     }
