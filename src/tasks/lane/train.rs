@@ -1,0 +1,153 @@
+//! The training recipe, with the paper's filtering feedback: train the tracker, fit the
+//! expectation head, run the training and validation sequences through `filter::step` with that
+//! model, and retrain on what the model let through, until the validation error (with filtering,
+//! as at run time) stops improving.
+
+use ndarray::Array2;
+
+use super::data::LaneSequence;
+use super::model::{assemble, mean_abs_error, run, task_net};
+use super::road::COLS;
+use crate::filter::readout::gaussian_target;
+use crate::filter::{fit_expectation_head, Calibration, Model};
+use crate::net::{fit, Loss, Optimizer, Progress, Samples, TrainConfig};
+use crate::Error;
+
+/// Hidden tanh units. ALVINN used 4–5; a few more give the expectation head room to draw a
+/// sharp marking at any column and slope, yet far too few to also encode cars, reflections or
+/// extra markings, which is what keeps those out of the expectation (see BENCHMARKS.md for the
+/// sizes tried).
+pub const HIDDEN: usize = 32;
+
+/// De-emphasis gain `k` in `min(1, k·d)`. The marking is ≈ 0.8 above the road; a pixel that
+/// differs from its expectation by half of that (0.4) is removed entirely, one that differs by
+/// the road's texture and noise (≲ 0.1) keeps over 70% of its value.
+pub const GAIN: f32 = 1.0;
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Recipe {
+    pub hidden: usize,
+    /// 0 gives the baseline: the same recipe, but the filter passes every frame unchanged.
+    pub gain: f32,
+    /// Round 1 trains on the raw frames; each later one on the frames the previous round's
+    /// model filtered.
+    pub max_rounds: usize,
+    /// Stop after this many rounds without a better validation error (the best round is kept).
+    pub round_patience: usize,
+    pub epochs: usize,
+    pub patience: usize,
+}
+
+impl Recipe {
+    pub fn attention() -> Self {
+        Recipe { hidden: HIDDEN, gain: GAIN, max_rounds: 6, round_patience: 2, epochs: 60, patience: 8 }
+    }
+
+    /// The same architecture and budget, without filtering.
+    pub fn baseline() -> Self {
+        Recipe { gain: 0.0, ..Recipe::attention() }
+    }
+}
+
+pub struct Trained {
+    pub model: Model,
+    /// Validation mean absolute error (pixels) after each round, filtering as at run time.
+    pub validation_mae: Vec<f32>,
+}
+
+fn config(loss: Loss, epochs: usize, patience: usize, seed: u64) -> TrainConfig {
+    TrainConfig {
+        optimizer: Optimizer::adam(0.005),
+        batch_size: 32,
+        max_epochs: epochs,
+        patience,
+        progress: Progress::Hidden,
+        ..TrainConfig::new(loss, seed)
+    }
+}
+
+/// Rows of `inputs` (one list of frames per sequence) whose frame has a label, and their
+/// Gaussian targets.
+fn labelled_rows(sequences: &[LaneSequence], inputs: &[Vec<Vec<f32>>]) -> (Array2<f32>, Array2<f32>) {
+    let mut x = Vec::new();
+    let mut t = Vec::new();
+    for (seq, frames) in sequences.iter().zip(inputs) {
+        for (frame, label) in frames.iter().zip(&seq.labels) {
+            if let Some(c) = label {
+                x.extend_from_slice(frame);
+                t.extend(gaussian_target(COLS, *c));
+            }
+        }
+    }
+    (to_array(x, inputs), to_array(t, &[vec![vec![0.0; COLS]]]))
+}
+
+/// (what the tracker saw at t, the raw frame at t + 1) for every consecutive pair.
+fn next_frame_pairs(sequences: &[LaneSequence], inputs: &[Vec<Vec<f32>>]) -> (Array2<f32>, Array2<f32>) {
+    let mut x = Vec::new();
+    let mut t = Vec::new();
+    for (seq, frames) in sequences.iter().zip(inputs) {
+        for (seen, next) in frames.iter().zip(seq.frames.iter().skip(1)) {
+            x.extend_from_slice(seen);
+            t.extend_from_slice(next);
+        }
+    }
+    (to_array(x, inputs), to_array(t, inputs))
+}
+
+/// Rows of the width of the first frame in `like`.
+fn to_array(values: Vec<f32>, like: &[Vec<Vec<f32>>]) -> Array2<f32> {
+    let width = like.iter().flatten().next().map_or(1, Vec::len).max(1);
+    Array2::from_shape_vec((values.len() / width, width), values).unwrap_or_else(|_| Array2::zeros((0, width)))
+}
+
+/// Trains a lane model on `train`, choosing when to stop on `valid`.
+pub fn train(train: &[LaneSequence], valid: &[LaneSequence], recipe: &Recipe, seed: u64) -> Result<Trained, Error> {
+    if train.iter().map(LaneSequence::labelled).sum::<usize>() == 0
+        || valid.iter().map(LaneSequence::labelled).sum::<usize>() == 0
+    {
+        return Err(Error::Usage("lane training needs labelled frames in both the training and the validation sequences".into()));
+    }
+    let mut task = task_net(recipe.hidden, seed);
+    let mut train_inputs: Vec<Vec<Vec<f32>>> = train.iter().map(|s| s.frames.clone()).collect();
+    let mut valid_inputs: Vec<Vec<Vec<f32>>> = valid.iter().map(|s| s.frames.clone()).collect();
+    let mut validation_mae = Vec::new();
+    let mut best: Option<(f32, Model, Vec<f32>)> = None;
+    let mut since_best = 0;
+    for round in 0..recipe.max_rounds as u64 {
+        let (x, y) = labelled_rows(train, &train_inputs);
+        let (vx, vy) = labelled_rows(valid, &valid_inputs);
+        let round_seed = seed.wrapping_add(1 + 2 * round);
+        fit(
+            &mut task.net,
+            Samples::new(x.view(), y.view()),
+            Some(Samples::new(vx.view(), vy.view())),
+            &config(Loss::MeanSquared, recipe.epochs, recipe.patience, round_seed),
+        )?;
+        let (hx, hy) = next_frame_pairs(train, &train_inputs);
+        let (head, _) = fit_expectation_head(
+            &task,
+            hx.view(),
+            hy.view(),
+            &config(Loss::MeanSquared, recipe.epochs, recipe.patience, round_seed + 1),
+        )?;
+        let model = assemble(task.clone(), head, recipe.gain, None)?;
+        let (mae, valid_runs) = mean_abs_error(&model, valid)?;
+        validation_mae.push(mae);
+        train_inputs = train.iter().map(|s| run(&model, s).map(|r| r.filtered)).collect::<Result<_, _>>()?;
+        let differences = valid_runs.iter().flat_map(|r| r.mean_difference.iter().flatten().copied()).collect();
+        valid_inputs = valid_runs.into_iter().map(|r| r.filtered).collect();
+        if best.as_ref().is_some_and(|(b, _, _)| mae >= *b) {
+            since_best += 1;
+            if since_best >= recipe.round_patience {
+                break;
+            }
+        } else {
+            since_best = 0;
+            best = Some((mae, model, differences));
+        }
+    }
+    let (_, mut model, differences) = best.ok_or(Error::Usage("lane training needs at least one round".into()))?;
+    model.calibration = Calibration::from_normal(differences);
+    Ok(Trained { model, validation_mae })
+}
