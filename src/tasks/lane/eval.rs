@@ -1,9 +1,10 @@
 //! Baseline against attention: the same recipe with and without filtering, scored by the mean
 //! absolute error of the marking's position (pixels of the 32-wide image).
 
+use std::path::Path;
 use std::time::Instant;
 
-use super::data::LaneSequence;
+use super::data::{self, LaneSequence};
 use super::model::mean_abs_error;
 use super::road::{generate, Distractor, Scene};
 use super::train::{train, Recipe, Trained};
@@ -113,4 +114,13 @@ pub fn run_seed(seed: u64, size: Size) -> Result<SeedReport, Error> {
         attention_rounds: pair.attention.validation_mae,
         attention_seconds: pair.attention_seconds,
     })
+}
+
+/// User data: both models trained on `train_dir` (its last fifth of every sequence validates),
+/// scored on `test_dir`. Also returns the number of labelled test frames.
+pub fn run_user(train_dir: &Path, test_dir: &Path, seed: u64) -> Result<(Comparison, usize), Error> {
+    let (train_set, valid) = data::split_for_validation(data::load(train_dir)?);
+    let test = data::load(test_dir)?;
+    let pair = train_pair(&train_set, &valid, seed)?;
+    Ok((compare(&pair, &test)?, test.iter().map(LaneSequence::labelled).sum()))
 }

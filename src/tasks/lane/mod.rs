@@ -18,7 +18,7 @@ use serde_json::json;
 
 use crate::report::print_json;
 use crate::Error;
-use eval::{compare, generated_training, run_seed, train_pair, Comparison, Size};
+use eval::{generated_training, run_seed, run_user, Comparison, Size};
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
@@ -136,10 +136,7 @@ fn mean(values: &[f64]) -> f64 {
 }
 
 fn eval_user(train_dir: &std::path::Path, test_dir: &std::path::Path, args: &EvalArgs) -> Result<(), Error> {
-    let (train_set, valid) = data::split_for_validation(data::load(train_dir)?);
-    let test = data::load(test_dir)?;
-    let pair = train_pair(&train_set, &valid, args.seed)?;
-    let c = compare(&pair, &test)?;
+    let (c, labelled) = run_user(train_dir, test_dir, args.seed)?;
     if args.json {
         print_json(&json!({
             "task": "lane",
@@ -148,7 +145,7 @@ fn eval_user(train_dir: &std::path::Path, test_dir: &std::path::Path, args: &Eva
             "attention_mae": c.attention,
             "improvement": c.improvement(),
             "per_seed": [{"seed": args.seed, "baseline_mae": c.baseline, "attention_mae": c.attention}],
-            "test_frames_labelled": test.iter().map(data::LaneSequence::labelled).sum::<usize>(),
+            "test_frames_labelled": labelled,
         }));
     } else {
         println!(

@@ -95,10 +95,11 @@ impl Scene {
         self.strengths[distractor.index()]
     }
 
-    /// Training split: the steady nuisances at half strength (sensor noise, shadows and
-    /// brightness changes, road edges); no cars, extra markings or reflections.
+    /// Training split: road edges at full strength (every street has them), sensor noise and
+    /// shadows with brightness changes at half strength; no cars, extra markings or
+    /// reflections.
     pub fn training() -> Self {
-        Scene::clean().with(Distractor::Noise, 0.5).with(Distractor::Shadow, 0.5).with(Distractor::RoadEdge, 0.5)
+        Scene::clean().with(Distractor::Noise, 0.5).with(Distractor::Shadow, 0.5).with(Distractor::RoadEdge, 1.0)
     }
 
     /// Test split: every distractor at full strength.

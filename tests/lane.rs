@@ -1,0 +1,147 @@
+//! Lane tracking end to end: generated seeds, user folders of PNG frames, and `expectd filter`.
+
+use std::path::{Path, PathBuf};
+
+use expectd::filter::{step, StreamState};
+use expectd::tasks::filter_frames::filter_folder;
+use expectd::tasks::lane::data::{self, LaneSequence};
+use expectd::tasks::lane::eval::{run_seed, run_user, Size};
+use expectd::tasks::lane::road::{self, Scene, COLS, ROWS};
+use expectd::tasks::lane::train::{train, Recipe};
+
+/// Small enough for the test suite, large enough for the tracker to learn.
+const SHORT: Size = Size { train_sequences: 16, valid_sequences: 5, test_sequences: 10, frames: 30 };
+
+fn repo_file(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
+}
+
+/// Writes `sequences` as a user data folder: `frames/sNN/TTTT.png` and `labels.csv` (`x` as a
+/// fraction of the width).
+fn write_folder(dir: &Path, sequences: &[LaneSequence]) {
+    let mut labels = String::from("frame,x\n");
+    for (i, seq) in sequences.iter().enumerate() {
+        for (t, (frame, label)) in seq.frames.iter().zip(&seq.labels).enumerate() {
+            let rel = format!("s{i:02}/{t:04}.png");
+            let img = image::GrayImage::from_fn(COLS as u32, ROWS as u32, |x, y| {
+                image::Luma([((frame[y as usize * COLS + x as usize] + 1.0) * 127.5).round() as u8])
+            });
+            let path = dir.join("frames").join(&rel);
+            std::fs::create_dir_all(path.parent().expect("frame folder")).expect("create frame folder");
+            img.save(&path).expect("write frame");
+            if let Some(x) = label {
+                labels += &format!("{rel},{}\n", (x + 0.5) / COLS as f32);
+            }
+        }
+    }
+    std::fs::write(dir.join("labels.csv"), labels).expect("write labels");
+}
+
+#[test]
+fn attention_beats_the_unfiltered_baseline_on_a_short_seed() {
+    let report = run_seed(1, SHORT).expect("seed runs");
+    assert!(
+        report.all.attention < report.all.baseline,
+        "attention MAE {} is not below baseline MAE {}",
+        report.all.attention,
+        report.all.baseline
+    );
+    assert!(report.all.baseline.is_finite() && report.all.attention > 0.0);
+    assert_eq!(report.per_distractor.len(), road::Distractor::ALL.len() + 1);
+}
+
+#[test]
+fn the_same_seed_trains_the_same_model() {
+    let train_set = road::generate(&Scene::training(), 4, 20, 5);
+    let valid = road::generate(&Scene::training(), 2, 20, 6);
+    let recipe = Recipe { max_rounds: 2, epochs: 5, ..Recipe::attention() };
+    let a = train(&train_set, &valid, &recipe, 3).expect("train");
+    let b = train(&train_set, &valid, &recipe, 3).expect("train");
+    assert_eq!(a.model, b.model);
+    assert!(a.model.calibration.is_some());
+}
+
+#[test]
+fn user_folders_train_and_test_with_labels_as_fractions_of_width() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (train_dir, test_dir) = (dir.path().join("train"), dir.path().join("test"));
+    let train_seqs = road::generate(&Scene::training(), 12, 25, 41);
+    let test_seqs = road::generate(&Scene::test(), 4, 25, 42);
+    write_folder(&train_dir, &train_seqs);
+    write_folder(&test_dir, &test_seqs);
+
+    let loaded = data::load(&test_dir).expect("load test folder");
+    assert_eq!(loaded.len(), test_seqs.len());
+    for (got, want) in loaded.iter().zip(&test_seqs) {
+        for (g, w) in got.labels.iter().zip(&want.labels) {
+            let (g, w) = (g.expect("label read"), w.expect("label written"));
+            assert!((g - w).abs() < 1e-3, "label {w} read back as {g}");
+        }
+        // 8-bit grey frames come back within one grey level of what was written.
+        let err = got.frames[0].iter().zip(&want.frames[0]).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(err <= 1.0 / 127.0 + 1e-4, "pixel error {err}");
+    }
+
+    let (comparison, labelled) = run_user(&train_dir, &test_dir, 1).expect("user data runs");
+    assert_eq!(labelled, 4 * 25);
+    assert!(comparison.baseline.is_finite() && comparison.attention.is_finite());
+    assert!(comparison.attention < 3.0, "attention MAE {} px: the tracker did not learn", comparison.attention);
+}
+
+#[test]
+fn a_folder_without_labels_is_an_error_for_training() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    write_folder(dir.path(), &road::generate(&Scene::clean(), 1, 3, 1));
+    std::fs::remove_file(dir.path().join("labels.csv")).expect("remove labels");
+    assert!(data::load(dir.path()).is_err());
+}
+
+#[test]
+fn filter_writes_a_triptych_and_a_csv_row_per_frame_matching_the_step_function() {
+    let model = expectd::modelfile::load(&repo_file("models/lane.model")).expect("committed lane model");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let seqs = road::generate(&Scene::test(), 2, 12, 77);
+    write_folder(&dir.path().join("in"), &seqs);
+    let out = dir.path().join("out");
+    let summary = filter_folder(&model, &dir.path().join("in"), &out, 4).expect("filter runs");
+    assert_eq!((summary.frames, summary.sequences), (24, 2));
+    assert!(summary.mean_difference > 0.0);
+
+    let picture = image::open(out.join("s01/0005.png")).expect("picture written").to_luma8();
+    assert_eq!(picture.dimensions(), ((3 * COLS as u32 + 2) * 4, ROWS as u32 * 4));
+
+    let csv = std::fs::read_to_string(out.join("output.csv")).expect("csv written");
+    let mut lines = csv.lines();
+    assert_eq!(lines.next(), Some("frame,sequence,x,x_fit_error,mean_difference,fault_score"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 24);
+
+    // The CSV's positions are the step function's on the same (decoded) frames.
+    let loaded = data::load(&dir.path().join("in")).expect("reload");
+    let mut state = StreamState::default();
+    for (row, frame) in rows.iter().skip(12).zip(&loaded[1].frames) {
+        let next = step(&model, &state, frame).expect("step");
+        state = next.state;
+        let expectd::filter::TaskOutput::Position { values, .. } = next.result.output else { panic!("lane gives a position") };
+        let written: f32 = row[2].parse().expect("x is a number");
+        assert!((written - values[0]).abs() < 1e-4, "csv {written}, step {}", values[0]);
+    }
+    assert_eq!(rows[0][4], "", "the first frame of a stream has no expectation");
+}
+
+#[test]
+fn filter_runs_other_image_models_too() {
+    let model = expectd::modelfile::load(&repo_file("models/cross.model")).expect("committed cross model");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let frames = dir.path().join("frames");
+    std::fs::create_dir_all(&frames).expect("mkdir");
+    for i in 0..3u8 {
+        let img = image::GrayImage::from_fn(10, 10, |x, y| image::Luma([if x == 2 || y == 2 { 255 } else { 40 * i }]));
+        img.save(frames.join(format!("{i}.png"))).expect("write");
+    }
+    let summary = filter_folder(&model, dir.path(), &dir.path().join("out"), 2).expect("filter runs");
+    assert_eq!(summary.frames, 3);
+    let csv = std::fs::read_to_string(dir.path().join("out/output.csv")).expect("csv");
+    assert!(csv.starts_with("frame,sequence,class,probability,"), "{csv}");
+    assert_eq!(csv.lines().count(), 4);
+}
