@@ -40,7 +40,7 @@ pub struct Recipe {
 
 impl Recipe {
     pub fn attention() -> Self {
-        Recipe { hidden: HIDDEN, gain: GAIN, max_rounds: 6, round_patience: 2, epochs: 60, patience: 8 }
+        Recipe { hidden: HIDDEN, gain: GAIN, max_rounds: 8, round_patience: 3, epochs: 60, patience: 8 }
     }
 
     /// The same architecture and budget, without filtering.
