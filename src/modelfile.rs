@@ -161,7 +161,7 @@ enum ExpectationV1 {
 #[derive(Serialize, Deserialize)]
 enum RoleV1 {
     Deemphasize { gain: f32 },
-    Emphasize { detector: Option<(NetV1, Vec<String>)> },
+    Emphasize { detector: Option<(NetV1, Vec<String>)>, residual_spread: Option<Vec<f32>> },
     Saliency { radius: f32, max_radius: f32, growth: f32, lost_error: f32 },
     Observe,
 }
@@ -255,9 +255,10 @@ impl From<&Model> for ModelV1 {
             },
             role: match &m.role {
                 Role::Deemphasize { gain } => RoleV1::Deemphasize { gain: *gain },
-                Role::Emphasize { detector } => {
-                    RoleV1::Emphasize { detector: detector.as_ref().map(|d| ((&d.net).into(), d.fault_types.clone())) }
-                }
+                Role::Emphasize { detector, residual_spread } => RoleV1::Emphasize {
+                    detector: detector.as_ref().map(|d| ((&d.net).into(), d.fault_types.clone())),
+                    residual_spread: residual_spread.clone(),
+                },
                 Role::Saliency(s) => {
                     RoleV1::Saliency { radius: s.radius, max_radius: s.max_radius, growth: s.growth, lost_error: s.lost_error }
                 }
@@ -295,11 +296,12 @@ impl ModelV1 {
         };
         let role = match self.role {
             RoleV1::Deemphasize { gain } => Role::Deemphasize { gain },
-            RoleV1::Emphasize { detector } => Role::Emphasize {
+            RoleV1::Emphasize { detector, residual_spread } => Role::Emphasize {
                 detector: match detector {
                     Some((net, fault_types)) => Some(Detector { net: net.into_network()?, fault_types }),
                     None => None,
                 },
+                residual_spread,
             },
             RoleV1::Saliency { radius, max_radius, growth, lost_error } => {
                 Role::Saliency(Saliency { radius, max_radius, growth, lost_error })

@@ -2,9 +2,11 @@
 
 mod frames;
 mod images;
+mod table;
 
 pub use frames::{load_frames, FrameSet, Sequence};
 pub use images::{decode_image, image_to_input};
+pub use table::{parse_table, read_table, Table, TableLayout};
 
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {

@@ -4,40 +4,89 @@ use super::step::{argmax, calibrated, mean};
 use super::{Detector, Expectation, Model, Step, StepResult, StreamState, TaskOutput};
 use crate::net::softmax_in_place;
 
-/// Emphasise: the detector (or the calibrated mean difference) judges the frame; only frames
-/// judged normal feed the next expectation, so a fault does not become the new normal.
+/// Without a detector, a frame whose calibrated fault score reaches this (beyond the 99th
+/// percentile of normal frames) is judged faulty and does not feed the next expectation as it is.
+pub const FEED_BELOW: f32 = 0.99;
+
+/// A frame judged faulty feeds the expectation only within this many residual spreads of what
+/// was expected, per input.
+pub const FEED_CLIP: f32 = 3.0;
+
+/// What judges a frame: the supervised detector, or the calibrated statistic of the difference.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Judge<'a> {
+    pub detector: Option<&'a Detector>,
+    pub residual_spread: Option<&'a [f32]>,
+}
+
+/// The statistic that an unsupervised model calibrates: the mean squared difference in units of
+/// the per-input residual spread, or the plain mean |difference| when the model has no spread.
+pub fn difference_statistic(difference: &[f32], residual_spread: Option<&[f32]>) -> f32 {
+    match residual_spread {
+        Some(spread) => mean(&difference.iter().zip(spread).map(|(d, s)| (d / s).powi(2)).collect::<Vec<f32>>()),
+        None => mean(difference),
+    }
+}
+
+/// Emphasise: the detector (or the calibrated difference statistic) judges the frame against its
+/// expectation, or against the background on a stream's first frame.
+///
+/// Feed policy: a frame judged normal feeds the next expectation. A frame judged faulty feeds it
+/// winsorised: each input is first clipped to within [`FEED_CLIP`] residual spreads of what was
+/// expected, so a fault does not become the new normal, yet a lasting change (a maintenance, a
+/// new operating point) is followed at a bounded rate instead of locking the stream into
+/// alarms. Without a residual spread the stream keeps the expectation it had. A stream's first
+/// frame always feeds the expectation, since there is nothing better to hold.
 pub(super) fn step(
     model: &Model,
     state: &StreamState,
     frame: &[f32],
     expected: Option<&[f32]>,
     difference: Option<Vec<f32>>,
-    detector: Option<&Detector>,
+    judge: Judge,
 ) -> Step {
-    let (output, fault_score) = match detector {
+    let reference = expected.unwrap_or(&model.background);
+    let against_reference: Vec<f32>;
+    let judged_difference = match &difference {
+        Some(d) => d.as_slice(),
+        None => {
+            against_reference = reference.iter().zip(frame).map(|(e, x)| (x - e).abs()).collect();
+            &against_reference
+        }
+    };
+    let (output, fault_score) = match judge.detector {
         Some(d) => {
-            let reference = expected.unwrap_or(&model.background);
-            let input: Vec<f32> =
-                reference.iter().chain(frame).copied().chain(reference.iter().zip(frame).map(|(e, x)| (x - e).abs())).collect();
+            let input: Vec<f32> = reference.iter().chain(frame).chain(judged_difference).copied().collect();
             let mut probabilities = d.net.forward(ArrayView1::from(&input[..])).to_vec();
             softmax_in_place(&mut probabilities);
             let class = argmax(&probabilities);
             let fault_score = 1.0 - probabilities.first().copied().unwrap_or(1.0);
             (TaskOutput::Fault { fault_type: class.checked_sub(1), probabilities }, fault_score)
         }
-        None => (TaskOutput::None, calibrated(model, difference.as_deref().map(mean))),
+        None => (TaskOutput::None, calibrated(model, Some(difference_statistic(judged_difference, judge.residual_spread)))),
     };
     let judged_normal = match &output {
         TaskOutput::Fault { fault_type, .. } => fault_type.is_none(),
-        _ => fault_score < 0.99,
+        _ => fault_score < FEED_BELOW,
     };
-    let next = match (&model.expectation, judged_normal) {
-        (Expectation::Predictor { net }, true) => Some(net.forward(ArrayView1::from(frame)).to_vec().into_boxed_slice()),
-        (_, false) => state.expected.clone(),
+    let next = match &model.expectation {
+        Expectation::Predictor { net } => {
+            let forward = |input: &[f32]| net.forward(ArrayView1::from(input)).to_vec().into_boxed_slice();
+            match (expected, judge.residual_spread) {
+                (Some(e), Some(spread)) if !judged_normal => Some(forward(&winsorised(frame, e, spread))),
+                (Some(_), None) if !judged_normal => state.expected.clone(),
+                _ => Some(forward(frame)),
+            }
+        }
         _ => None,
     };
     Step {
         result: StepResult { output, expectation: expected.map(<[f32]>::to_vec), difference, filtered: None, fault_score },
         state: StreamState { expected: next, track: None },
     }
+}
+
+/// Each input clipped to within [`FEED_CLIP`] spreads of its expectation.
+fn winsorised(frame: &[f32], expected: &[f32], spread: &[f32]) -> Vec<f32> {
+    frame.iter().zip(expected).zip(spread).map(|((&x, &e), &s)| x.clamp(e - FEED_CLIP * s, e + FEED_CLIP * s)).collect()
 }

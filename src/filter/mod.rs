@@ -10,6 +10,7 @@ mod saliency;
 mod step;
 
 pub use calibration::Calibration;
+pub use emphasize::{difference_statistic, FEED_BELOW, FEED_CLIP};
 pub use learn::{fit_expectation_head, hidden_activations, mean_background};
 pub use saliency::{Saliency, Track};
 pub use step::{step, FrameError, Step, StepResult, StreamState, TaskOutput};
@@ -138,8 +139,10 @@ pub enum Role {
     /// `filtered = x + min(1, gain·d)·(background − x)`.
     Deemphasize { gain: f32 },
     /// The difference is evidence of a fault. With a detector, the fault score is its
-    /// probability of fault; without one, the calibrated mean difference.
-    Emphasize { detector: Option<Detector> },
+    /// probability of fault; without one, the calibrated mean difference, measured in units of
+    /// `residual_spread` (per input, the spread of the prediction residual on normal data) when
+    /// the model has one, so that inputs on large scales do not drown the others.
+    Emphasize { detector: Option<Detector>, residual_spread: Option<Vec<f32>> },
     /// Inputs outside a circle around the last position are moved to the background.
     Saliency(Saliency),
     /// The expectation and difference are reported; the input is used as it is.
@@ -236,12 +239,20 @@ impl Model {
             Role::Deemphasize { gain } if !(gain.is_finite() && *gain >= 0.0) => {
                 return Err(ModelError::Inconsistent("de-emphasis gain must be finite and non-negative"))
             }
-            Role::Emphasize { detector: Some(d) } => {
-                if d.net.input_len() != 3 * n {
-                    return Err(ModelError::Width { what: "detector input / 3", expected: n, got: d.net.input_len() / 3 });
+            Role::Emphasize { detector, residual_spread } => {
+                if let Some(spread) = residual_spread {
+                    width("residual spread", spread.len())?;
+                    if !spread.iter().all(|s| s.is_finite() && *s > 0.0) {
+                        return Err(ModelError::Inconsistent("residual spread must be finite and positive"));
+                    }
                 }
-                if d.net.output_len() != d.fault_types.len() + 1 {
-                    return Err(ModelError::Inconsistent("detector outputs must be normal plus one per fault type"));
+                if let Some(d) = detector {
+                    if d.net.input_len() != 3 * n {
+                        return Err(ModelError::Width { what: "detector input / 3", expected: n, got: d.net.input_len() / 3 });
+                    }
+                    if d.net.output_len() != d.fault_types.len() + 1 {
+                        return Err(ModelError::Inconsistent("detector outputs must be normal plus one per fault type"));
+                    }
                 }
             }
             Role::Saliency(s) => {

@@ -69,7 +69,10 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
     let difference: Option<Vec<f32>> = expected.map(|e| frame.iter().zip(e).map(|(x, e)| (x - e).abs()).collect());
 
     match &model.role {
-        Role::Emphasize { detector } => Ok(super::emphasize::step(model, state, frame, expected, difference, detector.as_ref())),
+        Role::Emphasize { detector, residual_spread } => {
+            let judge = super::emphasize::Judge { detector: detector.as_ref(), residual_spread: residual_spread.as_deref() };
+            Ok(super::emphasize::step(model, state, frame, expected, difference, judge))
+        }
         Role::Deemphasize { gain } => {
             let filtered = difference.as_ref().map(|d| {
                 frame

@@ -1,24 +1,218 @@
-//! Placeholder until the wafer task lands.
+//! Fault detection in drifting processes with emphasised surprises (paper §3.2).
+//!
+//! A prediction net maps wafer T−1's trace to the expected trace of wafer T, so the slow drift
+//! of the chamber is absorbed and what is left, the difference, is evidence of a fault. A
+//! detector net reads `[expected, actual, |difference|]` and names the fault type. The same
+//! model kind serves any stream of fixed-length numeric vectors (`expectd train trace`).
+//!
+//! Feed policy (see `filter::emphasize`): only traces judged normal feed the next expectation.
 
+pub mod baselines;
+pub mod eval;
+pub mod generator;
+pub mod real;
+pub mod train;
+
+use std::path::PathBuf;
+
+use serde_json::json;
+
+use crate::dataset::{read_table, Table, TableLayout};
+use crate::filter::ModelKind;
+use crate::report::print_json;
 use crate::Error;
+use eval::{methods_json, print_table, Rates};
+use train::Budget;
+
+/// Wafers in a generated training run and in its test run.
+pub const TRAIN_WAFERS: usize = 3000;
+pub const TEST_WAFERS: usize = 2000;
 
 #[derive(Debug, clap::Args)]
-pub struct EvalArgs {}
-
-#[derive(Debug, clap::Args)]
-pub struct TrainArgs {}
-
-#[derive(Debug, clap::Args)]
-pub struct TraceTrainArgs {}
-
-pub fn eval(_args: &EvalArgs) -> Result<(), Error> {
-    Err(Error::NotBuilt("eval wafer"))
+pub struct EvalArgs {
+    /// Generated wafers: mean over seeds 1..=K.
+    #[arg(long, default_value_t = 5)]
+    pub seeds: u64,
+    #[arg(long, default_value_t = TRAIN_WAFERS)]
+    pub wafers: usize,
+    #[arg(long, default_value_t = TEST_WAFERS)]
+    pub test_wafers: usize,
+    /// A labelled trace file (label first, as in the UCR archive) to train on instead.
+    #[arg(long)]
+    pub train: Option<PathBuf>,
+    /// The labelled file to test on; without it, the last `--holdout` share of `--train`.
+    #[arg(long, requires = "train")]
+    pub test: Option<PathBuf>,
+    #[arg(long, default_value_t = 0.3)]
+    pub holdout: f32,
+    /// The label of normal rows in labelled files.
+    #[arg(long, default_value = "1", allow_hyphen_values = true)]
+    pub normal_label: String,
+    /// Tennessee Eastman folder: train unsupervised on d00.dat, report each fault file.
+    #[arg(long, conflicts_with = "train")]
+    pub tep: Option<PathBuf>,
+    /// NAB folder (data/ and labels/): unsupervised per stream, windows of `--window` values.
+    #[arg(long, conflicts_with_all = ["train", "tep"])]
+    pub nab: Option<PathBuf>,
+    #[arg(long, default_value_t = 24)]
+    pub window: usize,
+    /// Unlabelled models flag `fault_score > 1 − a`.
+    #[arg(long, default_value_t = 0.01)]
+    pub false_alarm: f32,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// One JSON object on stdout instead of a table.
+    #[arg(long)]
+    pub json: bool,
 }
 
-pub fn train(_args: &TrainArgs) -> Result<(), Error> {
-    Err(Error::NotBuilt("train wafer"))
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long, default_value_t = TRAIN_WAFERS)]
+    pub wafers: usize,
+    #[arg(long, default_value = "models/wafer.model")]
+    pub out: PathBuf,
 }
 
-pub fn train_trace(_args: &TraceTrainArgs) -> Result<(), Error> {
-    Err(Error::NotBuilt("train trace"))
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum LabelColumn {
+    First,
+}
+
+/// How to read a user's trace file.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TableArgs {
+    /// Rows in stream order; numbers separated by tabs, commas or spaces.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Where each row's label is (the UCR archive's layout is `first`).
+    #[arg(long, value_enum)]
+    pub label_column: Option<LabelColumn>,
+    /// The file stores one variable per row.
+    #[arg(long)]
+    pub transpose: bool,
+    /// Rows of W consecutive values from a one-column (or `timestamp,value`) stream.
+    #[arg(long)]
+    pub window: Option<usize>,
+}
+
+impl TableArgs {
+    pub fn layout(&self) -> TableLayout {
+        TableLayout { label_first: self.label_column.is_some(), transpose: self.transpose, window: self.window }
+    }
+}
+
+#[derive(Debug, clap::Args)]
+pub struct TraceTrainArgs {
+    #[command(flatten)]
+    pub table: TableArgs,
+    /// The label of normal rows.
+    #[arg(long, default_value = "1", allow_hyphen_values = true)]
+    pub normal_label: String,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value = "trace")]
+    pub name: String,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// Labels as fault types: `None` for `normal`, else the index of the label among the sorted
+/// distinct other labels (returned as the type names).
+pub fn fault_labels(labels: &[String], normal: &str) -> (Vec<Option<usize>>, Vec<String>) {
+    let mut types: Vec<String> = labels.iter().filter(|l| *l != normal).cloned().collect();
+    types.sort();
+    types.dedup();
+    let indexed = labels.iter().map(|l| types.iter().position(|t| t == l)).collect();
+    (indexed, types)
+}
+
+pub fn rows_array(table: &Table) -> Result<ndarray::Array2<f32>, Error> {
+    let width = table.width();
+    let flat: Vec<f32> = table.rows.iter().flatten().copied().collect();
+    ndarray::Array2::from_shape_vec((table.rows.len(), width), flat)
+        .map_err(|_| Error::Usage("rows of a trace file must all have the same length".into()))
+}
+
+pub fn eval(args: &EvalArgs) -> Result<(), Error> {
+    if let Some(dir) = &args.tep {
+        return real::tep(dir, args);
+    }
+    if let Some(dir) = &args.nab {
+        return real::nab(dir, args);
+    }
+    if let Some(train) = &args.train {
+        return real::labelled(train, args.test.as_deref(), args);
+    }
+    if args.seeds == 0 || args.wafers < 50 || args.test_wafers < 10 {
+        return Err(Error::Usage("need --seeds >= 1, --wafers >= 50 and --test-wafers >= 10".into()));
+    }
+    let mut per_seed = Vec::new();
+    let mut all: std::collections::BTreeMap<&'static str, Vec<Rates>> = Default::default();
+    for seed in 1..=args.seeds {
+        let methods = eval::generated(seed, args.wafers, args.test_wafers, &Budget::new(seed))?;
+        if !args.json {
+            print_table(&format!("seed {seed}"), &methods);
+        }
+        per_seed.push(json!({"seed": seed, "methods": methods_json(&methods)}));
+        for (name, r) in methods {
+            all.entry(name).or_default().push(r);
+        }
+    }
+    let mean: std::collections::BTreeMap<&'static str, Rates> = all.iter().map(|(k, v)| (*k, Rates::mean(v))).collect();
+    if args.json {
+        print_json(&json!({
+            "task": "wafer",
+            "data": "generated",
+            "seeds": (1..=args.seeds).collect::<Vec<_>>(),
+            "train_wafers": args.wafers,
+            "test_wafers": args.test_wafers,
+            "fault_types": generator::FAULT_TYPES,
+            "methods": methods_json(&mean),
+            "per_seed": per_seed,
+        }));
+    } else {
+        print_table(&format!("mean over seeds 1..={}", args.seeds), &mean);
+    }
+    Ok(())
+}
+
+pub fn train(args: &TrainArgs) -> Result<(), Error> {
+    let run = generator::generate(args.wafers, args.seed);
+    let budget = Budget::new(args.seed);
+    let predictor = train::fit_predictor(run.traces.view(), Some(&run.labels), &budget)?;
+    let model = train::supervised_model(
+        "wafer",
+        ModelKind::Wafer,
+        predictor,
+        run.traces.view(),
+        &run.labels,
+        eval::fault_type_names(),
+        &budget,
+    )?;
+    crate::modelfile::save(&model, &args.out)?;
+    eprintln!("wrote {}", args.out.display());
+    Ok(())
+}
+
+pub fn train_trace(args: &TraceTrainArgs) -> Result<(), Error> {
+    let table = read_table(&args.table.data, &args.table.layout())?;
+    let rows = rows_array(&table)?;
+    let budget = Budget::new(args.seed);
+    let model = match &table.labels {
+        Some(labels) => {
+            let (labels, types) = fault_labels(labels, &args.normal_label);
+            if types.is_empty() {
+                return Err(Error::Usage(format!("no row has a label other than the normal one ({})", args.normal_label)));
+            }
+            let predictor = train::fit_predictor(rows.view(), Some(&labels), &budget)?;
+            train::supervised_model(&args.name, ModelKind::Trace, predictor, rows.view(), &labels, types, &budget)?
+        }
+        None => train::unsupervised_model(&args.name, ModelKind::Trace, rows.view(), &budget)?,
+    };
+    crate::modelfile::save(&model, &args.out)?;
+    eprintln!("wrote {} ({} rows of {} values)", args.out.display(), rows.nrows(), rows.ncols());
+    Ok(())
 }

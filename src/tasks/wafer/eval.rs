@@ -1,0 +1,196 @@
+//! Detection rate (faulty rows flagged), false-detection rate (normal rows flagged) and typing
+//! accuracy (detected faults given their true type) of each method, on generated runs and on
+//! labelled files.
+
+use std::collections::BTreeMap;
+
+use ndarray::ArrayView2;
+use serde_json::{json, Value};
+
+use super::baselines::{nearest_neighbour, TraceClassifier};
+use super::generator;
+use super::train::{fit_predictor, identity, supervised_model, Budget};
+use crate::filter::{step, Model, ModelKind, StreamState, TaskOutput};
+use crate::Error;
+
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Rates {
+    pub detection: f32,
+    pub false_detection: f32,
+    /// `None` when no fault was detected.
+    pub typing: Option<f32>,
+    pub faulty: usize,
+    pub normal: usize,
+}
+
+impl Rates {
+    /// `truth` and `judged`: per row, the fault type (`None` = normal).
+    pub fn of(truth: &[Option<usize>], judged: &[Option<usize>]) -> Self {
+        let (mut faulty, mut normal, mut detected, mut false_alarms, mut typed) = (0, 0, 0, 0, 0);
+        for (t, j) in truth.iter().zip(judged) {
+            match (t, j) {
+                (Some(t), Some(j)) => {
+                    faulty += 1;
+                    detected += 1;
+                    typed += usize::from(t == j);
+                }
+                (Some(_), None) => faulty += 1,
+                (None, Some(_)) => {
+                    normal += 1;
+                    false_alarms += 1;
+                }
+                (None, None) => normal += 1,
+            }
+        }
+        let share = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f32 / b as f32 };
+        Rates {
+            detection: share(detected, faulty),
+            false_detection: share(false_alarms, normal),
+            typing: (detected > 0).then(|| share(typed, detected)),
+            faulty,
+            normal,
+        }
+    }
+
+    /// Mean of several runs' rates (typing over the runs that detected something).
+    pub fn mean(all: &[Rates]) -> Rates {
+        let n = all.len().max(1) as f32;
+        let typed: Vec<f32> = all.iter().filter_map(|r| r.typing).collect();
+        Rates {
+            detection: all.iter().map(|r| r.detection).sum::<f32>() / n,
+            false_detection: all.iter().map(|r| r.false_detection).sum::<f32>() / n,
+            typing: (!typed.is_empty()).then(|| typed.iter().sum::<f32>() / typed.len() as f32),
+            faulty: all.iter().map(|r| r.faulty).sum(),
+            normal: all.iter().map(|r| r.normal).sum(),
+        }
+    }
+
+    pub fn to_json(self) -> Value {
+        json!({"detection": self.detection, "false_detection": self.false_detection, "typing": self.typing,
+               "faulty_rows": self.faulty, "normal_rows": self.normal})
+    }
+}
+
+/// One row's verdict as a stream gives it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Verdict {
+    pub fault_score: f32,
+    /// From the detector; `None` for normal or for a model without detector.
+    pub fault_type: Option<usize>,
+    pub flagged: bool,
+}
+
+/// Runs `rows` in order through `model` as one stream, exactly as the server does. A model with
+/// a detector flags what its detector calls a fault; one without flags `fault_score > 1 − a`.
+pub fn run_stream(model: &Model, rows: ArrayView2<f32>, false_alarm_rate: f32) -> Result<Vec<Verdict>, Error> {
+    let mut state = StreamState::default();
+    let mut verdicts = Vec::with_capacity(rows.nrows());
+    for row in rows.outer_iter() {
+        let frame = row.to_vec();
+        let s = step(model, &state, &frame)?;
+        let verdict = match s.result.output {
+            TaskOutput::Fault { fault_type, .. } => {
+                Verdict { fault_score: s.result.fault_score, fault_type, flagged: fault_type.is_some() }
+            }
+            _ => Verdict {
+                fault_score: s.result.fault_score,
+                fault_type: None,
+                flagged: s.result.fault_score > 1.0 - false_alarm_rate,
+            },
+        };
+        verdicts.push(verdict);
+        state = s.state;
+    }
+    Ok(verdicts)
+}
+
+/// Flagged rows as judged fault types (a flag without a type counts as type 0).
+pub fn judged(verdicts: &[Verdict]) -> Vec<Option<usize>> {
+    verdicts.iter().map(|v| v.flagged.then(|| v.fault_type.unwrap_or(0))).collect()
+}
+
+/// Every method trained on `train` and judged on `test` (rows in stream order). `with_neighbour`
+/// adds 1-NN Euclidean, the usual reference on labelled archives.
+pub fn compare(
+    kind: ModelKind,
+    train: (ArrayView2<f32>, &[Option<usize>]),
+    test: (ArrayView2<f32>, &[Option<usize>]),
+    fault_types: &[String],
+    budget: &Budget,
+    with_neighbour: bool,
+) -> Result<(BTreeMap<&'static str, Rates>, Model), Error> {
+    let (rows, labels) = train;
+    let predictor = fit_predictor(rows, Some(labels), budget)?;
+    let expectation = supervised_model(kind.name(), kind, predictor, rows, labels, fault_types.to_vec(), budget)?;
+    let last_good = supervised_model("last_good", kind, identity(rows.ncols())?, rows, labels, fault_types.to_vec(), budget)?;
+    let perceptron = TraceClassifier::fit(rows, labels, fault_types.len(), None, budget)?;
+    let no_state = TraceClassifier::fit(rows, labels, fault_types.len(), Some(budget.detector_hidden), budget)?;
+
+    let (test_rows, truth) = test;
+    let mut methods = BTreeMap::new();
+    methods.insert("expectation", Rates::of(truth, &judged(&run_stream(&expectation, test_rows, 0.0)?)));
+    methods.insert("last_good", Rates::of(truth, &judged(&run_stream(&last_good, test_rows, 0.0)?)));
+    methods.insert("perceptron", Rates::of(truth, &perceptron.judge(test_rows)));
+    methods.insert("no_state", Rates::of(truth, &no_state.judge(test_rows)));
+    if with_neighbour {
+        methods.insert("nearest_neighbour", Rates::of(truth, &nearest_neighbour(rows, labels, test_rows)));
+    }
+    Ok((methods, expectation))
+}
+
+pub fn fault_type_names() -> Vec<String> {
+    generator::FAULT_TYPES.iter().map(|s| s.to_string()).collect()
+}
+
+/// One seed on generated wafers: train on one run, test on a later, independent run.
+pub fn generated(
+    seed: u64,
+    train_wafers: usize,
+    test_wafers: usize,
+    budget: &Budget,
+) -> Result<BTreeMap<&'static str, Rates>, Error> {
+    let train = generator::generate(train_wafers, seed);
+    let test = generator::generate(test_wafers, seed.wrapping_add(0x5eed_0000));
+    let budget = Budget { seed, ..*budget };
+    let (methods, _) = compare(
+        ModelKind::Wafer,
+        (train.traces.view(), &train.labels),
+        (test.traces.view(), &test.labels),
+        &fault_type_names(),
+        &budget,
+        false,
+    )?;
+    Ok(methods)
+}
+
+/// The JSON the issue specifies: `{"task":"wafer","methods":{name:{detection,..}}}` plus extras.
+pub fn methods_json(methods: &BTreeMap<&'static str, Rates>) -> Value {
+    Value::Object(methods.iter().map(|(k, r)| (k.to_string(), r.to_json())).collect())
+}
+
+pub fn print_table(title: &str, methods: &BTreeMap<&'static str, Rates>) {
+    println!("{title}");
+    println!("{:<18} {:>10} {:>16} {:>8}", "method", "detection", "false detection", "typing");
+    for name in ["expectation", "perceptron", "no_state", "last_good", "nearest_neighbour"] {
+        if let Some(r) = methods.get(name) {
+            let typing = r.typing.map_or("-".to_string(), |t| format!("{:.1}%", 100.0 * t));
+            println!("{name:<18} {:>9.1}% {:>15.1}% {typing:>8}", 100.0 * r.detection, 100.0 * r.false_detection);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rates_count_each_kind_of_row() {
+        let truth = [None, None, Some(0), Some(1), Some(1), None];
+        let judged = [None, Some(2), Some(0), Some(0), None, None];
+        let r = Rates::of(&truth, &judged);
+        assert_eq!((r.faulty, r.normal), (3, 3));
+        assert!((r.detection - 2.0 / 3.0).abs() < 1e-6);
+        assert!((r.false_detection - 1.0 / 3.0).abs() < 1e-6);
+        assert_eq!(r.typing, Some(0.5));
+    }
+}

@@ -1,0 +1,248 @@
+//! Data nobody here generated: the UCR Wafer archive (labelled), the Tennessee Eastman process
+//! (unsupervised, beside PCA's T² and SPE) and NAB streams (unsupervised, in windows).
+
+use std::path::Path;
+
+use ndarray::{s, ArrayView2, Axis};
+use serde_json::{json, Value};
+
+use super::baselines::Pca;
+use super::eval::{compare, methods_json, print_table, run_stream};
+use super::train::{unsupervised_model, Budget};
+use super::{fault_labels, rows_array, EvalArgs};
+use crate::dataset::{read_table, TableLayout};
+use crate::filter::{Calibration, ModelKind};
+use crate::report::print_json;
+use crate::Error;
+
+fn missing(path: &Path, what: &str) -> Error {
+    Error::Usage(format!("{} not found: {what} (the real data sets live in ../shared/data)", path.display()))
+}
+
+/// A labelled trace file (label first): train on it and test on `test`, or on its last
+/// `--holdout` share when there is no test file. Adds 1-NN Euclidean.
+pub fn labelled(train_path: &Path, test_path: Option<&Path>, args: &EvalArgs) -> Result<(), Error> {
+    if !train_path.is_file() {
+        return Err(missing(train_path, "the labelled training file"));
+    }
+    let layout = TableLayout { label_first: true, ..Default::default() };
+    let train_table = read_table(train_path, &layout)?;
+    let train_rows = rows_array(&train_table)?;
+    let train_labels = train_table.labels.clone().unwrap_or_default();
+    let (rows, labels, test_rows, test_labels) = match test_path {
+        Some(p) => {
+            let t = read_table(p, &layout)?;
+            (train_rows, train_labels, rows_array(&t)?, t.labels.unwrap_or_default())
+        }
+        None => {
+            if !(0.05..=0.9).contains(&args.holdout) {
+                return Err(Error::Usage("--holdout must be in [0.05, 0.9]".into()));
+            }
+            let split = train_rows.nrows() - (train_rows.nrows() as f32 * args.holdout).round() as usize;
+            (
+                train_rows.slice(s![..split, ..]).to_owned(),
+                train_labels[..split].to_vec(),
+                train_rows.slice(s![split.., ..]).to_owned(),
+                train_labels[split..].to_vec(),
+            )
+        }
+    };
+    if test_rows.ncols() != rows.ncols() {
+        return Err(Error::Usage(format!("test rows have {} values, training rows {}", test_rows.ncols(), rows.ncols())));
+    }
+    let all: Vec<String> = labels.iter().chain(&test_labels).cloned().collect();
+    let (_, types) = fault_labels(&all, &args.normal_label);
+    let index = |l: &[String]| -> Vec<Option<usize>> { l.iter().map(|x| types.iter().position(|t| t == x)).collect() };
+    let (train_truth, test_truth) = (index(&labels), index(&test_labels));
+    if types.is_empty() || train_truth.iter().all(Option::is_none) {
+        return Err(Error::Usage(format!("the training rows have no label other than the normal one ({})", args.normal_label)));
+    }
+    let budget = Budget::new(args.seed);
+    let (methods, _) =
+        compare(ModelKind::Trace, (rows.view(), &train_truth), (test_rows.view(), &test_truth), &types, &budget, true)?;
+    if args.json {
+        print_json(&json!({
+            "task": "wafer",
+            "data": train_path.display().to_string(),
+            "test": test_path.map_or_else(|| format!("last {:.0}% of the training file", 100.0 * args.holdout), |p| p.display().to_string()),
+            "train_rows": rows.nrows(),
+            "test_rows": test_rows.nrows(),
+            "normal_label": args.normal_label,
+            "fault_types": types,
+            "methods": methods_json(&methods),
+        }));
+    } else {
+        print_table(
+            &format!("{} ({} training rows, {} test rows)", train_path.display(), rows.nrows(), test_rows.nrows()),
+            &methods,
+        );
+    }
+    Ok(())
+}
+
+/// Rows of `d00.dat` (500) used to train the TEP model and PCA, to calibrate both (the last
+/// quarter of these), and then held out as normal test data.
+const TEP_FIT_ROWS: usize = 400;
+
+/// Tennessee Eastman: train unsupervised on normal operation, then per fault file the share of
+/// samples flagged at a 99% limit by expectd, PCA T² and PCA SPE. Limits are the empirical
+/// 99th percentiles on the same held-out normal samples for all three.
+pub fn tep(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
+    let normal_path = dir.join("d00.dat");
+    if !normal_path.is_file() {
+        return Err(missing(&normal_path, "TEP normal operation"));
+    }
+    let normal = rows_array(&read_table(&normal_path, &TableLayout { transpose: true, ..Default::default() })?)?;
+    if normal.nrows() <= TEP_FIT_ROWS {
+        return Err(Error::Usage(format!(
+            "{} has {} samples; need more than {TEP_FIT_ROWS}",
+            normal_path.display(),
+            normal.nrows()
+        )));
+    }
+    let fit_rows = normal.slice(s![..TEP_FIT_ROWS, ..]);
+    let model = unsupervised_model("tep", ModelKind::Trace, fit_rows, &Budget::new(args.seed))?;
+    let calibration_from = TEP_FIT_ROWS - (TEP_FIT_ROWS as f32 * super::train::CALIBRATION_SHARE).round() as usize;
+    let pca = Pca::fit(normal.slice(s![..calibration_from, ..]))?;
+    let pca_stats = |rows: ArrayView2<f32>| -> (Vec<f32>, Vec<f32>) { rows.outer_iter().map(|x| pca.statistics(x)).unzip() };
+    let (t2_normal, spe_normal) = pca_stats(normal.slice(s![calibration_from..TEP_FIT_ROWS, ..]));
+    let limits = (Calibration::from_normal(t2_normal), Calibration::from_normal(spe_normal));
+    let (Some(t2_limit), Some(spe_limit)) = limits else { return Err(Error::Usage("no finite PCA statistic".into())) };
+    let a = args.false_alarm;
+    let share = |flags: &[bool]| flags.iter().filter(|&&f| f).count() as f32 / flags.len().max(1) as f32;
+    let judge = |rows: ArrayView2<f32>| -> Result<(f32, f32, f32), Error> {
+        let expectd: Vec<bool> = run_stream(&model, rows, a)?.iter().map(|v| v.flagged).collect();
+        let (t2, spe) = pca_stats(rows);
+        let t2: Vec<bool> = t2.iter().map(|&v| t2_limit.score(v) > 1.0 - a).collect();
+        let spe: Vec<bool> = spe.iter().map(|&v| spe_limit.score(v) > 1.0 - a).collect();
+        Ok((share(&expectd), share(&t2), share(&spe)))
+    };
+    let held_out = judge(normal.slice(s![TEP_FIT_ROWS.., ..]))?;
+    let mut faults = Vec::new();
+    for k in 1..=21 {
+        let path = dir.join(format!("d{k:02}.dat"));
+        if !path.is_file() {
+            continue;
+        }
+        let rows = rows_array(&read_table(&path, &TableLayout::default())?)?;
+        if rows.ncols() != normal.ncols() {
+            return Err(Error::Usage(format!("{} has {} variables, d00.dat {}", path.display(), rows.ncols(), normal.ncols())));
+        }
+        let (e, t2, spe) = judge(rows.view())?;
+        faults.push((k, rows.nrows(), e, t2, spe));
+    }
+    if args.json {
+        let per_fault: Vec<Value> = faults
+            .iter()
+            .map(|&(k, n, e, t2, spe)| json!({"fault": k, "samples": n, "expectation": e, "pca_t2": t2, "pca_spe": spe}))
+            .collect();
+        print_json(&json!({
+            "task": "wafer",
+            "data": "tep",
+            "limit": 1.0 - a,
+            "pca_components": pca.component_count(),
+            "normal_held_out": {"samples": normal.nrows() - TEP_FIT_ROWS, "expectation": held_out.0, "pca_t2": held_out.1, "pca_spe": held_out.2},
+            "faults": per_fault,
+        }));
+    } else {
+        println!(
+            "TEP: fraction of samples flagged at the {:.0}% limit (PCA: {} components)",
+            100.0 * (1.0 - a),
+            pca.component_count()
+        );
+        println!("{:<14} {:>8} {:>12} {:>8} {:>8}", "file", "samples", "expectation", "PCA T2", "PCA SPE");
+        println!(
+            "{:<14} {:>8} {:>12.3} {:>8.3} {:>8.3}",
+            "d00 held out",
+            normal.nrows() - TEP_FIT_ROWS,
+            held_out.0,
+            held_out.1,
+            held_out.2
+        );
+        for (k, n, e, t2, spe) in faults {
+            println!("{:<14} {n:>8} {e:>12.3} {t2:>8.3} {spe:>8.3}", format!("d{k:02}"));
+        }
+    }
+    Ok(())
+}
+
+/// NAB's probationary period: the first 15% of a stream, used to train.
+const NAB_PROBATION: f32 = 0.15;
+
+/// NAB: per stream, windows of `--window` values; an unsupervised model trained on the
+/// probationary part; after it, a labelled anomaly window counts as detected when a flagged row
+/// overlaps it, and a flagged row that overlaps none is a false alarm.
+pub fn nab(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
+    let labels_path = dir.join("labels").join("combined_windows.json");
+    let text = std::fs::read_to_string(&labels_path).map_err(|_| missing(&labels_path, "NAB anomaly windows"))?;
+    let windows: Value = serde_json::from_str(&text).map_err(|e| Error::Usage(format!("{}: {e}", labels_path.display())))?;
+    let Some(windows) = windows.as_object() else {
+        return Err(Error::Usage(format!("{} is not an object", labels_path.display())));
+    };
+    let layout = TableLayout { window: Some(args.window), ..Default::default() };
+    let mut per_stream = Vec::new();
+    let mut totals = [0usize; 4];
+    for (name, spans) in windows {
+        let path = dir.join("data").join(name);
+        if !path.is_file() {
+            continue;
+        }
+        let table = read_table(&path, &layout)?;
+        let rows = rows_array(&table)?;
+        let keys = table.keys.unwrap_or_default();
+        let probation = (rows.nrows() as f32 * NAB_PROBATION).round() as usize;
+        if probation < 8 || keys.len() != rows.nrows() {
+            continue;
+        }
+        let model =
+            unsupervised_model(name, ModelKind::Trace, rows.slice_axis(Axis(0), (..probation).into()), &Budget::new(args.seed))?;
+        let flagged: Vec<bool> = run_stream(&model, rows.view(), args.false_alarm)?.iter().map(|v| v.flagged).collect();
+        let clip = |s: &str| s.chars().take(19).collect::<String>();
+        let spans: Vec<(String, String)> = spans
+            .as_array()
+            .map(|a| a.iter().filter_map(|w| Some((clip(w.get(0)?.as_str()?), clip(w.get(1)?.as_str()?)))).collect())
+            .unwrap_or_default();
+        let row_span = |i: usize| (clip(&keys[i]), keys.get(i + 1).map_or_else(|| "9999".to_string(), |k| clip(k)));
+        let overlaps = |i: usize, w: &(String, String)| {
+            let (start, end) = row_span(i);
+            start <= w.1 && end > w.0
+        };
+        let scored = probation..rows.nrows();
+        let detected = spans.iter().filter(|w| scored.clone().any(|i| flagged[i] && overlaps(i, w))).count();
+        let normal_rows: Vec<usize> = scored.clone().filter(|&i| !spans.iter().any(|w| overlaps(i, w))).collect();
+        let false_alarms = normal_rows.iter().filter(|&&i| flagged[i]).count();
+        totals[0] += spans.len();
+        totals[1] += detected;
+        totals[2] += false_alarms;
+        totals[3] += normal_rows.len();
+        per_stream.push(json!({"stream": name, "rows": rows.nrows(), "anomaly_windows": spans.len(), "detected": detected,
+                               "false_alarms": false_alarms, "normal_rows": normal_rows.len()}));
+    }
+    if per_stream.is_empty() {
+        return Err(missing(&dir.join("data"), "NAB streams"));
+    }
+    if args.json {
+        print_json(&json!({
+            "task": "wafer", "data": "nab", "window": args.window, "limit": 1.0 - args.false_alarm,
+            "anomaly_windows": totals[0], "detected": totals[1], "false_alarms": totals[2], "normal_rows": totals[3],
+            "streams": per_stream,
+        }));
+    } else {
+        println!("NAB, windows of {} values, flagged at fault_score > {:.2}", args.window, 1.0 - args.false_alarm);
+        for s in &per_stream {
+            println!(
+                "{:<60} windows {:>2}, detected {:>2}, false alarms {:>3} of {:>4} normal rows",
+                s["stream"].as_str().unwrap_or(""),
+                s["anomaly_windows"],
+                s["detected"],
+                s["false_alarms"],
+                s["normal_rows"]
+            );
+        }
+        println!(
+            "total: {} of {} anomaly windows detected, {} false alarms in {} normal rows",
+            totals[1], totals[0], totals[2], totals[3]
+        );
+    }
+    Ok(())
+}

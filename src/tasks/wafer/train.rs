@@ -1,0 +1,376 @@
+//! Training the emphasis model of a trace stream: the prediction net (trace T−1 → expected trace
+//! T), then either a supervised detector on `[expected, actual, |difference|]` or, without
+//! labels, a calibration of the difference statistic on held-out normal rows.
+//!
+//! Nets train on standardised values (per input: minus the mean, over the spread) and the
+//! standardisation is then folded into their first and last layers, so a model takes raw values
+//! as the server receives them.
+
+use ndarray::{concatenate, Array1, Array2, ArrayView1, ArrayView2, Axis};
+
+use crate::filter::{difference_statistic, mean_background, Calibration, Detector, Expectation, Model, ModelKind, Role, Shape};
+use crate::filter::{step, InputRange, StreamState};
+use crate::net::{fit, Activation, Dense, Loss, NetError, Network, Optimizer, Progress, Samples, TrainConfig};
+use crate::Error;
+
+/// Sizes and budget of the nets; the baselines get the same.
+#[derive(Clone, Copy, Debug)]
+pub struct Budget {
+    pub predictor_hidden: usize,
+    pub detector_hidden: usize,
+    pub max_epochs: usize,
+    pub patience: usize,
+    pub learning_rate: f32,
+    pub weight_decay: f32,
+    pub seed: u64,
+}
+
+impl Budget {
+    pub fn new(seed: u64) -> Self {
+        Budget {
+            predictor_hidden: 24,
+            detector_hidden: 32,
+            max_epochs: 150,
+            patience: 15,
+            learning_rate: 0.003,
+            weight_decay: 1e-4,
+            seed,
+        }
+    }
+
+    pub fn config(&self, loss: Loss, seed_offset: u64) -> TrainConfig {
+        TrainConfig {
+            optimizer: Optimizer::adam(self.learning_rate),
+            batch_size: 32,
+            max_epochs: self.max_epochs,
+            patience: self.patience,
+            weight_decay: self.weight_decay,
+            progress: Progress::Auto,
+            ..TrainConfig::new(loss, self.seed.wrapping_mul(1000).wrapping_add(seed_offset))
+        }
+    }
+}
+
+/// Per-input mean and spread of some rows.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Standardizer {
+    pub mean: Array1<f32>,
+    pub spread: Array1<f32>,
+}
+
+impl Standardizer {
+    /// A constant input gets a spread of 1 so that it stays finite.
+    pub fn fit(rows: ArrayView2<f32>) -> Self {
+        let mean = rows.mean_axis(Axis(0)).unwrap_or_else(|| Array1::zeros(rows.ncols()));
+        let spread = rows.var_axis(Axis(0), 0.0).mapv(|v| if v > 1e-12 { v.sqrt() } else { 1.0 });
+        Standardizer { mean, spread }
+    }
+
+    pub fn apply(&self, rows: ArrayView2<f32>) -> Array2<f32> {
+        (&rows - &self.mean.view().insert_axis(Axis(0))) / self.spread.view().insert_axis(Axis(0))
+    }
+
+    /// `net` read standardised inputs; the result reads raw ones.
+    pub fn fold_into_input(&self, net: Network) -> Result<Network, NetError> {
+        let mut layers = net.into_layers();
+        let first = layers.first().ok_or(NetError::Empty)?;
+        let weights = first.weights() / &self.spread.view().insert_axis(Axis(0));
+        let bias = first.bias() - &weights.dot(&self.mean);
+        layers[0] = Dense::from_parts(weights, bias, first.activation())?;
+        Network::from_layers(layers)
+    }
+
+    /// `net` wrote standardised outputs through a linear last layer; the result writes raw ones.
+    pub fn fold_into_output(&self, net: Network) -> Result<Network, NetError> {
+        let mut layers = net.into_layers();
+        let last = layers.last().ok_or(NetError::Empty)?;
+        let weights = last.weights() * &self.spread.view().insert_axis(Axis(1));
+        let bias = last.bias() * &self.spread + &self.mean;
+        let activation = last.activation();
+        let end = layers.len() - 1;
+        layers[end] = Dense::from_parts(weights, bias, activation)?;
+        Network::from_layers(layers)
+    }
+}
+
+/// For each row, the index of the last earlier row that is normal (`labels` `None` = all normal).
+pub fn last_normal_before(rows: usize, labels: Option<&[Option<usize>]>) -> Vec<Option<usize>> {
+    let mut last = None;
+    (0..rows)
+        .map(|t| {
+            let before = last;
+            if labels.is_none_or(|l| l.get(t).is_some_and(Option::is_none)) {
+                last = Some(t);
+            }
+            before
+        })
+        .collect()
+}
+
+/// The prediction net, trained on pairs (last normal trace before T, normal trace T).
+pub fn fit_predictor(rows: ArrayView2<f32>, labels: Option<&[Option<usize>]>, budget: &Budget) -> Result<Network, Error> {
+    let previous = last_normal_before(rows.nrows(), labels);
+    let pairs: Vec<(usize, usize)> = previous
+        .iter()
+        .enumerate()
+        .filter(|(t, _)| labels.is_none_or(|l| l[*t].is_none()))
+        .filter_map(|(t, p)| p.map(|p| (p, t)))
+        .collect();
+    if pairs.len() < 2 {
+        return Err(Error::Usage("need at least three normal rows to train the prediction net".into()));
+    }
+    let scale = Standardizer::fit(rows);
+    let inputs = scale.apply(rows.select(Axis(0), &pairs.iter().map(|p| p.0).collect::<Vec<_>>()).view());
+    let targets = scale.apply(rows.select(Axis(0), &pairs.iter().map(|p| p.1).collect::<Vec<_>>()).view());
+    let n = rows.ncols();
+    let mut net =
+        Network::random(n, &[(budget.predictor_hidden, Activation::Tanh), (n, Activation::Linear)], budget.seed.wrapping_add(11));
+    fit(&mut net, Samples::new(inputs.view(), targets.view()), None, &budget.config(Loss::MeanSquared, 1))?;
+    Ok(scale.fold_into_output(scale.fold_into_input(net)?)?)
+}
+
+/// Per input, the root-mean-square residual of `predictor` on pairs (last normal row before T,
+/// normal row T), floored so that it stays positive.
+pub fn residual_spread(predictor: &Network, rows: ArrayView2<f32>, labels: Option<&[Option<usize>]>) -> Vec<f32> {
+    let predictions = predictor.forward_batch(rows);
+    let mut sum = Array1::<f32>::zeros(rows.ncols());
+    let mut count = 0usize;
+    for (t, p) in last_normal_before(rows.nrows(), labels).iter().enumerate() {
+        if let (Some(p), true) = (p, labels.is_none_or(|l| l[t].is_none())) {
+            sum += &(&rows.row(t) - &predictions.row(*p)).mapv(|r| r * r);
+            count += 1;
+        }
+    }
+    let floor = 1e-6 * Standardizer::fit(rows).spread.iter().copied().fold(0.0, f32::max).max(1e-6);
+    sum.iter().map(|s| (s / count.max(1) as f32).sqrt().max(floor)).collect()
+}
+
+/// The identity map: "the expectation is the last fault-free trace" (a baseline).
+pub fn identity(n: usize) -> Result<Network, NetError> {
+    Network::from_layers(vec![Dense::from_parts(Array2::eye(n), Array1::zeros(n), Activation::Linear)?])
+}
+
+/// `[expected, actual, |actual − expected|]` for one row.
+pub fn detector_input(expected: ArrayView1<f32>, actual: ArrayView1<f32>) -> Array1<f32> {
+    let difference = (&actual - &expected).mapv(f32::abs);
+    concatenate![Axis(0), expected, actual, difference]
+}
+
+/// Detector inputs as a stream sees them when only normal traces feed the expectation (the
+/// first rows, with no normal row before, are compared with the background), plus every
+/// `background_every`-th row once more against the background, as on a stream's first frame.
+pub fn detector_inputs(
+    predictor: &Network,
+    rows: ArrayView2<f32>,
+    labels: &[Option<usize>],
+    background: ArrayView1<f32>,
+) -> (Array2<f32>, Vec<usize>) {
+    const BACKGROUND_EVERY: usize = 10;
+    let predictions = predictor.forward_batch(rows);
+    let previous = last_normal_before(rows.nrows(), Some(labels));
+    let mut inputs = Vec::new();
+    let mut classes = Vec::new();
+    for (t, p) in previous.iter().enumerate() {
+        let expected = p.map_or(background, |p| predictions.row(p));
+        inputs.push(detector_input(expected, rows.row(t)));
+        classes.push(labels[t].map_or(0, |k| k + 1));
+        if t % BACKGROUND_EVERY == 0 && p.is_some() {
+            inputs.push(detector_input(background, rows.row(t)));
+            classes.push(labels[t].map_or(0, |k| k + 1));
+        }
+    }
+    (stack_rows(&inputs, 3 * rows.ncols()), classes)
+}
+
+fn stack_rows(rows: &[Array1<f32>], width: usize) -> Array2<f32> {
+    let views: Vec<ArrayView1<f32>> = rows.iter().map(|r| r.view()).collect();
+    ndarray::stack(Axis(0), &views).unwrap_or_else(|_| Array2::zeros((0, width)))
+}
+
+/// Repeats the rows of each fault class so that each weighs as much as the normal class: every
+/// method's classifier trains on the same balanced samples.
+pub fn balanced(inputs: ArrayView2<f32>, classes: &[usize], class_count: usize) -> (Array2<f32>, Array2<f32>) {
+    let normal = classes.iter().filter(|&&c| c == 0).count().max(1);
+    let mut rows = Vec::new();
+    for class in 0..class_count {
+        let members: Vec<usize> = (0..classes.len()).filter(|&i| classes[i] == class).collect();
+        if members.is_empty() {
+            continue;
+        }
+        let wanted = if class == 0 { members.len() } else { normal.max(members.len()) };
+        rows.extend((0..wanted).map(|i| members[i % members.len()]));
+    }
+    let mut targets = Array2::zeros((rows.len(), class_count));
+    for (i, &r) in rows.iter().enumerate() {
+        targets[[i, classes[r]]] = 1.0;
+    }
+    (inputs.select(Axis(0), &rows), targets)
+}
+
+/// A softmax classifier `inputs → classes` with `hidden` tanh units (none: a perceptron),
+/// trained on balanced, standardised samples; the returned net reads raw inputs.
+pub fn fit_classifier(
+    inputs: ArrayView2<f32>,
+    classes: &[usize],
+    class_count: usize,
+    hidden: Option<usize>,
+    budget: &Budget,
+    seed_offset: u64,
+) -> Result<Network, Error> {
+    let scale = Standardizer::fit(inputs);
+    let (x, t) = balanced(scale.apply(inputs).view(), classes, class_count);
+    let layers: Vec<(usize, Activation)> =
+        hidden.map(|h| (h, Activation::Tanh)).into_iter().chain([(class_count, Activation::Linear)]).collect();
+    let mut net = Network::random(inputs.ncols(), &layers, budget.seed.wrapping_add(seed_offset));
+    fit(&mut net, Samples::new(x.view(), t.view()), None, &budget.config(Loss::SoftmaxCrossEntropy, seed_offset))?;
+    Ok(scale.fold_into_input(net)?)
+}
+
+/// A labelled emphasis model around `predictor` (the trained prediction net, or the identity for
+/// the last-fault-free baseline).
+pub fn supervised_model(
+    name: &str,
+    kind: ModelKind,
+    predictor: Network,
+    rows: ArrayView2<f32>,
+    labels: &[Option<usize>],
+    fault_types: Vec<String>,
+    budget: &Budget,
+) -> Result<Model, Error> {
+    let normal_rows: Vec<usize> = (0..rows.nrows()).filter(|&t| labels[t].is_none()).collect();
+    let background = mean_background(rows.select(Axis(0), &normal_rows).view());
+    let (mut inputs, mut classes) = detector_inputs(&predictor, rows, labels, ArrayView1::from(&background[..]));
+    let spread = residual_spread(&predictor, rows, Some(labels));
+    let class_count = fault_types.len() + 1;
+    let net = fit_classifier(inputs.view(), &classes, class_count, Some(budget.detector_hidden), budget, 2)?;
+    let mut model = Model {
+        name: name.to_string(),
+        kind,
+        shape: Shape::new(1, rows.ncols())?,
+        range: value_range(rows),
+        task: None,
+        expectation: Expectation::Predictor { net: predictor },
+        role: Role::Emphasize { detector: Some(Detector { net, fault_types }), residual_spread: Some(spread) },
+        background,
+        calibration: None,
+    };
+    // A second round on the expectations the stream really holds under the feed policy (after a
+    // misjudged wafer they differ from the ideal ones), so the detector learns to recover.
+    let (seen, seen_classes) = stream_inputs(&model, rows, labels)?;
+    inputs = concatenate![Axis(0), inputs, seen];
+    classes.extend(seen_classes);
+    let net = fit_classifier(inputs.view(), &classes, class_count, Some(budget.detector_hidden), budget, 4)?;
+    if let Role::Emphasize { detector: Some(d), .. } = &mut model.role {
+        d.net = net;
+    }
+    model.validate()?;
+    Ok(model)
+}
+
+/// The detector inputs of `rows` as a stream of `model` sees them, where its expectation differs
+/// from the ideal one (the prediction from the last truly normal row).
+fn stream_inputs(model: &Model, rows: ArrayView2<f32>, labels: &[Option<usize>]) -> Result<(Array2<f32>, Vec<usize>), Error> {
+    let Expectation::Predictor { net } = &model.expectation else {
+        return Ok((Array2::zeros((0, 3 * rows.ncols())), Vec::new()));
+    };
+    let ideal = net.forward_batch(rows);
+    let previous = last_normal_before(rows.nrows(), Some(labels));
+    let mut state = StreamState::default();
+    let mut inputs = Vec::new();
+    let mut classes = Vec::new();
+    for (t, row) in rows.outer_iter().enumerate() {
+        let s = step(model, &state, &row.to_vec())?;
+        if let (Some(e), Some(p)) = (&s.result.expectation, previous[t]) {
+            let gap = e.iter().zip(ideal.row(p)).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+            if gap > 1e-4 {
+                inputs.push(detector_input(ArrayView1::from(&e[..]), row));
+                classes.push(labels[t].map_or(0, |k| k + 1));
+            }
+        }
+        state = s.state;
+    }
+    Ok((stack_rows(&inputs, 3 * rows.ncols()), classes))
+}
+
+/// Share of the rows held out (at the end of the stream) to calibrate an unlabelled model.
+pub const CALIBRATION_SHARE: f32 = 0.25;
+
+/// An unlabelled emphasis model: every row is taken as normal. The prediction net trains on the
+/// first rows; the residual spread comes from them too; the fault score is calibrated on the
+/// rest, stepping through them as a stream would.
+pub fn unsupervised_model(name: &str, kind: ModelKind, rows: ArrayView2<f32>, budget: &Budget) -> Result<Model, Error> {
+    let held_out = ((rows.nrows() as f32 * CALIBRATION_SHARE).round() as usize).max(2);
+    if rows.nrows() < held_out + 3 {
+        return Err(Error::Usage(format!("an unlabelled model needs at least {} rows", held_out + 3)));
+    }
+    let split = rows.nrows() - held_out;
+    let train = rows.slice(ndarray::s![..split, ..]);
+    let predictor = fit_predictor(train, None, budget)?;
+    let residual_spread = residual_spread(&predictor, train, None);
+    let mut model = Model {
+        name: name.to_string(),
+        kind,
+        shape: Shape::new(1, rows.ncols())?,
+        range: value_range(rows),
+        task: None,
+        expectation: Expectation::Predictor { net: predictor },
+        role: Role::Emphasize { detector: None, residual_spread: Some(residual_spread) },
+        background: mean_background(train),
+        calibration: None,
+    };
+    model.calibration = Calibration::from_normal(calibration_statistics(&model, rows, split)?);
+    model.validate()?;
+    Ok(model)
+}
+
+/// The difference statistic of rows `from..`, stepping through them as a stream that started
+/// at row `from − 1` (the model has no calibration yet, so every row feeds the expectation).
+fn calibration_statistics(model: &Model, rows: ArrayView2<f32>, from: usize) -> Result<Vec<f32>, Error> {
+    let Role::Emphasize { residual_spread, .. } = &model.role else { return Ok(Vec::new()) };
+    let mut state = step(model, &StreamState::default(), &rows.row(from - 1).to_vec())?.state;
+    let mut statistics = Vec::with_capacity(rows.nrows() - from);
+    for row in rows.slice(ndarray::s![from.., ..]).outer_iter() {
+        let s = step(model, &state, &row.to_vec())?;
+        if let Some(d) = &s.result.difference {
+            statistics.push(difference_statistic(d, residual_spread.as_deref()));
+        }
+        state = s.state;
+    }
+    Ok(statistics)
+}
+
+/// The range of the values, as the model's input range (it is only reported).
+fn value_range(rows: ArrayView2<f32>) -> InputRange {
+    let low = rows.iter().copied().fold(f32::INFINITY, f32::min);
+    let high = rows.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    if low.is_finite() && high.is_finite() && low < high {
+        InputRange { low, high }
+    } else {
+        InputRange::UNIT
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn folding_the_standardisation_keeps_the_outputs() {
+        let rows = ndarray::array![[1.0f32, 200.0], [3.0, 400.0], [2.0, 100.0]];
+        let scale = Standardizer::fit(rows.view());
+        let net = Network::random(2, &[(3, Activation::Tanh), (2, Activation::Linear)], 5);
+        let on_standard = net.forward_batch(scale.apply(rows.view()).view());
+        let expected = &on_standard * &scale.spread.view().insert_axis(Axis(0)) + scale.mean.view().insert_axis(Axis(0));
+        let folded = scale.fold_into_output(scale.fold_into_input(net).expect("fold")).expect("fold");
+        let got = folded.forward_batch(rows.view());
+        for (a, b) in got.iter().zip(expected.iter()) {
+            assert!((a - b).abs() < 1e-3 * b.abs().max(1.0), "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn last_normal_skips_faults() {
+        let labels = [None, Some(0), Some(1), None, None];
+        assert_eq!(last_normal_before(5, Some(&labels)), vec![None, Some(0), Some(0), Some(0), Some(3)]);
+    }
+}

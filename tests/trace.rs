@@ -1,0 +1,113 @@
+//! User trace streams: the table reader, unlabelled calibration, `train trace` and `score`.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use expectd::filter::ModelKind;
+use expectd::tasks::wafer::eval::run_stream;
+use expectd::tasks::wafer::generator::generate;
+use expectd::tasks::wafer::train::{unsupervised_model, Budget};
+
+fn normal_traces(wafers: usize, seed: u64) -> ndarray::Array2<f32> {
+    let run = generate(wafers, seed);
+    let normal: Vec<usize> = (0..wafers).filter(|&i| run.labels[i].is_none()).collect();
+    run.traces.select(ndarray::Axis(0), &normal)
+}
+
+/// A stationary process: three slow latent AR(1) factors seen through 16 sensors, plus noise.
+fn stationary_stream(rows: usize, seed: u64) -> ndarray::Array2<f32> {
+    use rand::Rng;
+    let mut rng = expectd::net::rng_from_seed(seed);
+    let mut z = [0.0f32; 3];
+    ndarray::Array2::from_shape_fn((rows, 16), |(_, j)| {
+        if j == 0 {
+            for v in &mut z {
+                *v = 0.95 * *v + 0.3 * (rng.random::<f32>() - 0.5);
+            }
+        }
+        let mix: f32 = z.iter().enumerate().map(|(k, v)| v * ((j * (k + 1)) as f32 * 0.4).sin()).sum();
+        10.0 + mix + 0.05 * (rng.random::<f32>() - 0.5)
+    })
+}
+
+#[test]
+fn unlabelled_fault_score_alarms_on_about_a_fraction_a_of_normal_rows() {
+    let stream = stationary_stream(5000, 7);
+    let train = stream.slice(ndarray::s![..2000, ..]);
+    let model =
+        unsupervised_model("trace", ModelKind::Trace, train, &Budget { max_epochs: 60, ..Budget::new(7) }).expect("model");
+    // Later normal rows of the same process.
+    let test = stream.slice(ndarray::s![2000.., ..]);
+    for a in [0.05f32, 0.2] {
+        let verdicts = run_stream(&model, test, a).expect("stream");
+        let share = verdicts.iter().filter(|v| v.flagged).count() as f32 / verdicts.len() as f32;
+        assert!((share - a).abs() < 0.5 * a + 0.01, "a = {a}: {share} of normal rows alarmed");
+    }
+}
+
+fn expectd() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_expectd"))
+}
+
+#[test]
+fn train_trace_then_score_runs_every_row_in_order() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = dir.path().join("stream.csv");
+    let rows = normal_traces(400, 3);
+    let text: String = rows.outer_iter().map(|r| r.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(",") + "\n").collect();
+    std::fs::write(&data, text).expect("write");
+    let model = dir.path().join("trace.model");
+    let out = expectd().args(["train", "trace", "--data"]).arg(&data).arg("--out").arg(&model).output().expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = expectd().args(["score", "--csv", "--model"]).arg(&model).arg("--data").arg(&data).output().expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(lines.len(), rows.nrows() + 1);
+    assert!(lines[0].starts_with("row,"));
+    let scores: Vec<f32> = lines[1..].iter().map(|l| l.split(',').nth(3).and_then(|s| s.parse().ok()).expect("score")).collect();
+    assert!(scores.iter().all(|s| (0.0..=1.0).contains(s)));
+
+    // A row of the wrong width is a clear error.
+    std::fs::write(&data, "1,2,3\n4,5,6\n").expect("write");
+    let out = expectd().args(["score", "--model"]).arg(&model).arg("--data").arg(&data).output().expect("runs");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("values"));
+}
+
+fn shared_data(rel: &str) -> Option<PathBuf> {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data").join(rel);
+    if path.exists() {
+        Some(path)
+    } else {
+        eprintln!("skipping: {} is absent", path.display());
+        None
+    }
+}
+
+#[test]
+fn ucr_wafer_labelled_eval_prints_every_method() {
+    let Some(path) = shared_data("ucr-wafer/Wafer_TRAIN.tsv") else { return };
+    let out = expectd().args(["eval", "wafer", "--json", "--train"]).arg(&path).output().expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(v["task"], "wafer");
+    for m in ["expectation", "perceptron", "no_state", "last_good", "nearest_neighbour"] {
+        let d = v["methods"][m]["detection"].as_f64().expect("detection");
+        assert!((0.0..=1.0).contains(&d), "{m}");
+    }
+    assert!(v["methods"]["expectation"]["detection"].as_f64().unwrap_or(0.0) > 0.8);
+}
+
+#[test]
+fn tep_reads_the_transposed_normal_file_and_scores_each_fault() {
+    let Some(dir) = shared_data("tep") else { return };
+    let out = expectd().args(["eval", "wafer", "--json", "--tep"]).arg(&dir).output().expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    let faults = v["faults"].as_array().expect("faults");
+    assert_eq!(faults.len(), 21);
+    // Fault 1 (a step in the A/C feed ratio) is caught by every method.
+    assert!(faults[0]["expectation"].as_f64().unwrap_or(0.0) > 0.9);
+    assert!(v["normal_held_out"]["expectation"].as_f64().unwrap_or(1.0) < 0.1);
+}

@@ -1,0 +1,56 @@
+//! The wafer task end to end on a short generated run.
+
+use expectd::filter::{step, StreamState, TaskOutput};
+use expectd::modelfile;
+use expectd::tasks::wafer::eval::{generated, run_stream};
+use expectd::tasks::wafer::generator::{generate, FAULT_TYPES, TRACE_LEN};
+use expectd::tasks::wafer::train::{fit_predictor, supervised_model, Budget};
+
+fn small_budget(seed: u64) -> Budget {
+    Budget { max_epochs: 60, ..Budget::new(seed) }
+}
+
+#[test]
+fn expectation_has_fewer_false_detections_than_the_no_state_net() {
+    let methods = generated(2, 1500, 800, &small_budget(2)).expect("runs");
+    let expectation = methods["expectation"];
+    let no_state = methods["no_state"];
+    assert!(expectation.false_detection < no_state.false_detection, "expectation {expectation:?} vs no state {no_state:?}");
+    assert!(expectation.detection > 0.6, "expectation detects {}", expectation.detection);
+    for name in ["perceptron", "last_good"] {
+        assert!(methods.contains_key(name), "{name} missing");
+    }
+}
+
+#[test]
+fn a_wafer_model_round_trips_and_types_faults_through_the_step() {
+    let run = generate(1200, 4);
+    let budget = small_budget(4);
+    let predictor = fit_predictor(run.traces.view(), Some(&run.labels), &budget).expect("predictor");
+    let types = FAULT_TYPES.iter().map(|s| s.to_string()).collect();
+    let model =
+        supervised_model("wafer", expectd::filter::ModelKind::Wafer, predictor, run.traces.view(), &run.labels, types, &budget)
+            .expect("model");
+    let decoded = modelfile::decode(&modelfile::encode(&model).expect("encode")).expect("decode");
+    assert_eq!(decoded, model);
+
+    // The first trace of a stream is scored against the background; later ones carry an expectation.
+    let first = step(&model, &StreamState::default(), run.traces.row(0).as_slice().expect("row")).expect("step");
+    assert!(first.result.expectation.is_none());
+    assert!(first.state.expected.as_ref().is_some_and(|e| e.len() == TRACE_LEN));
+    let second = step(&model, &first.state, run.traces.row(1).as_slice().expect("row")).expect("step");
+    assert!(second.result.expectation.is_some());
+    assert!(matches!(second.result.output, TaskOutput::Fault { ref probabilities, .. } if probabilities.len() == 5));
+
+    // Bad frames are errors, not panics, and leave the caller's state as it was.
+    assert!(step(&model, &first.state, &[0.0; 3]).is_err());
+    let mut bad = run.traces.row(1).to_vec();
+    bad[7] = f32::NAN;
+    assert!(step(&model, &first.state, &bad).is_err());
+
+    let test = generate(400, 99);
+    let verdicts = run_stream(&model, test.traces.view(), 0.0).expect("stream");
+    let flagged_faults = verdicts.iter().zip(&test.labels).filter(|(v, l)| v.flagged && l.is_some()).count();
+    let faults = test.labels.iter().filter(|l| l.is_some()).count();
+    assert!(flagged_faults * 2 > faults, "{flagged_faults} of {faults} faults flagged");
+}
