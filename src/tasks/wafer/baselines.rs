@@ -23,7 +23,7 @@ impl TraceClassifier {
         budget: &Budget,
     ) -> Result<Self, Error> {
         let classes: Vec<usize> = labels.iter().map(|l| l.map_or(0, |k| k + 1)).collect();
-        Ok(TraceClassifier { net: fit_classifier(rows, &classes, fault_types + 1, hidden, budget, 3)? })
+        Ok(TraceClassifier { net: fit_classifier(rows, &Standardizer::fit(rows), &classes, fault_types + 1, hidden, budget, 3)? })
     }
 
     /// Per row, the fault type it is judged to have (`None` = normal).

@@ -13,8 +13,9 @@
 //!
 //! Faults, each on [`FAULT_RATE`] of the wafers (10% in all), independent of the chamber:
 //! - `endpoint`: the endpoint comes 3–8 s early or late (film thickness or etch rate off).
-//! - `power_sag`: the RF generator sags: the main-etch emission dips by 6–15% over 8–20 s.
-//! - `arc`: a micro-arc: a spike of +0.25–0.6 lasting 1–3 s, anywhere after the strike.
+//! - `power_sag`: the RF generator sags: the main-etch emission dips by 10–20% over 15–35 s.
+//! - `arc`: the plasma ignites with an arc: a spike of +0.25–0.6 lasting 1–3 s within the
+//!   strike (seconds 1–6), where ignition arcs happen.
 //! - `pressure_step`: the pressure controller settles off set-point after the endpoint: the
 //!   over-etch level is 12–30% higher or lower.
 
@@ -34,8 +35,6 @@ pub const NOISE: f32 = 0.01;
 const STRIKE_END: f32 = 8.0;
 const NOMINAL_ENDPOINT: f32 = 92.0;
 const NOMINAL_OVER_ETCH: f32 = 0.35;
-/// Wafers over which the run-wide aging dims a clean chamber by 2% and delays its endpoint 1 s.
-pub const AGING_WAFERS: f32 = 1000.0;
 /// Wafers over which the drift terms reach their stated size.
 const DRIFT_SCALE: f32 = 250.0;
 
@@ -133,15 +132,15 @@ fn random_fault(rng: &mut impl Rng, chamber: &Chamber, fault_type: usize) -> Fau
     match fault_type {
         0 => Fault::Endpoint { shift: sign * rng.random_range(3.0..8.0) },
         1 => {
-            let length = rng.random_range(8.0..20.0);
+            let length = rng.random_range(15.0..35.0);
             Fault::PowerSag {
                 start: rng.random_range(15.0..chamber.endpoint - length - 5.0),
                 length,
-                depth: rng.random_range(0.06..0.15),
+                depth: rng.random_range(0.1..0.2),
             }
         }
         2 => Fault::Arc {
-            at: rng.random_range(STRIKE_END as usize + 2..TRACE_LEN - 3),
+            at: rng.random_range(1..STRIKE_END as usize - 2),
             width: rng.random_range(1..=3),
             height: rng.random_range(0.25..0.6),
         },
@@ -178,10 +177,9 @@ pub fn generate(wafers: usize, seed: u64) -> WaferRun {
         walk.0 = 0.98 * walk.0 + gaussian(&mut rng, 0.002);
         walk.1 = 0.98 * walk.1 + gaussian(&mut rng, 0.08);
         let wear = age as f32 / DRIFT_SCALE;
-        let aging = w as f32 / AGING_WAFERS;
         let chamber = Chamber {
-            gain: clean.0 * (1.0 - 0.05 * aging) * (1.0 - 0.22 * wear) + walk.0,
-            endpoint: NOMINAL_ENDPOINT + 2.0 * aging + clean.1 + 6.0 * wear + walk.1 + gaussian(&mut rng, 0.3),
+            gain: clean.0 * (1.0 - 0.22 * wear) + walk.0,
+            endpoint: NOMINAL_ENDPOINT + clean.1 + 6.0 * wear + walk.1 + gaussian(&mut rng, 0.3),
             slope: -0.03 - 0.06 * wear,
             over_etch: NOMINAL_OVER_ETCH + 0.04 * wear,
         };

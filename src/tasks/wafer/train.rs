@@ -211,13 +211,13 @@ pub fn balanced(inputs: ArrayView2<f32>, classes: &[usize], class_count: usize) 
 /// trained on balanced, standardised samples; the returned net reads raw inputs.
 pub fn fit_classifier(
     inputs: ArrayView2<f32>,
+    scale: &Standardizer,
     classes: &[usize],
     class_count: usize,
     hidden: Option<usize>,
     budget: &Budget,
     seed_offset: u64,
 ) -> Result<Network, Error> {
-    let scale = Standardizer::fit(inputs);
     let (x, t) = balanced(scale.apply(inputs).view(), classes, class_count);
     let layers: Vec<(usize, Activation)> =
         hidden.map(|h| (h, Activation::Tanh)).into_iter().chain([(class_count, Activation::Linear)]).collect();
@@ -242,7 +242,15 @@ pub fn supervised_model(
     let (mut inputs, mut classes) = detector_inputs(&predictor, rows, labels, ArrayView1::from(&background[..]));
     let spread = residual_spread(&predictor, rows, Some(labels));
     let class_count = fault_types.len() + 1;
-    let net = fit_classifier(inputs.view(), &classes, class_count, Some(budget.detector_hidden), budget, 2)?;
+    let net = fit_classifier(
+        inputs.view(),
+        &Standardizer::fit(inputs.view()),
+        &classes,
+        class_count,
+        Some(budget.detector_hidden),
+        budget,
+        2,
+    )?;
     let mut model = Model {
         name: name.to_string(),
         kind,
@@ -259,7 +267,15 @@ pub fn supervised_model(
     let (seen, seen_classes) = stream_inputs(&model, rows, labels)?;
     inputs = concatenate![Axis(0), inputs, seen];
     classes.extend(seen_classes);
-    let net = fit_classifier(inputs.view(), &classes, class_count, Some(budget.detector_hidden), budget, 4)?;
+    let net = fit_classifier(
+        inputs.view(),
+        &Standardizer::fit(inputs.view()),
+        &classes,
+        class_count,
+        Some(budget.detector_hidden),
+        budget,
+        4,
+    )?;
     if let Role::Emphasize { detector: Some(d), .. } = &mut model.role {
         d.net = net;
     }
