@@ -163,6 +163,9 @@ enum RoleV1 {
     Deemphasize { gain: f32 },
     Emphasize { detector: Option<(NetV1, Vec<String>)>, residual_spread: Option<Vec<f32>> },
     Saliency { radius: f32, max_radius: f32, growth: f32, lost_error: f32 },
+
+    Emphasize { detector: Option<(NetV1, Vec<String>)> },
+    Saliency { radius: f32, max_radius: f32, growth: f32, lost_peak: f32 },
     Observe,
 }
 
@@ -260,7 +263,7 @@ impl From<&Model> for ModelV1 {
                     residual_spread: residual_spread.clone(),
                 },
                 Role::Saliency(s) => {
-                    RoleV1::Saliency { radius: s.radius, max_radius: s.max_radius, growth: s.growth, lost_error: s.lost_error }
+                    RoleV1::Saliency { radius: s.radius, max_radius: s.max_radius, growth: s.growth, lost_peak: s.lost_peak }
                 }
                 Role::Observe => RoleV1::Observe,
             },
@@ -303,8 +306,8 @@ impl ModelV1 {
                 },
                 residual_spread,
             },
-            RoleV1::Saliency { radius, max_radius, growth, lost_error } => {
-                Role::Saliency(Saliency { radius, max_radius, growth, lost_error })
+            RoleV1::Saliency { radius, max_radius, growth, lost_peak } => {
+                Role::Saliency(Saliency { radius, max_radius, growth, lost_peak })
             }
             RoleV1::Observe => Role::Observe,
         };
