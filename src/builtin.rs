@@ -9,7 +9,12 @@ use crate::filter::Model;
 use crate::modelfile::{self, ModelFileError};
 
 /// (file name, encoded model file) for every built-in model.
-pub const BUILTIN: &[(&str, &[u8])] = &[("cross.model", include_bytes!("../models/cross.model"))];
+pub const BUILTIN: &[(&str, &[u8])] = &[
+    ("cross.model", include_bytes!("../models/cross.model")),
+    ("hand.model", include_bytes!("../models/hand.model")),
+    ("lane.model", include_bytes!("../models/lane.model")),
+    ("wafer.model", include_bytes!("../models/wafer.model")),
+];
 
 /// The built-in models, decoded and validated.
 pub fn builtin_models() -> Result<Vec<Model>, ModelFileError> {

@@ -162,9 +162,6 @@ enum ExpectationV1 {
 enum RoleV1 {
     Deemphasize { gain: f32 },
     Emphasize { detector: Option<(NetV1, Vec<String>)>, residual_spread: Option<Vec<f32>> },
-    Saliency { radius: f32, max_radius: f32, growth: f32, lost_error: f32 },
-
-    Emphasize { detector: Option<(NetV1, Vec<String>)> },
     Saliency { radius: f32, max_radius: f32, growth: f32, lost_peak: f32 },
     Observe,
 }

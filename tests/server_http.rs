@@ -107,7 +107,9 @@ async fn seq_retries_replay_older_seqs_conflict_and_gaps_drop_the_expectation() 
         .flatten()
         .filter_map(|m| m["name"].as_str().map(String::from))
         .collect();
-    assert_eq!(names, ["cross", "cross2"]);
+    let builtin: Vec<&str> = expectd::builtin::BUILTIN.iter().map(|(file, _)| file.trim_end_matches(".model")).collect();
+    assert!(names.iter().any(|n| n == "cross2"), "{names:?}");
+    assert!(builtin.iter().all(|b| names.iter().any(|n| n == b)), "{names:?} misses a built-in");
     assert_eq!(server.frame("t", "cross", None, &frame(0)).await.status, StatusCode::OK);
     let conflict = server.frame("t", "cross2", None, &frame(1)).await;
     assert_eq!((conflict.status, conflict.code().as_str()), (StatusCode::CONFLICT, "model_conflict"));
