@@ -5,7 +5,9 @@
 //! metres between frames, so texture does not persist). The lane marking is a bright, slightly
 //! slanted stripe, thinner toward the top (farther away); its column in row [`LABEL_ROW`] is the
 //! label. It drifts smoothly as the car wanders in its lane: the lateral velocity is a damped
-//! random walk, so the marking moves well under a pixel a frame and never jumps.
+//! random walk, so the marking moves well under a pixel a frame and never jumps. Every
+//! sequence starts at a random column (6–26), slope, width and brightness: these are the
+//! paper's random translations of the training images.
 //!
 //! Every distractor is drawn from its own random stream, so a scene with one distractor and a
 //! scene with all of them share the same road and the same realisation of that distractor; this

@@ -13,15 +13,19 @@ use crate::filter::{fit_expectation_head, Calibration, Model};
 use crate::net::{fit, Loss, Optimizer, Progress, Samples, TrainConfig};
 use crate::Error;
 
-/// Hidden tanh units. ALVINN used 4–5; a few more give the expectation head room to draw a
-/// sharp marking at any column and slope, yet far too few to also encode cars, reflections or
-/// extra markings, which is what keeps those out of the expectation (see BENCHMARKS.md for the
-/// sizes tried).
+/// Hidden tanh units. ALVINN's 4–5 are enough to track, but the expectation head is linear in
+/// the hidden units, so with 8 its picture of the next frame is a smear a few columns wide and
+/// filtering eats the marking's own edges; 32 draw a sharp marking at any column and slope.
+/// The hidden units are trained on task error only, so they still carry no cars, reflections or
+/// extra markings, and the expectation cannot draw them. Chosen on development seeds 90–99
+/// (8/16/32/48 tried; 48 gave no lower attention error).
 pub const HIDDEN: usize = 32;
 
-/// De-emphasis gain `k` in `min(1, k·d)`. The marking is ≈ 0.8 above the road; a pixel that
-/// differs from its expectation by half of that (0.4) is removed entirely, one that differs by
-/// the road's texture and noise (≲ 0.1) keeps over 70% of its value.
+/// De-emphasis gain `k` in `min(1, k·d)`. The marking is ≈ 0.8 above the road, so a surprise
+/// of its size (a car, an extra marking where none was expected) loses ≈ 80%, while the
+/// road's texture and noise (d ≲ 0.2) keep ≥ 80% of their value. Larger gains (1.5, 2.5) also
+/// remove the leading edge of a marking that moved more than expected, and lose on half the
+/// development seeds; smaller ones (0.6, 0.7) remove too little of the distractors.
 pub const GAIN: f32 = 1.0;
 
 #[derive(Clone, Debug, PartialEq)]
