@@ -166,7 +166,7 @@ fn write_row(csv: &mut String, file: &str, sequence: &str, model: &Model, result
             let index = fault_type.map_or(0, |t| t + 1);
             let name = match (&model.role, fault_type) {
                 (_, None) => "normal".to_string(),
-                (Role::Emphasize { detector: Some(d) }, Some(t)) => {
+                (Role::Emphasize { detector: Some(d), .. }, Some(t)) => {
                     d.fault_types.get(*t).cloned().unwrap_or_else(|| t.to_string())
                 }
                 (_, Some(t)) => t.to_string(),
