@@ -19,6 +19,8 @@ pub enum Error {
     #[error(transparent)]
     Dataset(#[from] DatasetError),
     #[error(transparent)]
+    Server(#[from] crate::server::ServerError),
+    #[error(transparent)]
     Load(#[from] LoadError),
     #[error("cannot write {path}: {source}")]
     Output { path: String, source: std::io::Error },

@@ -161,8 +161,8 @@ enum ExpectationV1 {
 #[derive(Serialize, Deserialize)]
 enum RoleV1 {
     Deemphasize { gain: f32 },
-    Emphasize { detector: Option<(NetV1, Vec<String>)> },
-    Saliency { radius: f32, max_radius: f32, growth: f32, lost_error: f32 },
+    Emphasize { detector: Option<(NetV1, Vec<String>)>, residual_spread: Option<Vec<f32>> },
+    Saliency { radius: f32, max_radius: f32, growth: f32, lost_peak: f32 },
     Observe,
 }
 
@@ -255,11 +255,12 @@ impl From<&Model> for ModelV1 {
             },
             role: match &m.role {
                 Role::Deemphasize { gain } => RoleV1::Deemphasize { gain: *gain },
-                Role::Emphasize { detector } => {
-                    RoleV1::Emphasize { detector: detector.as_ref().map(|d| ((&d.net).into(), d.fault_types.clone())) }
-                }
+                Role::Emphasize { detector, residual_spread } => RoleV1::Emphasize {
+                    detector: detector.as_ref().map(|d| ((&d.net).into(), d.fault_types.clone())),
+                    residual_spread: residual_spread.clone(),
+                },
                 Role::Saliency(s) => {
-                    RoleV1::Saliency { radius: s.radius, max_radius: s.max_radius, growth: s.growth, lost_error: s.lost_error }
+                    RoleV1::Saliency { radius: s.radius, max_radius: s.max_radius, growth: s.growth, lost_peak: s.lost_peak }
                 }
                 Role::Observe => RoleV1::Observe,
             },
@@ -295,14 +296,15 @@ impl ModelV1 {
         };
         let role = match self.role {
             RoleV1::Deemphasize { gain } => Role::Deemphasize { gain },
-            RoleV1::Emphasize { detector } => Role::Emphasize {
+            RoleV1::Emphasize { detector, residual_spread } => Role::Emphasize {
                 detector: match detector {
                     Some((net, fault_types)) => Some(Detector { net: net.into_network()?, fault_types }),
                     None => None,
                 },
+                residual_spread,
             },
-            RoleV1::Saliency { radius, max_radius, growth, lost_error } => {
-                Role::Saliency(Saliency { radius, max_radius, growth, lost_error })
+            RoleV1::Saliency { radius, max_radius, growth, lost_peak } => {
+                Role::Saliency(Saliency { radius, max_radius, growth, lost_peak })
             }
             RoleV1::Observe => Role::Observe,
         };
