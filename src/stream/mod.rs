@@ -360,7 +360,11 @@ impl Store {
             let from = if gap { &fresh } else { stream.next.as_ref().unwrap_or(&fresh) };
             let step = filter::step(&model.model, from, frame)?;
             stream.prev = if gap { fresh } else { stream.next.take().unwrap_or_default() };
-            stream.last_frame.copy_from_slice(frame);
+            // Same model, so the same length (step checked it); reuse the allocation.
+            match stream.last_frame.len() == frame.len() {
+                true => stream.last_frame.copy_from_slice(frame),
+                false => stream.last_frame = frame.into(),
+            }
             stream.next = Some(step.state);
             stream.gap = gap;
             stream.last_seq = seq;
