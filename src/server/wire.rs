@@ -157,7 +157,7 @@ impl Serialize for OutputWire<'_> {
             }
             TaskOutput::Fault { fault_type, probabilities } => {
                 let name = match (&self.model.role, fault_type) {
-                    (Role::Emphasize { detector: Some(d) }, Some(i)) => d.fault_types.get(*i).map(String::as_str),
+                    (Role::Emphasize { detector: Some(d), .. }, Some(i)) => d.fault_types.get(*i).map(String::as_str),
                     _ => None,
                 };
                 map.serialize_entry("fault", &fault_type.is_some())?;
@@ -265,7 +265,7 @@ impl<'a> From<&'a CatalogModel> for ModelWire<'a> {
             (Some(Readout::Gaussian { axes }), _) => {
                 ReadoutWire::Positions { axes: axes.iter().map(|a| a.name.as_str()).collect() }
             }
-            (None, Role::Emphasize { detector: Some(d) }) => ReadoutWire::Fault { fault_types: &d.fault_types },
+            (None, Role::Emphasize { detector: Some(d), .. }) => ReadoutWire::Fault { fault_types: &d.fault_types },
             (None, _) => ReadoutWire::None,
         };
         ModelWire {
