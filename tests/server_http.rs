@@ -420,3 +420,40 @@ async fn the_openapi_contract_matches_the_router() {
         assert!(codes.contains(&code), "{code} is not documented");
     }
 }
+
+/// Whatever models are built in, each answers with an output named by its readout.
+#[tokio::test]
+async fn every_builtin_model_answers_with_its_readout() {
+    use expectd::filter::{Readout, Role};
+    let server = TestServer::start(config()).await;
+    for model in expectd::builtin::builtin_models().expect("built-in models") {
+        let n = model.shape.len();
+        let values: Vec<f32> =
+            (0..n).map(|i| model.range.low + (model.range.high - model.range.low) * ((i * 7) % 13) as f32 / 12.0).collect();
+        let stream = format!("generic-{}", model.name);
+        for seq in 0..2 {
+            let reply = server.frame(&stream, &model.name, Some(seq), &values).await;
+            assert_eq!(reply.status, StatusCode::OK, "{}: {:?}", model.name, reply.body);
+            let r = reply.json();
+            let output = &r["output"];
+            match (model.task.as_ref().map(|t| &t.readout), &model.role) {
+                (Some(Readout::Classes { labels }), _) => {
+                    assert!(output["label"].as_str().is_some_and(|l| labels.iter().any(|x| x == l)), "{output}");
+                }
+                (Some(Readout::Gaussian { axes }), _) => {
+                    for axis in axes {
+                        assert!(output[axis.name.as_str()].is_number(), "{} lacks {}: {output}", model.name, axis.name);
+                    }
+                    assert!(output["units"].is_array());
+                }
+                (None, Role::Emphasize { detector: Some(_), .. }) => {
+                    assert!(output["fault"].is_boolean(), "{output}");
+                }
+                _ => {}
+            }
+            assert!(r["fault_score"].as_f64().is_some_and(|s| (0.0..=1.0).contains(&s)));
+        }
+        let view = server.get(&format!("/v1/streams/{stream}/view.png?layer=filtered")).await;
+        assert_eq!(view.status, StatusCode::OK, "{}", model.name);
+    }
+}
