@@ -76,7 +76,8 @@ pub struct ServeArgs {
     /// Largest request body or WebSocket message, in bytes.
     #[arg(long, env = "EXPECTD_MAX_BODY", default_value_t = DEFAULT_MAX_BODY)]
     pub max_body: usize,
-    /// Most HTTP frames processed at once; more get 503 with Retry-After.
+    /// Most frames processed at once; more get 503 with Retry-After (an `overloaded` error
+    /// message on a WebSocket).
     #[arg(long, env = "EXPECTD_MAX_INFLIGHT", default_value_t = DEFAULT_MAX_INFLIGHT)]
     pub max_inflight: usize,
     /// Seconds in-flight requests get to finish on SIGTERM/SIGINT.

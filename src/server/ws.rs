@@ -115,6 +115,8 @@ impl Session {
 
     fn reply(&self, payload: &[u8], text: bool) -> Result<String, ApiError> {
         let app = &self.app;
+        // Socket frames share the HTTP frames' in-flight bound.
+        let _permit = app.inflight.try_acquire().map_err(|_| ApiError::Overloaded)?;
         if !text {
             return process(
                 app,
