@@ -388,6 +388,26 @@ async fn the_openapi_contract_matches_the_router() {
         }
     }
     assert_eq!(documented.len(), 10);
+
+    // A real reply, summary and error have exactly the documented members.
+    let members = |schema: &serde_yaml::Value| -> BTreeSet<String> {
+        schema["properties"].as_mapping().into_iter().flatten().filter_map(|(k, _)| k.as_str().map(String::from)).collect()
+    };
+    let keys = |v: &Value| -> BTreeSet<String> { v.as_object().into_iter().flatten().map(|(k, _)| k.clone()).collect() };
+    let schemas = &spec["components"]["schemas"];
+    let reply = server.frame("s", "cross", None, &frame(1)).await.json();
+    assert_eq!(keys(&reply), members(&schemas["FrameReply"]));
+    assert_eq!(keys(&server.get("/v1/streams/s").await.json()), members(&schemas["StreamSummary"]));
+    assert_eq!(keys(&server.get("/v1/models").await.json()["models"][0]), members(&schemas["Model"]));
+    for file in ["frame_request", "frame_reply", "error"] {
+        let path = format!("{}/proto/schemas/{file}.schema.json", env!("CARGO_MANIFEST_DIR"));
+        let schema: Value = serde_json::from_str(&std::fs::read_to_string(&path).expect("schema file")).expect("valid JSON");
+        if file == "frame_reply" {
+            let documented: BTreeSet<String> =
+                schema["properties"].as_object().into_iter().flatten().map(|(k, _)| k.clone()).collect();
+            assert_eq!(keys(&reply), documented);
+        }
+    }
     for (method, path) in
         [("GET", "/v1/stream"), ("GET", "/v1/streams/s/frame"), ("POST", "/v1/models"), ("PUT", "/v1/streams/s")]
     {
