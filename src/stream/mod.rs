@@ -29,9 +29,10 @@ pub const SHARDS: usize = 64;
 /// Longest stream name, in bytes.
 pub const MAX_ID_LEN: usize = 128;
 
-/// A checked stream name: 1 to [`MAX_ID_LEN`] characters from `[A-Za-z0-9._~-]`.
+/// A checked stream name: 1 to [`MAX_ID_LEN`] characters from `[A-Za-z0-9._~-]`. Shared, so
+/// the map and the recency order hold it without copying the text on every frame.
 #[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub struct StreamId(Box<str>);
+pub struct StreamId(Arc<str>);
 
 impl StreamId {
     pub fn parse(name: &str) -> Result<Self, StreamError> {
