@@ -5,9 +5,12 @@ FROM rust:1.95-slim-bookworm AS build
 WORKDIR /src
 # Dependencies first, so source edits do not rebuild them.
 COPY Cargo.toml Cargo.lock ./
-RUN mkdir src && echo 'fn main() {}' > src/main.rs && touch src/lib.rs \
+# (Stub sources, including the bench that Cargo.toml names, so the manifest resolves.)
+RUN mkdir src benches && echo 'fn main() {}' > src/main.rs && touch src/lib.rs \
+    && echo 'fn main() {}' > benches/step.rs \
     && cargo build --release --locked --bin expectd || true
 COPY src ./src
+COPY benches ./benches
 COPY models ./models
 RUN touch src/main.rs src/lib.rs && cargo build --release --locked --bin expectd \
     && strip target/release/expectd
