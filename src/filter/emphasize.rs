@@ -1,5 +1,3 @@
-use ndarray::ArrayView1;
-
 use super::step::{argmax, calibrated, mean};
 use super::{Detector, Expectation, Model, Step, StepResult, StreamState, TaskOutput};
 use crate::net::softmax_in_place;
@@ -57,7 +55,7 @@ pub(super) fn step(
     let (output, fault_score) = match judge.detector {
         Some(d) => {
             let input: Vec<f32> = reference.iter().chain(frame).chain(judged_difference).copied().collect();
-            let mut probabilities = d.net.forward(ArrayView1::from(&input[..])).to_vec();
+            let mut probabilities = d.net.forward_vec(&input);
             softmax_in_place(&mut probabilities);
             let class = argmax(&probabilities);
             let fault_score = 1.0 - probabilities.first().copied().unwrap_or(1.0);
@@ -71,7 +69,7 @@ pub(super) fn step(
     };
     let next = match &model.expectation {
         Expectation::Predictor { net } => {
-            let forward = |input: &[f32]| net.forward(ArrayView1::from(input)).to_vec().into_boxed_slice();
+            let forward = |input: &[f32]| net.forward_vec(input).into_boxed_slice();
             match (expected, judge.residual_spread) {
                 (Some(e), Some(spread)) if !judged_normal => Some(forward(&winsorised(frame, e, spread))),
                 (Some(_), None) if !judged_normal => state.expected.clone(),

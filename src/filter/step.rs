@@ -1,5 +1,3 @@
-use ndarray::ArrayView1;
-
 use super::readout::fit_gaussian;
 use super::{Expectation, Model, Readout, Role, Track};
 use crate::net::softmax_in_place;
@@ -92,15 +90,16 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
 /// Task network output and hidden units for one input.
 pub(super) fn run_task(model: &Model, input: &[f32]) -> (Vec<f32>, Option<Vec<f32>>) {
     let Some(task) = &model.task else { return (Vec::new(), None) };
-    let mut a = ArrayView1::from(input).to_owned();
     let mut hidden = None;
+    let mut a: Option<Vec<f32>> = None;
     for (i, layer) in task.net.layers().iter().enumerate() {
-        a = layer.forward(a.view());
+        let next = layer.forward_vec(a.as_deref().unwrap_or(input));
         if i + 1 == task.hidden_layers {
-            hidden = Some(a.to_vec());
+            hidden = Some(next.clone());
         }
+        a = Some(next);
     }
-    (a.to_vec(), hidden)
+    (a.unwrap_or_else(|| input.to_vec()), hidden)
 }
 
 pub(super) fn read(model: &Model, units: Vec<f32>) -> TaskOutput {
@@ -153,8 +152,8 @@ fn learned(
 ) -> Step {
     let (units, hidden) = run_task(model, filtered.as_deref().unwrap_or(frame));
     let next = match (&model.expectation, hidden) {
-        (Expectation::TaskHidden { head }, Some(h)) => Some(head.forward(ArrayView1::from(&h[..])).to_vec().into_boxed_slice()),
-        (Expectation::Predictor { net }, _) => Some(net.forward(ArrayView1::from(frame)).to_vec().into_boxed_slice()),
+        (Expectation::TaskHidden { head }, Some(h)) => Some(head.forward_vec(&h).into_boxed_slice()),
+        (Expectation::Predictor { net }, _) => Some(net.forward_vec(frame).into_boxed_slice()),
         _ => None,
     };
     let fault_score = calibrated(model, difference.as_deref().map(mean));

@@ -69,41 +69,34 @@ impl Dense {
 
     /// One sample.
     pub fn forward(&self, x: ArrayView1<f32>) -> Array1<f32> {
-        let mut y = vec![0.0; self.outputs()];
-        match x.as_slice() {
-            Some(xs) => self.forward_into(xs, &mut y),
-            None => self.forward_into(&x.to_vec(), &mut y),
-        }
-        Array1::from(y)
+        Array1::from(match x.as_slice() {
+            Some(xs) => self.forward_vec(xs),
+            None => self.forward_vec(&x.to_vec()),
+        })
     }
 
-    /// One sample into a caller's buffer, without allocating: the serving hot path.
-    /// `x` must have `inputs()` values and `out` `outputs()`.
-    pub fn forward_into(&self, x: &[f32], out: &mut [f32]) {
+    /// One sample, as a new vector: the serving hot path (no zero-fill, no copies).
+    pub fn forward_vec(&self, x: &[f32]) -> Vec<f32> {
+        let mut out = self.bias.to_vec();
+        self.accumulate(x, &mut out);
+        self.activation.apply_slice(&mut out);
+        out
+    }
+
+    /// `out += W x`. `x` must have `inputs()` values and `out` `outputs()`.
+    fn accumulate(&self, x: &[f32], out: &mut [f32]) {
         debug_assert_eq!(x.len(), self.inputs());
         debug_assert_eq!(out.len(), self.outputs());
-        out.copy_from_slice(self.bias.as_slice().unwrap_or(&[]));
-        let rows = self.outputs();
-        let Some(w) = self.weights.as_slice_memory_order() else {
-            // Only reached for weights in neither standard order (not built by this module).
-            for (o, row) in out.iter_mut().zip(self.weights.outer_iter()) {
-                *o += row.iter().zip(x).map(|(w, x)| w * x).sum::<f32>();
-            }
-            self.activation.apply_slice(out);
-            return;
-        };
-        if self.weights.is_standard_layout() {
-            for (o, row) in out.iter_mut().zip(w.chunks_exact(x.len().max(1))) {
-                *o += dot(row, x);
-            }
-        } else {
-            for (&xk, column) in x.iter().zip(w.chunks_exact(rows.max(1))) {
-                for (o, &c) in out.iter_mut().zip(column) {
-                    *o += xk * c;
+        match self.weights.as_slice_memory_order() {
+            Some(w) if self.weights.is_standard_layout() => add_row_dots(w, x, out),
+            Some(w) => add_scaled_columns(w, self.outputs().max(1), x, out),
+            // Weights in neither standard order (never built by this module).
+            None => {
+                for (o, row) in out.iter_mut().zip(self.weights.outer_iter()) {
+                    *o += row.iter().zip(x).map(|(w, x)| w * x).sum::<f32>();
                 }
             }
         }
-        self.activation.apply_slice(out);
     }
 
     /// A batch, one sample per row.
@@ -130,11 +123,47 @@ fn in_forward_order(weights: Array2<f32>) -> Array2<f32> {
     out
 }
 
+const LANES: usize = 16;
+
+/// `out[r] += row_r · x` for rows stored one after another. Four rows per pass share each load
+/// of `x`. Every row is summed exactly as [`dot`] sums it (sixteen accumulators, then the tail),
+/// so results do not depend on the blocking.
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+sse4.1"))]
+fn add_row_dots(rows: &[f32], x: &[f32], out: &mut [f32]) {
+    let n = x.len().max(1);
+    let mut blocks = rows.chunks_exact(4 * n).zip(out.chunks_exact_mut(4));
+    for (block, o) in &mut blocks {
+        let (r0, rest) = block.split_at(n);
+        let (r1, rest) = rest.split_at(n);
+        let (r2, r3) = rest.split_at(n);
+        let mut acc = [[0.0f32; LANES]; 4];
+        let rows4 = r0.chunks_exact(LANES).zip(r1.chunks_exact(LANES)).zip(r2.chunks_exact(LANES)).zip(r3.chunks_exact(LANES));
+        for (xc, (((a, b), c), d)) in x.chunks_exact(LANES).zip(rows4) {
+            for i in 0..LANES {
+                acc[0][i] += a[i] * xc[i];
+                acc[1][i] += b[i] * xc[i];
+                acc[2][i] += c[i] * xc[i];
+                acc[3][i] += d[i] * xc[i];
+            }
+        }
+        let done = x.len() / LANES * LANES;
+        for (k, (row, acc)) in [r0, r1, r2, r3].iter().zip(&acc).enumerate() {
+            let tail: f32 = row[done..].iter().zip(&x[done..]).map(|(w, x)| w * x).sum();
+            o[k] += acc.iter().sum::<f32>() + tail;
+        }
+    }
+    let done_rows = out.len() / 4 * 4;
+    for (o, row) in out[done_rows..].iter_mut().zip(rows[done_rows * n..].chunks_exact(n)) {
+        *o += dot(row, x);
+    }
+}
+
 /// A dot product with sixteen independent accumulators, summed in a fixed order: a single
 /// running sum is a dependency chain the compiler may not reorder, so it would not vectorise.
-#[inline]
+/// Compiled for AVX2 too and chosen at run time; every version does the same operations in the
+/// same order, so results are bit-identical across CPUs.
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+sse4.1"))]
 pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
-    const LANES: usize = 16;
     let mut acc = [0.0f32; LANES];
     let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
     let (ra, rb) = (ca.remainder(), cb.remainder());
@@ -147,6 +176,26 @@ pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + tail
 }
 
+/// `out += Σ_k x[k] · column_k`, the columns stored one after another (`rows` values each).
+/// Four columns per pass, so `out` is loaded and stored a quarter as often.
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+sse4.1"))]
+fn add_scaled_columns(columns: &[f32], rows: usize, x: &[f32], out: &mut [f32]) {
+    let mut blocks = columns.chunks_exact(4 * rows).zip(x.chunks_exact(4));
+    for (block, xs) in &mut blocks {
+        let (c0, rest) = block.split_at(rows);
+        let (c1, rest) = rest.split_at(rows);
+        let (c2, c3) = rest.split_at(rows);
+        for ((((o, a), b), c), d) in out.iter_mut().zip(c0).zip(c1).zip(c2).zip(c3) {
+            *o += xs[0] * a + xs[1] * b + xs[2] * c + xs[3] * d;
+        }
+    }
+    let done = x.len() / 4 * 4;
+    for (column, &xk) in columns[done * rows..].chunks_exact(rows).zip(&x[done..]) {
+        for (o, &c) in out.iter_mut().zip(column) {
+            *o += xk * c;
+        }
+    }
+}
 #[cfg(test)]
 mod tests {
     use super::*;

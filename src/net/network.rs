@@ -92,6 +92,13 @@ impl Network {
         layers.fold(first.forward(x), |a, layer| layer.forward(a.view()))
     }
 
+    /// One sample as a plain vector: the serving hot path.
+    pub fn forward_vec(&self, x: &[f32]) -> Vec<f32> {
+        let mut layers = self.layers.iter();
+        let Some(first) = layers.next() else { return x.to_vec() };
+        layers.fold(first.forward_vec(x), |a, layer| layer.forward_vec(&a))
+    }
+
     pub fn forward_batch(&self, x: ArrayView2<f32>) -> Array2<f32> {
         let mut a = x.to_owned();
         for layer in &self.layers {
