@@ -7,17 +7,19 @@
 //!
 //! Drift, within a maintenance cycle of 150–300 wafers: polymer deposits cloud the viewport
 //! (the whole trace dims by up to ~22%), and wear of the electrode lengthens the main etch (the
-//! endpoint comes up to ~6 s later), tilts the plateau and raises the over-etch level. A small
-//! random walk rides on top. Maintenance resets the chamber to a (slightly different) clean
-//! state. So over a run the drift is several times the smallest fault.
+//! endpoint comes up to ~6 s later), tilts the plateau and raises the over-etch level.
+//! Independent slow random walks ride on top (gain ~1%, endpoint ~1.5 s, over-etch level ~5%),
+//! so a single trace does not tell the chamber's state. Maintenance resets the wear to a
+//! (slightly different) clean state. So over a run the drift is several times the smallest
+//! fault. Sensor noise is 0.015 per sample, and the endpoint jitters by 0.3 s from wafer to wafer.
 //!
 //! Faults, each on [`FAULT_RATE`] of the wafers (10% in all), independent of the chamber:
-//! - `endpoint`: the endpoint comes 3–8 s early or late (film thickness or etch rate off).
+//! - `endpoint`: the endpoint comes 4–8 s early or late (film thickness or etch rate off).
 //! - `power_sag`: the RF generator sags: the main-etch emission dips by 10–20% over 15–35 s.
 //! - `arc`: the plasma ignites with an arc: a spike of +0.25–0.6 lasting 1–3 s within the
 //!   strike (seconds 1–6), where ignition arcs happen.
 //! - `pressure_step`: the pressure controller settles off set-point after the endpoint: the
-//!   over-etch level is 12–30% higher or lower.
+//!   over-etch level is 16–30% higher or lower.
 
 use ndarray::Array2;
 use rand::Rng;
@@ -31,7 +33,7 @@ pub const FAULT_TYPES: [&str; 4] = ["endpoint", "power_sag", "arc", "pressure_st
 /// Probability that a wafer has each fault type.
 pub const FAULT_RATE: f64 = 0.025;
 /// Sensor noise (standard deviation per sample).
-pub const NOISE: f32 = 0.01;
+pub const NOISE: f32 = 0.015;
 const STRIKE_END: f32 = 8.0;
 const NOMINAL_ENDPOINT: f32 = 92.0;
 const NOMINAL_OVER_ETCH: f32 = 0.35;
@@ -130,7 +132,7 @@ fn apply_fault(trace: &mut [f32], chamber: &Chamber, fault: &Fault) {
 fn random_fault(rng: &mut impl Rng, chamber: &Chamber, fault_type: usize) -> Fault {
     let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
     match fault_type {
-        0 => Fault::Endpoint { shift: sign * rng.random_range(3.0..8.0) },
+        0 => Fault::Endpoint { shift: sign * rng.random_range(4.0..8.0) },
         1 => {
             let length = rng.random_range(15.0..35.0);
             Fault::PowerSag {
@@ -144,7 +146,7 @@ fn random_fault(rng: &mut impl Rng, chamber: &Chamber, fault_type: usize) -> Fau
             width: rng.random_range(1..=3),
             height: rng.random_range(0.25..0.6),
         },
-        _ => Fault::PressureStep { factor: 1.0 + sign * rng.random_range(0.12..0.3) },
+        _ => Fault::PressureStep { factor: 1.0 + sign * rng.random_range(0.16..0.3) },
     }
 }
 
@@ -163,25 +165,26 @@ pub fn generate(wafers: usize, seed: u64) -> WaferRun {
     let mut cycle = rng.random_range(150..300);
     let mut age = rng.random_range(0..cycle);
     let mut clean = (rng.random_range(0.98..1.02), rng.random_range(-1.0..1.0));
-    let mut walk = (0.0f32, 0.0f32);
+    let mut walk = [0.0f32; 3];
     for w in 0..wafers {
         let reset = age >= cycle;
         if reset {
             cycle = rng.random_range(150..300);
             age = 0;
             clean = (rng.random_range(0.98..1.02), rng.random_range(-1.0..1.0));
-            walk = (0.0, 0.0);
         }
         after_maintenance.push(reset && w > 0);
-        // Mean-reverting walk, so that its spread stays bounded over a long cycle.
-        walk.0 = 0.98 * walk.0 + gaussian(&mut rng, 0.002);
-        walk.1 = 0.98 * walk.1 + gaussian(&mut rng, 0.08);
+        // Mean-reverting walks, independent of the wear, so their spread stays bounded: gain
+        // (about 1%), endpoint (about 1.5 s) and over-etch level (about 5%).
+        for (v, (keep, sd)) in walk.iter_mut().zip([(0.98, 0.002), (0.997, 0.12), (0.997, 0.004)]) {
+            *v = keep * *v + gaussian(&mut rng, sd);
+        }
         let wear = age as f32 / DRIFT_SCALE;
         let chamber = Chamber {
-            gain: clean.0 * (1.0 - 0.22 * wear) + walk.0,
-            endpoint: NOMINAL_ENDPOINT + clean.1 + 6.0 * wear + walk.1 + gaussian(&mut rng, 0.3),
+            gain: clean.0 * (1.0 - 0.22 * wear) + walk[0],
+            endpoint: NOMINAL_ENDPOINT + clean.1 + 6.0 * wear + walk[1] + gaussian(&mut rng, 0.3),
             slope: -0.03 - 0.06 * wear,
-            over_etch: NOMINAL_OVER_ETCH + 0.04 * wear,
+            over_etch: (NOMINAL_OVER_ETCH + 0.04 * wear) * (1.0 + walk[2]),
         };
         let mut trace = ideal_trace(&chamber);
         let drawn = rng.random::<f64>();
@@ -221,7 +224,7 @@ mod tests {
         let drift: f32 = clean.iter().zip(&worn).map(|(a, b)| (a - b).abs()).sum();
         let chamber = Chamber { gain: 1.0, endpoint: 92.0, slope: -0.03, over_etch: 0.35 };
         let mut faulty = clean.clone();
-        apply_fault(&mut faulty, &chamber, &Fault::PressureStep { factor: 1.12 });
+        apply_fault(&mut faulty, &chamber, &Fault::PressureStep { factor: 1.16 });
         let fault: f32 = clean.iter().zip(&faulty).map(|(a, b)| (a - b).abs()).sum();
         assert!(drift > 3.0 * fault, "drift {drift}, smallest fault {fault}");
     }

@@ -5,7 +5,16 @@
 //! detector net reads `[expected, actual, |difference|]` and names the fault type. The same
 //! model kind serves any stream of fixed-length numeric vectors (`expectd train trace`).
 //!
-//! Feed policy (see `filter::emphasize`): only traces judged normal feed the next expectation.
+//! Feed policy (see `filter::emphasize`): a trace judged normal feeds the next expectation; one
+//! judged faulty feeds it only winsorised to within a few residual spreads of what was expected,
+//! so a fault does not become the new normal and a maintenance does not lock the stream into
+//! alarms.
+//!
+//! Training: the detector learns on `[expected, actual, |difference|]` where `expected` is the
+//! prediction from the last truly normal trace (or the background), with every fault class
+//! repeated to weigh as much as the normal class, and then a second round on the expectations a
+//! stream of the first-round model really held. The baselines train on the same rows, balanced
+//! the same way, with the same hidden width and epochs.
 
 pub mod baselines;
 pub mod eval;
@@ -61,9 +70,29 @@ pub struct EvalArgs {
     pub false_alarm: f32,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    #[command(flatten)]
+    pub nets: NetArgs,
     /// One JSON object on stdout instead of a table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Sizes of the nets (every method gets the same).
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct NetArgs {
+    /// Hidden tanh units of the prediction net; 0 (the default) makes it linear, which keeps
+    /// the previous trace's details (e.g. the exact endpoint).
+    #[arg(long, default_value_t = 0)]
+    pub predictor_hidden: usize,
+    /// Hidden tanh units of the detector (and of the no-state baseline).
+    #[arg(long, default_value_t = 32)]
+    pub detector_hidden: usize,
+}
+
+impl NetArgs {
+    pub fn budget(&self, seed: u64) -> Budget {
+        Budget { predictor_hidden: self.predictor_hidden, detector_hidden: self.detector_hidden, ..Budget::new(seed) }
+    }
 }
 
 #[derive(Debug, clap::Args)]
@@ -117,6 +146,8 @@ pub struct TraceTrainArgs {
     pub name: String,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    #[command(flatten)]
+    pub nets: NetArgs,
 }
 
 /// Labels as fault types: `None` for `normal`, else the index of the label among the sorted
@@ -152,7 +183,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
     let mut per_seed = Vec::new();
     let mut all: std::collections::BTreeMap<&'static str, Vec<Rates>> = Default::default();
     for seed in 1..=args.seeds {
-        let methods = eval::generated(seed, args.wafers, args.test_wafers, &Budget::new(seed))?;
+        let methods = eval::generated(seed, args.wafers, args.test_wafers, &args.nets.budget(seed))?;
         if !args.json {
             print_table(&format!("seed {seed}"), &methods);
         }
@@ -200,7 +231,7 @@ pub fn train(args: &TrainArgs) -> Result<(), Error> {
 pub fn train_trace(args: &TraceTrainArgs) -> Result<(), Error> {
     let table = read_table(&args.table.data, &args.table.layout())?;
     let rows = rows_array(&table)?;
-    let budget = Budget::new(args.seed);
+    let budget = args.nets.budget(args.seed);
     let model = match &table.labels {
         Some(labels) => {
             let (labels, types) = fault_labels(labels, &args.normal_label);

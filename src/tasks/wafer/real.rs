@@ -8,7 +8,7 @@ use serde_json::{json, Value};
 
 use super::baselines::Pca;
 use super::eval::{compare, methods_json, print_table, run_stream};
-use super::train::{unsupervised_model, Budget};
+use super::train::unsupervised_model;
 use super::{fault_labels, rows_array, EvalArgs};
 use crate::dataset::{read_table, TableLayout};
 use crate::filter::{Calibration, ModelKind};
@@ -57,7 +57,7 @@ pub fn labelled(train_path: &Path, test_path: Option<&Path>, args: &EvalArgs) ->
     if types.is_empty() || train_truth.iter().all(Option::is_none) {
         return Err(Error::Usage(format!("the training rows have no label other than the normal one ({})", args.normal_label)));
     }
-    let budget = Budget::new(args.seed);
+    let budget = args.nets.budget(args.seed);
     let (methods, _) =
         compare(ModelKind::Trace, (rows.view(), &train_truth), (test_rows.view(), &test_truth), &types, &budget, true)?;
     if args.json {
@@ -101,7 +101,7 @@ pub fn tep(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
         )));
     }
     let fit_rows = normal.slice(s![..TEP_FIT_ROWS, ..]);
-    let model = unsupervised_model("tep", ModelKind::Trace, fit_rows, &Budget::new(args.seed))?;
+    let model = unsupervised_model("tep", ModelKind::Trace, fit_rows, &args.nets.budget(args.seed))?;
     let calibration_from = TEP_FIT_ROWS - (TEP_FIT_ROWS as f32 * super::train::CALIBRATION_SHARE).round() as usize;
     let pca = Pca::fit(normal.slice(s![..calibration_from, ..]))?;
     let pca_stats = |rows: ArrayView2<f32>| -> (Vec<f32>, Vec<f32>) { rows.outer_iter().map(|x| pca.statistics(x)).unzip() };
@@ -194,8 +194,12 @@ pub fn nab(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
         if probation < 8 || keys.len() != rows.nrows() {
             continue;
         }
-        let model =
-            unsupervised_model(name, ModelKind::Trace, rows.slice_axis(Axis(0), (..probation).into()), &Budget::new(args.seed))?;
+        let model = unsupervised_model(
+            name,
+            ModelKind::Trace,
+            rows.slice_axis(Axis(0), (..probation).into()),
+            &args.nets.budget(args.seed),
+        )?;
         let flagged: Vec<bool> = run_stream(&model, rows.view(), args.false_alarm)?.iter().map(|v| v.flagged).collect();
         let clip = |s: &str| s.chars().take(19).collect::<String>();
         let spans: Vec<(String, String)> = spans

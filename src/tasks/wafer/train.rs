@@ -123,8 +123,12 @@ pub fn fit_predictor(rows: ArrayView2<f32>, labels: Option<&[Option<usize>]>, bu
     let inputs = scale.apply(rows.select(Axis(0), &pairs.iter().map(|p| p.0).collect::<Vec<_>>()).view());
     let targets = scale.apply(rows.select(Axis(0), &pairs.iter().map(|p| p.1).collect::<Vec<_>>()).view());
     let n = rows.ncols();
-    let mut net =
-        Network::random(n, &[(budget.predictor_hidden, Activation::Tanh), (n, Activation::Linear)], budget.seed.wrapping_add(11));
+    // No hidden units: a linear predictor, which can keep the previous trace's details.
+    let layers: Vec<(usize, Activation)> = match budget.predictor_hidden {
+        0 => vec![(n, Activation::Linear)],
+        h => vec![(h, Activation::Tanh), (n, Activation::Linear)],
+    };
+    let mut net = Network::random(n, &layers, budget.seed.wrapping_add(11));
     fit(&mut net, Samples::new(inputs.view(), targets.view()), None, &budget.config(Loss::MeanSquared, 1))?;
     Ok(scale.fold_into_output(scale.fold_into_input(net)?)?)
 }
