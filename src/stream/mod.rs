@@ -29,9 +29,10 @@ pub const SHARDS: usize = 64;
 /// Longest stream name, in bytes.
 pub const MAX_ID_LEN: usize = 128;
 
-/// A checked stream name: 1 to [`MAX_ID_LEN`] characters from `[A-Za-z0-9._~-]`.
+/// A checked stream name: 1 to [`MAX_ID_LEN`] characters from `[A-Za-z0-9._~-]`. Shared, so
+/// the map and the recency order hold it without copying the text on every frame.
 #[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub struct StreamId(Box<str>);
+pub struct StreamId(Arc<str>);
 
 impl StreamId {
     pub fn parse(name: &str) -> Result<Self, StreamError> {
@@ -360,7 +361,11 @@ impl Store {
             let from = if gap { &fresh } else { stream.next.as_ref().unwrap_or(&fresh) };
             let step = filter::step(&model.model, from, frame)?;
             stream.prev = if gap { fresh } else { stream.next.take().unwrap_or_default() };
-            stream.last_frame.copy_from_slice(frame);
+            // Same model, so the same length (step checked it); reuse the allocation.
+            match stream.last_frame.len() == frame.len() {
+                true => stream.last_frame.copy_from_slice(frame),
+                false => stream.last_frame = frame.into(),
+            }
             stream.next = Some(step.state);
             stream.gap = gap;
             stream.last_seq = seq;
