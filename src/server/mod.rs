@@ -9,7 +9,7 @@ mod error;
 mod metrics;
 mod routes;
 mod view;
-mod wire;
+pub mod wire;
 mod ws;
 
 pub use error::{ApiError, RETRY_AFTER_SECONDS};
