@@ -223,7 +223,9 @@ async fn drive(args: &LoadgenArgs) -> Result<(), Error> {
 fn report(args: &LoadgenArgs, t: &Tally, elapsed: f64, rss: Option<(u64, u64)>) {
     let q = |p: f64| t.latency.value_at_quantile(p) as f64 / 1000.0;
     let rate = t.frames as f64 / elapsed.max(1e-9);
-    let per_stream = rss.map(|(before, after)| after.saturating_sub(before) as f64 / args.streams as f64);
+    // Per stream actually created: a fill cut short by --duration holds fewer than --streams.
+    let created = t.by_code.get("200").copied().unwrap_or(0).max(1);
+    let per_stream = rss.map(|(before, after)| after.saturating_sub(before) as f64 / created as f64);
     if args.json {
         println!(
             "{}",
@@ -339,7 +341,8 @@ async fn fill_worker(args: &LoadgenArgs, worker: usize, bodies: &[Bytes], budget
 }
 
 async fn ws_worker(args: &LoadgenArgs, stream: usize, bodies: &[Bytes], budget: &Budget) -> Result<Tally, LoadError> {
-    let url = format!("ws://{}/v1/streams/s{stream}/ws?model={}", args.addr, args.model);
+    let extra = args.query.as_deref().map(|q| format!("&{q}")).unwrap_or_default();
+    let url = format!("ws://{}/v1/streams/s{stream}/ws?model={}{extra}", args.addr, args.model);
     let tcp = connect(args.addr).await?;
     let (mut ws, _) = tokio_tungstenite::client_async(url, tcp)
         .await
