@@ -27,8 +27,8 @@ pub enum Transport {
     Http,
     /// One WebSocket per stream.
     Ws,
-    /// One frame to each of `--streams` new streams over HTTP, then the server's resident memory
-    /// per stream (needs `--server-pid`).
+    /// Two frames to each of `--streams` new streams over HTTP, then the server's resident
+    /// memory per stream (needs `--server-pid`).
     Fill,
 }
 
@@ -224,7 +224,7 @@ fn report(args: &LoadgenArgs, t: &Tally, elapsed: f64, rss: Option<(u64, u64)>) 
     let q = |p: f64| t.latency.value_at_quantile(p) as f64 / 1000.0;
     let rate = t.frames as f64 / elapsed.max(1e-9);
     // Per stream actually created: a fill cut short by --duration holds fewer than --streams.
-    let created = t.by_code.get("200").copied().unwrap_or(0).max(1);
+    let created = (t.by_code.get("200").copied().unwrap_or(0) / 2).max(1);
     let per_stream = rss.map(|(before, after)| after.saturating_sub(before) as f64 / created as f64);
     if args.json {
         println!(
@@ -329,11 +329,14 @@ async fn fill_worker(args: &LoadgenArgs, worker: usize, bodies: &[Bytes], budget
     let mut tally = Tally::new()?;
     let mut stream = worker;
     while stream < args.streams && budget.take() {
-        let started = Instant::now();
-        let code = post(&mut sender, args, stream, bodies[stream % bodies.len()].clone()).await;
-        tally.record(started, &code);
-        if code == "io" {
-            sender = http_connection(args.addr).await?;
+        // Two frames, so the stream holds a previous expectation as a long-running one does.
+        for body in [&bodies[stream % bodies.len()], &bodies[(stream + 1) % bodies.len()]] {
+            let started = Instant::now();
+            let code = post(&mut sender, args, stream, body.clone()).await;
+            tally.record(started, &code);
+            if code == "io" {
+                sender = http_connection(args.addr).await?;
+            }
         }
         stream += args.connections;
     }
