@@ -162,7 +162,7 @@ enum ExpectationV1 {
 enum RoleV1 {
     Deemphasize { gain: f32 },
     Emphasize { detector: Option<(NetV1, Vec<String>)>, residual_spread: Option<Vec<f32>> },
-    Saliency { radius: f32, max_radius: f32, growth: f32, lost_peak: f32 },
+    Saliency { radius: f32, core: f32, max_radius: f32, growth: f32, lost_peak: f32 },
     Observe,
 }
 
@@ -259,9 +259,13 @@ impl From<&Model> for ModelV1 {
                     detector: detector.as_ref().map(|d| ((&d.net).into(), d.fault_types.clone())),
                     residual_spread: residual_spread.clone(),
                 },
-                Role::Saliency(s) => {
-                    RoleV1::Saliency { radius: s.radius, max_radius: s.max_radius, growth: s.growth, lost_peak: s.lost_peak }
-                }
+                Role::Saliency(s) => RoleV1::Saliency {
+                    radius: s.radius,
+                    core: s.core,
+                    max_radius: s.max_radius,
+                    growth: s.growth,
+                    lost_peak: s.lost_peak,
+                },
                 Role::Observe => RoleV1::Observe,
             },
             background: m.background.clone(),
@@ -303,8 +307,8 @@ impl ModelV1 {
                 },
                 residual_spread,
             },
-            RoleV1::Saliency { radius, max_radius, growth, lost_peak } => {
-                Role::Saliency(Saliency { radius, max_radius, growth, lost_peak })
+            RoleV1::Saliency { radius, core, max_radius, growth, lost_peak } => {
+                Role::Saliency(Saliency { radius, core, max_radius, growth, lost_peak })
             }
             RoleV1::Observe => Role::Observe,
         };

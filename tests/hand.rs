@@ -39,7 +39,7 @@ fn distance_rule_prefers_the_nearer_hand() {
 }
 
 #[test]
-fn served_model_masks_outside_the_circle_and_survives_its_file() {
+fn served_model_fades_the_circle_to_the_background_and_survives_its_file() {
     let model = synthetic_model(Hand::Right, TrainSize { sequences: 2, frames: 60, max_epochs: 3 }, 2).expect("trains");
     let bytes = expectd::modelfile::encode(&model).expect("encodes");
     assert_eq!(expectd::modelfile::decode(&bytes).expect("decodes"), model);
@@ -48,7 +48,9 @@ fn served_model_masks_outside_the_circle_and_survives_its_file() {
     let state = StreamState { expected: None, track: Some(Track { x: 10.0, y: 20.0, radius: saliency.radius }) };
     let stepped = step(&model, &state, &frame).expect("steps");
     let filtered = stepped.result.filtered.expect("saliency filters");
-    assert_eq!(filtered[20 * SIDE + 10], 0.5, "inside the circle is untouched");
+    assert_eq!(filtered[20 * SIDE + 10], 0.5, "the circle's centre is untouched");
+    let rim = filtered[20 * SIDE + 10 + (0.5 * (1.0 + saliency.core) * saliency.radius) as usize];
+    assert!(rim > 0.0 && rim < 0.5, "between the core and the edge inputs fade to the background: {rim}");
     assert_eq!(filtered[40 * SIDE + 40], 0.0, "outside goes to the background");
     assert!(matches!(stepped.result.output, TaskOutput::Position { ref values, .. } if values.len() == 2));
     assert!(stepped.state.track.is_some());

@@ -1,8 +1,13 @@
 use super::step::{calibrated, read, run_task};
 use super::{Axis, Model, ModelError, Readout, Shape, Step, StepResult, StreamState, TaskOutput};
 
-/// The a-priori expectation: the target will be near where it was. Inputs outside a circle
-/// around the last position go to the background; inside they are untouched.
+/// The a-priori expectation: the target will be near where it was, and nearer is likelier.
+/// Inputs within the circle's core (a share `core` of its radius) around the last position
+/// are untouched; from there to the radius they fade to the background (a raised-cosine
+/// falloff); outside they are the background. The falloff is what keeps the track on the
+/// nearer of two moving blobs when both are inside the circle: with a hard edge the other hand
+/// entering the circle weighed as much as the target and the track swapped to it (BENCHMARKS.md,
+/// `## Hand`).
 ///
 /// Re-acquisition: the track counts as lost on a frame whose weaker axis's strongest output
 /// unit is below `lost_peak` (the network sees no clear target in the circle; measured to
@@ -14,6 +19,8 @@ use super::{Axis, Model, ModelError, Readout, Shape, Step, StepResult, StreamSta
 pub struct Saliency {
     /// Radius in pixels while the track is good (from frame rate and target size).
     pub radius: f32,
+    /// Share of the radius seen at full weight (1: a hard-edged circle).
+    pub core: f32,
     pub max_radius: f32,
     pub growth: f32,
     pub lost_peak: f32,
@@ -29,25 +36,29 @@ pub struct Track {
 
 impl Saliency {
     pub fn validate(&self) -> Result<(), ModelError> {
-        let ok = self.radius > 0.0 && self.max_radius >= self.radius && self.growth >= 0.0;
+        let ok = self.radius > 0.0 && self.max_radius >= self.radius && self.growth >= 0.0 && (0.0..=1.0).contains(&self.core);
         if ok && [self.radius, self.max_radius, self.growth, self.lost_peak].iter().all(|v| v.is_finite()) {
             Ok(())
         } else {
-            Err(ModelError::Inconsistent("saliency radii must be finite with 0 < radius <= max_radius"))
+            Err(ModelError::Inconsistent("saliency radii must be finite with 0 < radius <= max_radius and core in 0..=1"))
         }
     }
 
-    /// 1 inside the salient circle, 0 outside; all 1 when there is no track yet.
+    /// Each input's weight: 1 in the core, falling to 0 at the radius; all 1 when there is no
+    /// track yet.
     pub fn mask(&self, shape: Shape, track: Option<&Track>) -> Vec<f32> {
         let Some(t) = track else { return vec![1.0; shape.len()] };
-        let r2 = t.radius * t.radius;
+        let core = self.core * t.radius;
         (0..shape.len())
             .map(|i| {
                 let (row, col) = ((i / shape.cols()) as f32, (i % shape.cols()) as f32);
-                if (col - t.x).powi(2) + (row - t.y).powi(2) <= r2 {
+                let d = (col - t.x).hypot(row - t.y);
+                if d <= core {
                     1.0
-                } else {
+                } else if d >= t.radius {
                     0.0
+                } else {
+                    0.5 * (1.0 + (std::f32::consts::PI * (d - core) / (t.radius - core)).cos())
                 }
             })
             .collect()
@@ -84,8 +95,7 @@ impl Saliency {
 pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: &Saliency) -> Step {
     let track = state.track.as_ref();
     let mask = saliency.mask(model.shape, track);
-    let filtered: Vec<f32> =
-        frame.iter().zip(&model.background).zip(&mask).map(|((&x, &b), &m)| if m > 0.0 { x } else { b }).collect();
+    let filtered: Vec<f32> = frame.iter().zip(&model.background).zip(&mask).map(|((&x, &b), &m)| b + m * (x - b)).collect();
     let difference: Vec<f32> = frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect();
     let (units, _) = run_task(model, &filtered);
     let output = read(model, units);

@@ -29,9 +29,12 @@ use train::TrainSize;
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
-    /// Evaluate seeds 1..=K (each trains both hands' networks and builds its own test sets).
+    /// Evaluate K seeds from `--first-seed` (each trains both hands' networks and builds its own test sets).
     #[arg(long, default_value_t = 5)]
     pub seeds: u64,
+    /// First seed of the range (validation runs use seeds other than 1..5).
+    #[arg(long, default_value_t = 1)]
+    pub first_seed: u64,
     /// One JSON object on stdout instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -108,7 +111,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
         return Err(Error::Usage("--seeds and --test-sets must be positive and --test-frames at least 2".into()));
     }
     let size = EvalSize { train: TrainSize::FULL, test_sets: args.test_sets, test_frames: args.test_frames };
-    let seeds: Vec<u64> = (1..=args.seeds).collect();
+    let seeds: Vec<u64> = (args.first_seed..args.first_seed + args.seeds).collect();
     if let Some(dir) = &args.out {
         write_examples(dir, &seeds, size)?;
     }

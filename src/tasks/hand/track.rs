@@ -5,8 +5,9 @@
 //!   the last position before the fit (a Gaussian weight of [`HEURISTIC_SPREAD`] units), and a
 //!   new estimate more than half the output width ([`MAX_JUMP`] units) away on either axis is
 //!   ignored (the last position is kept).
-//! - `expectation`: the served model as it is: a salient circle around the last estimate, the
-//!   rest of the frame moved to the background; the saliency rule decides the next track
+//! - `expectation`: the served model as it is: a salient circle around the last estimate (full
+//!   weight in its core, fading to the background at its edge), the rest of the frame moved to
+//!   the background; the saliency rule decides the next track
 //!   (`Saliency::next_track`, including re-acquisition).
 //! - `expectation_heuristics`: the salient circle, then the heuristics on its output; the
 //!   heuristic estimate becomes the next track through the same `next_track` rule.

@@ -16,6 +16,9 @@ const HIDDEN: usize = 24;
 /// target in view": below that low tail of the output peak the salient circle widens (the
 /// re-acquisition rule).
 pub const LOST_RATE: f32 = 0.02;
+/// Share of the salient radius seen at full weight (3.6 of 9 px: about the hand's own disc).
+/// Chosen on validation seeds 11..13 and confirmed on 21..23 (BENCHMARKS.md, `## Hand`).
+pub const SALIENT_CORE: f32 = 0.4;
 
 /// How much simple training data to generate.
 #[derive(Clone, Copy, Debug)]
@@ -88,9 +91,16 @@ pub fn train_task(examples: &Examples, max_epochs: usize, seed: u64) -> Result<T
 
 /// The salient circle: the hand's radius plus two frames of the fastest motion (one for the
 /// hand's move since the last frame, one for the last estimate's own error), widening by one
-/// frame of motion per frame without a clear target, up to half the image.
+/// frame of motion per frame without a clear target, up to half the image. Full weight over
+/// the inner [`SALIENT_CORE`] of the radius, fading to none at its edge.
 pub fn saliency(lost_peak: f32) -> Saliency {
-    Saliency { radius: HAND_RADIUS + 2.0 * MAX_STEP, max_radius: SIDE as f32 / 2.0, growth: MAX_STEP, lost_peak }
+    Saliency {
+        radius: HAND_RADIUS + 2.0 * MAX_STEP,
+        core: SALIENT_CORE,
+        max_radius: SIDE as f32 / 2.0,
+        growth: MAX_STEP,
+        lost_peak,
+    }
 }
 
 /// For each frame seen whole (no salient region): the worse axis's fit error and the weaker
