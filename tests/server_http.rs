@@ -390,6 +390,26 @@ async fn the_openapi_contract_matches_the_router() {
         }
     }
     assert_eq!(documented.len(), 10);
+
+    // A real reply, summary and error have exactly the documented members.
+    let members = |schema: &serde_yaml::Value| -> BTreeSet<String> {
+        schema["properties"].as_mapping().into_iter().flatten().filter_map(|(k, _)| k.as_str().map(String::from)).collect()
+    };
+    let keys = |v: &Value| -> BTreeSet<String> { v.as_object().into_iter().flatten().map(|(k, _)| k.clone()).collect() };
+    let schemas = &spec["components"]["schemas"];
+    let reply = server.frame("s", "cross", None, &frame(1)).await.json();
+    assert_eq!(keys(&reply), members(&schemas["FrameReply"]));
+    assert_eq!(keys(&server.get("/v1/streams/s").await.json()), members(&schemas["StreamSummary"]));
+    assert_eq!(keys(&server.get("/v1/models").await.json()["models"][0]), members(&schemas["Model"]));
+    for file in ["frame_request", "frame_reply", "error"] {
+        let path = format!("{}/proto/schemas/{file}.schema.json", env!("CARGO_MANIFEST_DIR"));
+        let schema: Value = serde_json::from_str(&std::fs::read_to_string(&path).expect("schema file")).expect("valid JSON");
+        if file == "frame_reply" {
+            let documented: BTreeSet<String> =
+                schema["properties"].as_object().into_iter().flatten().map(|(k, _)| k.clone()).collect();
+            assert_eq!(keys(&reply), documented);
+        }
+    }
     for (method, path) in
         [("GET", "/v1/stream"), ("GET", "/v1/streams/s/frame"), ("POST", "/v1/models"), ("PUT", "/v1/streams/s")]
     {
@@ -420,5 +440,42 @@ async fn the_openapi_contract_matches_the_router() {
         "overloaded",
     ] {
         assert!(codes.contains(&code), "{code} is not documented");
+    }
+}
+
+/// Whatever models are built in, each answers with an output named by its readout.
+#[tokio::test]
+async fn every_builtin_model_answers_with_its_readout() {
+    use expectd::filter::{Readout, Role};
+    let server = TestServer::start(config()).await;
+    for model in expectd::builtin::builtin_models().expect("built-in models") {
+        let n = model.shape.len();
+        let values: Vec<f32> =
+            (0..n).map(|i| model.range.low + (model.range.high - model.range.low) * ((i * 7) % 13) as f32 / 12.0).collect();
+        let stream = format!("generic-{}", model.name);
+        for seq in 0..2 {
+            let reply = server.frame(&stream, &model.name, Some(seq), &values).await;
+            assert_eq!(reply.status, StatusCode::OK, "{}: {:?}", model.name, reply.body);
+            let r = reply.json();
+            let output = &r["output"];
+            match (model.task.as_ref().map(|t| &t.readout), &model.role) {
+                (Some(Readout::Classes { labels }), _) => {
+                    assert!(output["label"].as_str().is_some_and(|l| labels.iter().any(|x| x == l)), "{output}");
+                }
+                (Some(Readout::Gaussian { axes }), _) => {
+                    for axis in axes {
+                        assert!(output[axis.name.as_str()].is_number(), "{} lacks {}: {output}", model.name, axis.name);
+                    }
+                    assert!(output["units"].is_array());
+                }
+                (None, Role::Emphasize { detector: Some(_), .. }) => {
+                    assert!(output["fault"].is_boolean(), "{output}");
+                }
+                _ => {}
+            }
+            assert!(r["fault_score"].as_f64().is_some_and(|s| (0.0..=1.0).contains(&s)));
+        }
+        let view = server.get(&format!("/v1/streams/{stream}/view.png?layer=filtered")).await;
+        assert_eq!(view.status, StatusCode::OK, "{}", model.name);
     }
 }
