@@ -12,6 +12,9 @@ use expectd::tasks::lane::train::{train, Recipe};
 /// Small enough for the test suite, large enough for the tracker to learn.
 const SHORT: Size = Size { train_sequences: 16, valid_sequences: 5, test_sequences: 10, frames: 30 };
 
+/// Attention must beat the baseline by at least 10% on the short seeds' mean error.
+const MARGIN: f32 = 0.9;
+
 fn repo_file(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
 }
@@ -37,17 +40,26 @@ fn write_folder(dir: &Path, sequences: &[LaneSequence]) {
     std::fs::write(dir.join("labels.csv"), labels).expect("write labels");
 }
 
+/// Short seeds vary a lot (one lock-on event moves a seed's error by a pixel), so the claim is
+/// checked on the mean of three seeds, with a margin, not on one seed that happens to win.
 #[test]
-fn attention_beats_the_unfiltered_baseline_on_a_short_seed() {
-    let report = run_seed(1, SHORT).expect("seed runs");
+fn attention_beats_the_unfiltered_baseline_on_short_seeds() {
+    // The seeds are independent: train them side by side.
+    let reports: Vec<_> = std::thread::scope(|s| {
+        let runs: Vec<_> = (1..=3).map(|seed| s.spawn(move || run_seed(seed, SHORT).expect("seed runs"))).collect();
+        runs.into_iter().map(|r| r.join().expect("seed thread")).collect()
+    });
+    for r in &reports {
+        assert!(r.all.baseline.is_finite() && r.all.attention.is_finite() && r.all.attention > 0.0);
+        assert_eq!(r.per_distractor.len(), road::Distractor::ALL.len() + 1);
+    }
+    let mean = |f: fn(&expectd::tasks::lane::eval::Comparison) -> f32| reports.iter().map(|r| f(&r.all)).sum::<f32>() / 3.0;
+    let (baseline, attention) = (mean(|c| c.baseline), mean(|c| c.attention));
     assert!(
-        report.all.attention < report.all.baseline,
-        "attention MAE {} is not below baseline MAE {}",
-        report.all.attention,
-        report.all.baseline
+        attention < MARGIN * baseline,
+        "mean attention MAE {attention} is not below {MARGIN} × mean baseline MAE {baseline} (per seed: {:?})",
+        reports.iter().map(|r| (r.all.baseline, r.all.attention)).collect::<Vec<_>>()
     );
-    assert!(report.all.baseline.is_finite() && report.all.attention > 0.0);
-    assert_eq!(report.per_distractor.len(), road::Distractor::ALL.len() + 1);
 }
 
 #[test]
