@@ -49,19 +49,30 @@ impl Saliency {
     pub fn mask(&self, shape: Shape, track: Option<&Track>) -> Vec<f32> {
         let Some(t) = track else { return vec![1.0; shape.len()] };
         let core = self.core * t.radius;
-        (0..shape.len())
-            .map(|i| {
-                let (row, col) = ((i / shape.cols()) as f32, (i % shape.cols()) as f32);
-                let d = (col - t.x).hypot(row - t.y);
-                if d <= core {
+        let (core2, radius2) = (core * core, t.radius * t.radius);
+        let mut mask = vec![0.0; shape.len()];
+        // Only the circle's bounding box can be non-zero.
+        let span = |centre: f32, len: usize| {
+            let lo = (centre - t.radius).floor().max(0.0) as usize;
+            let hi = ((centre + t.radius).ceil().max(-1.0) + 1.0).min(len as f32) as usize;
+            lo..hi.max(lo)
+        };
+        let cols = span(t.x, shape.cols());
+        for row in span(t.y, shape.rows()) {
+            let dy2 = (row as f32 - t.y).powi(2);
+            for col in cols.clone() {
+                // Squared distances first: only the thin ring between core and radius needs a root.
+                let d2 = (col as f32 - t.x).powi(2) + dy2;
+                mask[row * shape.cols() + col] = if d2 <= core2 {
                     1.0
-                } else if d >= t.radius {
+                } else if d2 >= radius2 {
                     0.0
                 } else {
-                    0.5 * (1.0 + (std::f32::consts::PI * (d - core) / (t.radius - core)).cos())
-                }
-            })
-            .collect()
+                    0.5 * (1.0 + (std::f32::consts::PI * (d2.sqrt() - core) / (t.radius - core)).cos())
+                };
+            }
+        }
+        mask
     }
 
     /// The weaker axis's strongest unit of a Gaussian readout's outputs (0 when there are none).
@@ -116,5 +127,42 @@ pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: 
             fault_score: calibrated(model, fit_error),
         },
         state: StreamState { expected: None, track: next_track },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The weight rule written plainly over every pixel.
+    fn naive(s: &Saliency, shape: Shape, t: &Track) -> Vec<f32> {
+        let core = s.core * t.radius;
+        (0..shape.len())
+            .map(|i| {
+                let d = ((i % shape.cols()) as f32 - t.x).hypot((i / shape.cols()) as f32 - t.y);
+                if d <= core {
+                    1.0
+                } else if d >= t.radius {
+                    0.0
+                } else {
+                    0.5 * (1.0 + (std::f32::consts::PI * (d - core) / (t.radius - core)).cos())
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn bounding_box_mask_matches_the_plain_rule_everywhere() {
+        let s = Saliency { radius: 9.0, max_radius: 24.0, growth: 3.0, lost_peak: 0.1, core: 0.4 };
+        let shape = Shape::new(48, 48).expect("shape");
+        for (x, y, radius) in
+            [(20.3, 17.8, 9.0), (0.0, 0.0, 9.0), (47.0, 47.0, 24.0), (-5.0, 60.0, 9.0), (100.0, 3.0, 9.0), (24.5, 24.5, 0.5)]
+        {
+            let t = Track { x, y, radius };
+            let fast = s.mask(shape, Some(&t));
+            for (i, (a, b)) in fast.iter().zip(naive(&s, shape, &t)).enumerate() {
+                assert!((a - b).abs() < 1e-5, "track ({x}, {y}, r {radius}) pixel {i}: {a} vs {b}");
+            }
+        }
     }
 }
