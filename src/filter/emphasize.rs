@@ -54,7 +54,10 @@ pub(super) fn step(
     };
     let (output, fault_score) = match judge.detector {
         Some(d) => {
-            let input: Vec<f32> = reference.iter().chain(frame).chain(judged_difference).copied().collect();
+            let mut input = Vec::with_capacity(3 * frame.len());
+            for part in [reference, frame, judged_difference] {
+                input.extend_from_slice(part);
+            }
             let mut probabilities = d.net.forward_vec(&input);
             softmax_in_place(&mut probabilities);
             let class = argmax(&probabilities);

@@ -60,7 +60,9 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
     if frame.len() != n {
         return Err(FrameError::Length { model: model.name.clone(), expected: n, got: frame.len() });
     }
-    if let Some(index) = frame.iter().position(|v| !v.is_finite()) {
+    // A branch-free pass (it vectorises); the index is looked for only when something is wrong.
+    if !frame.iter().fold(true, |ok, v| ok & v.is_finite()) {
+        let index = frame.iter().position(|v| !v.is_finite()).unwrap_or(0);
         return Err(FrameError::NotFinite { index });
     }
     let expected = state.expected.as_deref().filter(|e| e.len() == n);
