@@ -246,15 +246,11 @@ pub fn supervised_model(
     let (mut inputs, mut classes) = detector_inputs(&predictor, rows, labels, ArrayView1::from(&background[..]));
     let spread = residual_spread(&predictor, rows, Some(labels));
     let class_count = fault_types.len() + 1;
-    let net = fit_classifier(
-        inputs.view(),
-        &Standardizer::fit(inputs.view()),
-        &classes,
-        class_count,
-        Some(budget.detector_hidden),
-        budget,
-        2,
-    )?;
+    let fit_detector = |inputs: &Array2<f32>, classes: &[usize], seed_offset| {
+        let scale = Standardizer::fit(inputs.view());
+        fit_classifier(inputs.view(), &scale, classes, class_count, Some(budget.detector_hidden), budget, seed_offset)
+    };
+    let net = fit_detector(&inputs, &classes, 2)?;
     let mut model = Model {
         name: name.to_string(),
         kind,
@@ -271,15 +267,7 @@ pub fn supervised_model(
     let (seen, seen_classes) = stream_inputs(&model, rows, labels)?;
     inputs = concatenate![Axis(0), inputs, seen];
     classes.extend(seen_classes);
-    let net = fit_classifier(
-        inputs.view(),
-        &Standardizer::fit(inputs.view()),
-        &classes,
-        class_count,
-        Some(budget.detector_hidden),
-        budget,
-        4,
-    )?;
+    let net = fit_detector(&inputs, &classes, 4)?;
     if let Role::Emphasize { detector: Some(d), .. } = &mut model.role {
         d.net = net;
     }
