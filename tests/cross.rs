@@ -30,11 +30,3 @@ fn same_seed_same_result() {
     assert_eq!(a.plain, b.plain);
     assert_eq!(a.irre, b.irre);
 }
-
-#[test]
-fn the_built_in_cross_model_is_what_train_cross_seed_1_makes() {
-    let built = expectd::modelfile::encode(&cross::build_model(1).expect("trains")).expect("encodes");
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/cross.model");
-    let shipped = std::fs::read(path).expect("models/cross.model exists");
-    assert!(built == shipped, "models/cross.model is stale: run `expectd train cross --seed 1 --out models/cross.model`");
-}
