@@ -251,17 +251,7 @@ pub fn supervised_model(
         fit_classifier(inputs.view(), &scale, classes, class_count, Some(budget.detector_hidden), budget, seed_offset)
     };
     let net = fit_detector(&inputs, &classes, 2)?;
-    let mut model = Model {
-        name: name.to_string(),
-        kind,
-        shape: Shape::new(1, rows.ncols())?,
-        range: value_range(rows),
-        task: None,
-        expectation: Expectation::Predictor { net: predictor },
-        role: Role::Emphasize { detector: Some(Detector { net, fault_types }), residual_spread: Some(spread) },
-        background,
-        calibration: None,
-    };
+    let mut model = trace_model(name, kind, rows, predictor, Some(Detector { net, fault_types }), spread, background)?;
     // A second round on the expectations the stream really holds under the feed policy (after a
     // misjudged wafer they differ from the ideal ones), so the detector learns to recover.
     let (seen, seen_classes) = stream_inputs(&model, rows, labels)?;
@@ -273,6 +263,30 @@ pub fn supervised_model(
     }
     model.validate()?;
     Ok(model)
+}
+
+/// A trace model: the predictor's expectation, emphasised, with or without a detector; the
+/// calibration is filled in by the caller when there is no detector.
+fn trace_model(
+    name: &str,
+    kind: ModelKind,
+    rows: ArrayView2<f32>,
+    predictor: Network,
+    detector: Option<Detector>,
+    residual_spread: Vec<f32>,
+    background: Vec<f32>,
+) -> Result<Model, Error> {
+    Ok(Model {
+        name: name.to_string(),
+        kind,
+        shape: Shape::new(1, rows.ncols())?,
+        range: value_range(rows),
+        task: None,
+        expectation: Expectation::Predictor { net: predictor },
+        role: Role::Emphasize { detector, residual_spread: Some(residual_spread) },
+        background,
+        calibration: None,
+    })
 }
 
 /// The detector inputs of `rows` as a stream of `model` sees them, where its expectation differs
@@ -315,17 +329,7 @@ pub fn unsupervised_model(name: &str, kind: ModelKind, rows: ArrayView2<f32>, bu
     let train = rows.slice(ndarray::s![..split, ..]);
     let predictor = fit_predictor(train, None, budget)?;
     let residual_spread = residual_spread(&predictor, train, None);
-    let mut model = Model {
-        name: name.to_string(),
-        kind,
-        shape: Shape::new(1, rows.ncols())?,
-        range: value_range(rows),
-        task: None,
-        expectation: Expectation::Predictor { net: predictor },
-        role: Role::Emphasize { detector: None, residual_spread: Some(residual_spread) },
-        background: mean_background(train),
-        calibration: None,
-    };
+    let mut model = trace_model(name, kind, rows, predictor, None, residual_spread, mean_background(train))?;
     model.calibration = Calibration::from_normal(calibration_statistics(&model, rows, split)?);
     model.validate()?;
     Ok(model)
