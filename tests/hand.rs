@@ -45,7 +45,7 @@ fn served_model_fades_the_circle_to_the_background_and_survives_its_file() {
     assert_eq!(expectd::modelfile::decode(&bytes).expect("decodes"), model);
     let Role::Saliency(saliency) = model.role else { panic!("hand model has the saliency role") };
     let frame = vec![0.5f32; SIDE * SIDE];
-    let state = StreamState { expected: None, track: Some(Track { x: 10.0, y: 20.0, radius: saliency.radius }) };
+    let state = StreamState { basis: None, track: Some(Track { x: 10.0, y: 20.0, radius: saliency.radius }) };
     let stepped = step(&model, &state, &frame).expect("steps");
     let filtered = stepped.result.filtered.expect("saliency filters");
     assert_eq!(filtered[20 * SIDE + 10], 0.5, "the circle's centre is untouched");

@@ -1,8 +1,8 @@
 //! The expectation model: one step's semantics, and the model file format.
 
 use expectd::filter::{
-    step, Axis, Calibration, Expectation, FrameError, InputRange, Model, ModelKind, Readout, Role, Shape, StreamState, TaskNet,
-    TaskOutput,
+    expectation, step, Axis, Calibration, Expectation, FrameError, InputRange, Model, ModelKind, Readout, Role, Shape,
+    StreamState, TaskNet, TaskOutput,
 };
 use expectd::modelfile::{self, ModelFileError, FORMAT_VERSION, MAGIC};
 use expectd::net::{Activation, Network};
@@ -36,7 +36,7 @@ fn first_frame_has_no_expectation_and_the_second_uses_the_first_prediction() {
     let first = step(&model, &StreamState::default(), &FRAME).expect("valid frame");
     assert!(first.result.expectation.is_none() && first.result.difference.is_none() && first.result.filtered.is_none());
     assert_eq!(first.result.fault_score, 0.0);
-    let predicted = first.state.expected.clone().expect("a prediction for the next frame");
+    let predicted = expectation(&model, &first.state).expect("a prediction for the next frame");
 
     let second = step(&model, &first.state, &FRAME).expect("valid frame");
     assert_eq!(second.result.expectation.as_deref(), Some(&predicted[..]));

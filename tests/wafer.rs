@@ -37,7 +37,7 @@ fn a_wafer_model_round_trips_and_types_faults_through_the_step() {
     // The first trace of a stream is scored against the background; later ones carry an expectation.
     let first = step(&model, &StreamState::default(), run.traces.row(0).as_slice().expect("row")).expect("step");
     assert!(first.result.expectation.is_none());
-    assert!(first.state.expected.as_ref().is_some_and(|e| e.len() == TRACE_LEN));
+    assert!(expectd::filter::expectation(&model, &first.state).is_some_and(|e| e.len() == TRACE_LEN));
     let second = step(&model, &first.state, run.traces.row(1).as_slice().expect("row")).expect("step");
     assert!(second.result.expectation.is_some());
     assert!(matches!(second.result.output, TaskOutput::Fault { ref probabilities, .. } if probabilities.len() == 5));

@@ -70,20 +70,17 @@ pub(super) fn step(
         TaskOutput::Fault { fault_type, .. } => fault_type.is_none(),
         _ => fault_score < FEED_BELOW,
     };
-    let next = match &model.expectation {
-        Expectation::Predictor { net } => {
-            let forward = |input: &[f32]| net.forward_vec(input).into_boxed_slice();
-            match (expected, judge.residual_spread) {
-                (Some(e), Some(spread)) if !judged_normal => Some(forward(&winsorised(frame, e, spread))),
-                (Some(_), None) if !judged_normal => state.expected.clone(),
-                _ => Some(forward(frame)),
-            }
-        }
+    let basis = match &model.expectation {
+        Expectation::Predictor { .. } => match (expected, judge.residual_spread) {
+            (Some(e), Some(spread)) if !judged_normal => Some(winsorised(frame, e, spread).into_boxed_slice()),
+            (Some(_), None) if !judged_normal => state.basis.clone(),
+            _ => Some(frame.into()),
+        },
         _ => None,
     };
     Step {
         result: StepResult { output, expectation: expected.map(<[f32]>::to_vec), difference, filtered: None, fault_score },
-        state: StreamState { expected: next, track: None },
+        state: StreamState { basis, track: None },
     }
 }
 

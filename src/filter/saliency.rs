@@ -126,7 +126,7 @@ pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: 
             filtered: Some(filtered),
             fault_score: calibrated(model, fit_error),
         },
-        state: StreamState { expected: None, track: next_track },
+        state: StreamState { basis: None, track: next_track },
     }
 }
 

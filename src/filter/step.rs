@@ -5,11 +5,26 @@ use crate::net::softmax_in_place;
 /// What a stream carries from one frame to the next.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct StreamState {
-    /// The expectation made at the previous frame for this one; `None` on a stream's first
-    /// frame (or after a gap).
-    pub expected: Option<Box<[f32]>>,
+    /// What the expectation of the next frame is made from: the task network's hidden units
+    /// (a task-hidden head) or the frame fed to the predictor. `None` on a stream's first frame
+    /// (or after a gap). The expectation itself is made when the next frame arrives: for a lane
+    /// stream this holds 32 floats instead of a 960-pixel picture, and costs the same head pass.
+    pub basis: Option<Box<[f32]>>,
     /// Last known position, for the saliency role.
     pub track: Option<Track>,
+}
+
+/// The expectation a stream in `state` holds for its next frame: the model's head or predictor
+/// applied to the state's basis. `None` without a basis, or when the basis does not fit the
+/// model (state carried over from another model).
+pub fn expectation(model: &Model, state: &StreamState) -> Option<Vec<f32>> {
+    let basis = state.basis.as_deref()?;
+    let net = match &model.expectation {
+        Expectation::TaskHidden { head } => head,
+        Expectation::Predictor { net } => net,
+        Expectation::APriori => return None,
+    };
+    (basis.len() == net.input_len() && net.output_len() == model.shape.len()).then(|| net.forward_vec(basis))
 }
 
 /// The task network's answer for one frame.
@@ -65,7 +80,8 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
         let index = frame.iter().position(|v| !v.is_finite()).unwrap_or(0);
         return Err(FrameError::NotFinite { index });
     }
-    let expected = state.expected.as_deref().filter(|e| e.len() == n);
+    let expected = expectation(model, state);
+    let expected = expected.as_deref();
     let difference: Option<Vec<f32>> = expected.map(|e| frame.iter().zip(e).map(|(x, e)| (x - e).abs()).collect());
 
     match &model.role {
@@ -153,9 +169,9 @@ fn learned(
     filtered: Option<Vec<f32>>,
 ) -> Step {
     let (units, hidden) = run_task(model, filtered.as_deref().unwrap_or(frame));
-    let next = match (&model.expectation, hidden) {
-        (Expectation::TaskHidden { head }, Some(h)) => Some(head.forward_vec(&h).into_boxed_slice()),
-        (Expectation::Predictor { net }, _) => Some(net.forward_vec(frame).into_boxed_slice()),
+    let basis = match (&model.expectation, hidden) {
+        (Expectation::TaskHidden { .. }, Some(h)) => Some(h.into_boxed_slice()),
+        (Expectation::Predictor { .. }, _) => Some(frame.into()),
         _ => None,
     };
     let fault_score = calibrated(model, difference.as_deref().map(mean));
@@ -167,6 +183,6 @@ fn learned(
             filtered,
             fault_score,
         },
-        state: StreamState { expected: next, track: None },
+        state: StreamState { basis, track: None },
     }
 }

@@ -15,10 +15,11 @@ use std::time::{Duration, UNIX_EPOCH};
 use serde::{Deserialize, Serialize};
 
 use super::{lock, Catalog, Entry, Slot, SlotState, Store, Stream, StreamId};
-use crate::filter::{StreamState, Track};
+use crate::filter::{self, StreamState, Track};
 
 const MAGIC: &[u8; 8] = b"EXPSNAP\0";
-const VERSION: u16 = 1;
+/// 2: a stream keeps its expectation's basis (hidden units or fed frame), not the expectation.
+const VERSION: u16 = 2;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SnapshotError {
@@ -39,7 +40,7 @@ pub struct SnapshotLoad {
 }
 
 #[derive(Serialize, Deserialize)]
-struct StreamV1<'a> {
+struct StreamV2<'a> {
     id: Cow<'a, str>,
     model: Cow<'a, str>,
     model_version: Cow<'a, str>,
@@ -48,14 +49,14 @@ struct StreamV1<'a> {
     last_seen_unix_ms: u64,
     last_fault_score: f32,
     gap: bool,
-    prev_expected: Option<Cow<'a, [f32]>>,
+    prev_basis: Option<Cow<'a, [f32]>>,
     prev_track: Option<(f32, f32, f32)>,
     last_frame: Cow<'a, [f32]>,
 }
 
-impl<'a> StreamV1<'a> {
+impl<'a> StreamV2<'a> {
     fn of(id: &'a StreamId, s: &'a Stream) -> Self {
-        StreamV1 {
+        StreamV2 {
             id: Cow::Borrowed(id.as_str()),
             model: Cow::Borrowed(&s.model.model.name),
             model_version: Cow::Borrowed(&s.model.version),
@@ -64,7 +65,7 @@ impl<'a> StreamV1<'a> {
             last_seen_unix_ms: s.last_seen.duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64),
             last_fault_score: s.last_fault_score,
             gap: s.gap,
-            prev_expected: s.prev.expected.as_deref().map(Cow::Borrowed),
+            prev_basis: s.prev.basis.as_deref().map(Cow::Borrowed),
             prev_track: s.prev.track.map(|t| (t.x, t.y, t.radius)),
             last_frame: Cow::Borrowed(&s.last_frame),
         }
@@ -87,7 +88,7 @@ impl Store {
                 {
                     let state = lock(&slot.state);
                     let SlotState::Live(stream) = &*state else { continue };
-                    body = postcard::to_extend(&StreamV1::of(&id, stream), std::mem::take(&mut body))
+                    body = postcard::to_extend(&StreamV2::of(&id, stream), std::mem::take(&mut body))
                         .map_err(|e| SnapshotError::Corrupt { path: path.display().to_string(), what: e.to_string() })?;
                 }
                 out.write_all(&(body.len() as u32).to_le_bytes())
@@ -135,7 +136,7 @@ impl Store {
             if crc32fast::hash(&body) != u32::from_le_bytes(crc) {
                 return Err(corrupt("checksum mismatch"));
             }
-            let record: StreamV1 = postcard::from_bytes(&body).map_err(|e| corrupt(&e.to_string()))?;
+            let record: StreamV2 = postcard::from_bytes(&body).map_err(|e| corrupt(&e.to_string()))?;
             match restore(record, catalog) {
                 Some(stream) => streams.push(stream),
                 None => load.dropped += 1,
@@ -166,18 +167,18 @@ impl Store {
 
 /// A stream from its record, if its model is still served at the same version and the record
 /// fits the model.
-fn restore(record: StreamV1, catalog: &Catalog) -> Option<(StreamId, Stream)> {
+fn restore(record: StreamV2, catalog: &Catalog) -> Option<(StreamId, Stream)> {
     let id = StreamId::parse(&record.id).ok()?;
     let model = catalog.get(&record.model).filter(|m| m.version == record.model_version)?.clone();
-    let n = model.model.shape.len();
-    let fits = |v: &[f32]| v.len() == n && v.iter().all(|x| x.is_finite());
-    if !fits(&record.last_frame) || !record.prev_expected.as_deref().is_none_or(fits) {
-        return None;
-    }
+    let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
     let prev = StreamState {
-        expected: record.prev_expected.map(|e| e.into_owned().into_boxed_slice()),
+        basis: record.prev_basis.map(|e| e.into_owned().into_boxed_slice()),
         track: record.prev_track.map(|(x, y, radius)| Track { x, y, radius }),
     };
+    let basis_fits = prev.basis.as_deref().is_none_or(|b| finite(b) && filter::expectation(&model.model, &prev).is_some());
+    if record.last_frame.len() != model.model.shape.len() || !finite(&record.last_frame) || !basis_fits {
+        return None;
+    }
     let stream = Stream {
         model,
         last_seq: record.last_seq,

@@ -147,8 +147,11 @@ fn a_snapshot_restores_streams_that_continue_as_if_never_stopped() {
     other_models[0].background[0] += 0.5;
     let replaced = Catalog::new(other_models).expect("catalog");
     assert_eq!(store(10).load_snapshot(&path, &replaced).expect("load"), SnapshotLoad { restored: 0, dropped: 2 });
-    std::fs::write(&path, b"EXPSNAP\0\x01\x00\x10\x00\x00\x00").expect("write");
+    std::fs::write(&path, b"EXPSNAP\0\x02\x00\x10\x00\x00\x00").expect("write");
     assert!(matches!(store(10).load_snapshot(&path, &catalog), Err(SnapshotError::Corrupt { .. })));
+    // Version 1 held expectations, not their basis: refused, not misread.
+    std::fs::write(&path, b"EXPSNAP\0\x01\x00\x00\x00\x00\x00").expect("write");
+    assert!(matches!(store(10).load_snapshot(&path, &catalog), Err(SnapshotError::Format { .. })));
 }
 
 #[test]

@@ -79,7 +79,7 @@ pub fn track(model: &Model, method: Method, frames: &[Vec<f32>], start: (f32, f3
         _ => &[],
     };
     let mut state = StreamState {
-        expected: None,
+        basis: None,
         track: saliency.filter(|_| method.salient()).map(|s| Track { x: start.0, y: start.1, radius: s.radius }),
     };
     let mut last = start;
@@ -102,7 +102,7 @@ pub fn track(model: &Model, method: Method, frames: &[Vec<f32>], start: (f32, f3
         }
         state = match (method, saliency) {
             (Method::ExpectationHeuristics, Some(s)) => {
-                StreamState { expected: None, track: Some(s.next_track(state.track.as_ref(), position.0, position.1, peak)) }
+                StreamState { basis: None, track: Some(s.next_track(state.track.as_ref(), position.0, position.1, peak)) }
             }
             _ => stepped.state,
         };
