@@ -1,7 +1,13 @@
 //! Runs one built-in model's step N times, for instruction-level profiling:
 //! `valgrind --tool=callgrind target/release/examples/profile_step lane 10000`.
+//! Also prints the fastest 100-step block's time per step: on a shared machine the fastest
+//! block is the one least disturbed by other jobs (criterion's median is the figure of record).
+
+use std::time::Instant;
 
 use expectd::filter::{step, StreamState};
+
+const BLOCK: usize = 100;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -12,11 +18,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let frame: Vec<f32> = (0..model.shape.len()).map(|i| ((i * 37 % 101) as f32 / 101.0) * 0.5).collect();
     let mut state = StreamState::default();
     let mut checksum = 0.0f32;
-    for _ in 0..count {
-        let next = step(model, &state, &frame)?;
-        checksum += next.result.fault_score;
-        state = next.state;
+    let mut fastest = f64::INFINITY;
+    for block in 0..count.div_ceil(BLOCK) {
+        let start = Instant::now();
+        let steps = BLOCK.min(count - block * BLOCK);
+        for _ in 0..steps {
+            let next = step(model, &state, &frame)?;
+            checksum += next.result.fault_score;
+            state = next.state;
+        }
+        fastest = fastest.min(start.elapsed().as_secs_f64() / steps as f64);
     }
-    println!("{name}: {count} steps, checksum {checksum}");
+    println!("{name}: {count} steps, checksum {checksum}, fastest block {:.3} µs per step", fastest * 1e6);
     Ok(())
 }

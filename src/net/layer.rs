@@ -128,7 +128,7 @@ const LANES: usize = 16;
 /// `out[r] += row_r · x` for rows stored one after another. Four rows per pass share each load
 /// of `x`. Every row is summed exactly as [`dot`] sums it (sixteen accumulators, then the tail),
 /// so results do not depend on the blocking.
-#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+sse4.1"))]
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
 fn add_row_dots(rows: &[f32], x: &[f32], out: &mut [f32]) {
     let n = x.len().max(1);
     let mut blocks = rows.chunks_exact(4 * n).zip(out.chunks_exact_mut(4));
@@ -160,9 +160,9 @@ fn add_row_dots(rows: &[f32], x: &[f32], out: &mut [f32]) {
 
 /// A dot product with sixteen independent accumulators, summed in a fixed order: a single
 /// running sum is a dependency chain the compiler may not reorder, so it would not vectorise.
-/// Compiled for AVX2 too and chosen at run time; every version does the same operations in the
+/// Compiled for AVX-512, AVX2 and SSE4.1 and chosen at run time; every version does the same operations in the
 /// same order, so results are bit-identical across CPUs.
-#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+sse4.1"))]
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
 pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; LANES];
     let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
@@ -178,7 +178,7 @@ pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
 
 /// `out += Σ_k x[k] · column_k`, the columns stored one after another (`rows` values each).
 /// Four columns per pass, so `out` is loaded and stored a quarter as often.
-#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+sse4.1"))]
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
 fn add_scaled_columns(columns: &[f32], rows: usize, x: &[f32], out: &mut [f32]) {
     let mut blocks = columns.chunks_exact(4 * rows).zip(x.chunks_exact(4));
     for (block, xs) in &mut blocks {
