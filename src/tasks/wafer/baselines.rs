@@ -5,6 +5,7 @@
 use nalgebra::DMatrix;
 use ndarray::{Array1, ArrayView1, ArrayView2};
 
+use super::operating_point;
 use super::train::{fit_classifier, Budget, Standardizer};
 use crate::net::{softmax_in_place, Network};
 use crate::Error;
@@ -24,6 +25,12 @@ impl TraceClassifier {
     ) -> Result<Self, Error> {
         let classes: Vec<usize> = labels.iter().map(|l| l.map_or(0, |k| k + 1)).collect();
         Ok(TraceClassifier { net: fit_classifier(rows, &Standardizer::fit(rows), &classes, fault_types + 1, hidden, budget, 3)? })
+    }
+
+    /// Flags a share `rate` of the normal validation rows (see `operating_point`).
+    pub fn set_operating_point(&mut self, rows: ArrayView2<f32>, labels: &[Option<usize>], rate: f32) -> Result<(), Error> {
+        self.net = operating_point::set_for_rows(&self.net, rows, labels, rate)?;
+        Ok(())
     }
 
     /// Per row, the fault type it is judged to have (`None` = normal).

@@ -9,6 +9,7 @@ use serde_json::{json, Value};
 
 use super::baselines::{nearest_neighbour, TraceClassifier};
 use super::generator;
+use super::operating_point;
 use super::train::{fit_predictor, identity, supervised_model, Budget};
 use crate::filter::{step, Model, ModelKind, StreamState, TaskOutput};
 use crate::Error;
@@ -109,31 +110,70 @@ pub fn judged(verdicts: &[Verdict]) -> Vec<Option<usize>> {
     verdicts.iter().map(|v| v.flagged.then(|| v.fault_type.unwrap_or(0))).collect()
 }
 
-/// Every method trained on `train` and judged on `test` (rows in stream order). `with_neighbour`
-/// adds 1-NN Euclidean, the usual reference on labelled archives.
+/// Labelled rows in stream order: traces and, per row, the fault type (`None` = normal).
+pub type Labelled<'a> = (ArrayView2<'a, f32>, &'a [Option<usize>]);
+
+/// Where the classifiers operate: each flags a share `false_alarm` of the normal rows of
+/// `validation` (see `operating_point`), or, with `None`, wherever a fault class wins (argmax).
+#[derive(Clone, Copy, Debug)]
+pub struct Operating<'a> {
+    pub validation: Labelled<'a>,
+    pub false_alarm: Option<f32>,
+}
+
+/// Every method trained on `train`, put at its operating point and judged on `test`.
+/// `with_neighbour` adds 1-NN Euclidean, the usual reference on labelled archives.
 pub fn compare(
     kind: ModelKind,
-    train: (ArrayView2<f32>, &[Option<usize>]),
-    test: (ArrayView2<f32>, &[Option<usize>]),
+    train: Labelled,
+    operating: Operating,
+    test: Labelled,
     fault_types: &[String],
     budget: &Budget,
     with_neighbour: bool,
 ) -> Result<(BTreeMap<&'static str, Rates>, Model), Error> {
     let (rows, labels) = train;
+    let (validation, validation_labels) = operating.validation;
+    let at_operating_point = |mut model: Model| -> Result<Model, Error> {
+        if let Some(rate) = operating.false_alarm {
+            operating_point::set_for_stream(&mut model, validation, validation_labels, rate)?;
+        }
+        Ok(model)
+    };
+    let classifier = |hidden| -> Result<TraceClassifier, Error> {
+        let mut c = TraceClassifier::fit(rows, labels, fault_types.len(), hidden, budget)?;
+        if let Some(rate) = operating.false_alarm {
+            c.set_operating_point(validation, validation_labels, rate)?;
+        }
+        Ok(c)
+    };
     let predictor = fit_predictor(rows, Some(labels), budget)?;
-    let expectation = supervised_model(kind.name(), kind, predictor, rows, labels, fault_types.to_vec(), budget)?;
-    let last_good = supervised_model("last_good", kind, identity(rows.ncols())?, rows, labels, fault_types.to_vec(), budget)?;
-    let perceptron = TraceClassifier::fit(rows, labels, fault_types.len(), None, budget)?;
-    let no_state = TraceClassifier::fit(rows, labels, fault_types.len(), Some(budget.detector_hidden), budget)?;
-
+    let expectation =
+        at_operating_point(supervised_model(kind.name(), kind, predictor, rows, labels, fault_types.to_vec(), budget)?)?;
     let (test_rows, truth) = test;
     let mut methods = BTreeMap::new();
     methods.insert("expectation", Rates::of(truth, &judged(&run_stream(&expectation, test_rows, 0.0)?)));
+    let last_good = at_operating_point(supervised_model(
+        "last_good",
+        kind,
+        identity(rows.ncols())?,
+        rows,
+        labels,
+        fault_types.to_vec(),
+        budget,
+    )?)?;
+    let perceptron = classifier(None)?;
+    let no_state = classifier(Some(budget.detector_hidden))?;
+
     methods.insert("last_good", Rates::of(truth, &judged(&run_stream(&last_good, test_rows, 0.0)?)));
     methods.insert("perceptron", Rates::of(truth, &perceptron.judge(test_rows)));
     methods.insert("no_state", Rates::of(truth, &no_state.judge(test_rows)));
     if with_neighbour {
-        methods.insert("nearest_neighbour", Rates::of(truth, &nearest_neighbour(rows, labels, test_rows)));
+        // 1-NN has nothing to set, so it gets the validation rows as references too.
+        let references = ndarray::concatenate![ndarray::Axis(0), rows, validation];
+        let reference_labels: Vec<Option<usize>> = labels.iter().chain(validation_labels).copied().collect();
+        methods
+            .insert("nearest_neighbour", Rates::of(truth, &nearest_neighbour(references.view(), &reference_labels, test_rows)));
     }
     Ok((methods, expectation))
 }
@@ -142,19 +182,31 @@ pub fn fault_type_names() -> Vec<String> {
     generator::FAULT_TYPES.iter().map(|s| s.to_string()).collect()
 }
 
-/// One seed on generated wafers: train on one run, test on a later, independent run.
+/// Wafers of the independent validation run on whose good wafers the operating points are set.
+pub const VALIDATION_WAFERS: usize = 1000;
+
+/// The validation run of a seed (its good wafers set the operating points).
+pub fn validation_run(seed: u64) -> generator::WaferRun {
+    generator::generate(VALIDATION_WAFERS, seed.wrapping_add(0xa11d_0000))
+}
+
+/// One seed on generated wafers: train on one run, set the operating points on a second and
+/// test on a third, all independent. `false_alarm`: see [`Operating`].
 pub fn generated(
     seed: u64,
     train_wafers: usize,
     test_wafers: usize,
+    false_alarm: Option<f32>,
     budget: &Budget,
 ) -> Result<BTreeMap<&'static str, Rates>, Error> {
     let train = generator::generate(train_wafers, seed);
+    let validation = validation_run(seed);
     let test = generator::generate(test_wafers, seed.wrapping_add(0x5eed_0000));
     let budget = Budget { seed, ..*budget };
     let (methods, _) = compare(
         ModelKind::Wafer,
         (train.traces.view(), &train.labels),
+        Operating { validation: (validation.traces.view(), &validation.labels), false_alarm },
         (test.traces.view(), &test.labels),
         &fault_type_names(),
         &budget,

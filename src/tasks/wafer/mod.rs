@@ -19,6 +19,7 @@
 pub mod baselines;
 pub mod eval;
 pub mod generator;
+pub mod operating_point;
 pub mod real;
 pub mod train;
 
@@ -33,15 +34,23 @@ use crate::Error;
 use eval::{methods_json, print_table, Rates};
 use train::Budget;
 
+/// The share of normal rows a model is set to flag by default.
+pub const FALSE_ALARM: f32 = 0.01;
+/// Share of a labelled training file held out to set the operating point.
+pub const VALIDATION_SHARE: f32 = 0.2;
+
 /// Wafers in a generated training run and in its test run.
 pub const TRAIN_WAFERS: usize = 3000;
 pub const TEST_WAFERS: usize = 2000;
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
-    /// Generated wafers: mean over seeds 1..=K.
+    /// Generated wafers: mean over K seeds from `--first-seed` on (develop on seeds other than
+    /// 1..=5, the reported ones).
     #[arg(long, default_value_t = 5)]
     pub seeds: u64,
+    #[arg(long, default_value_t = 1)]
+    pub first_seed: u64,
     #[arg(long, default_value_t = TRAIN_WAFERS)]
     pub wafers: usize,
     #[arg(long, default_value_t = TEST_WAFERS)]
@@ -54,6 +63,10 @@ pub struct EvalArgs {
     pub test: Option<PathBuf>,
     #[arg(long, default_value_t = 0.3)]
     pub holdout: f32,
+    /// Share of the training rows of a labelled file held out (the last ones) to set the
+    /// operating points; generated runs use an independent validation run instead.
+    #[arg(long, default_value_t = VALIDATION_SHARE)]
+    pub validation: f32,
     /// The label of normal rows in labelled files.
     #[arg(long, default_value = "1", allow_hyphen_values = true)]
     pub normal_label: String,
@@ -65,9 +78,14 @@ pub struct EvalArgs {
     pub nab: Option<PathBuf>,
     #[arg(long, default_value_t = 24)]
     pub window: usize,
-    /// Unlabelled models flag `fault_score > 1 − a`.
-    #[arg(long, default_value_t = 0.01)]
+    /// The false-alarm rate a: supervised classifiers are set to flag a share a of the normal
+    /// validation rows; unlabelled models flag `fault_score > 1 − a`.
+    #[arg(long, default_value_t = FALSE_ALARM)]
     pub false_alarm: f32,
+    /// Supervised classifiers flag wherever a fault class wins (argmax), as trained on balanced
+    /// classes, instead of at the operating point.
+    #[arg(long)]
+    pub argmax: bool,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     #[command(flatten)]
@@ -127,6 +145,13 @@ pub struct TableArgs {
     pub window: Option<usize>,
 }
 
+impl EvalArgs {
+    /// The rate supervised classifiers are set to (`None`: argmax).
+    pub fn operating_rate(&self) -> Option<f32> {
+        (!self.argmax).then_some(self.false_alarm)
+    }
+}
+
 impl TableArgs {
     pub fn layout(&self) -> TableLayout {
         TableLayout { label_first: self.label_column.is_some(), transpose: self.transpose, window: self.window }
@@ -146,8 +171,22 @@ pub struct TraceTrainArgs {
     pub name: String,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// With labels: the share of normal rows the detector is set to flag, on the last
+    /// `--validation` share of the rows (held out from training).
+    #[arg(long, default_value_t = FALSE_ALARM)]
+    pub false_alarm: f32,
+    #[arg(long, default_value_t = VALIDATION_SHARE)]
+    pub validation: f32,
     #[command(flatten)]
     pub nets: NetArgs,
+}
+
+/// Rows split at the end: the first for training, the last `share` (at least one row) held out.
+pub fn split_tail(rows: usize, share: f32) -> Result<usize, Error> {
+    if !(0.05..=0.5).contains(&share) {
+        return Err(Error::Usage("--validation must be in [0.05, 0.5]".into()));
+    }
+    Ok(rows - ((rows as f32 * share).round() as usize).clamp(1, rows.saturating_sub(3).max(1)))
 }
 
 /// Labels as fault types: `None` for `normal`, else the index of the label among the sorted
@@ -182,8 +221,9 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
     }
     let mut per_seed = Vec::new();
     let mut all: std::collections::BTreeMap<&'static str, Vec<Rates>> = Default::default();
-    for seed in 1..=args.seeds {
-        let methods = eval::generated(seed, args.wafers, args.test_wafers, &args.nets.budget(seed))?;
+    let seeds: Vec<u64> = (args.first_seed..args.first_seed.saturating_add(args.seeds)).collect();
+    for &seed in &seeds {
+        let methods = eval::generated(seed, args.wafers, args.test_wafers, args.operating_rate(), &args.nets.budget(seed))?;
         if !args.json {
             print_table(&format!("seed {seed}"), &methods);
         }
@@ -197,7 +237,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
         print_json(&json!({
             "task": "wafer",
             "data": "generated",
-            "seeds": (1..=args.seeds).collect::<Vec<_>>(),
+            "seeds": seeds,
             "train_wafers": args.wafers,
             "test_wafers": args.test_wafers,
             "fault_types": generator::FAULT_TYPES,
@@ -205,7 +245,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
             "per_seed": per_seed,
         }));
     } else {
-        print_table(&format!("mean over seeds 1..={}", args.seeds), &mean);
+        print_table(&format!("mean over seeds {}..={}", args.first_seed, seeds.last().unwrap_or(&args.first_seed)), &mean);
     }
     Ok(())
 }
@@ -214,7 +254,7 @@ pub fn train(args: &TrainArgs) -> Result<(), Error> {
     let run = generator::generate(args.wafers, args.seed);
     let budget = Budget::new(args.seed);
     let predictor = train::fit_predictor(run.traces.view(), Some(&run.labels), &budget)?;
-    let model = train::supervised_model(
+    let mut model = train::supervised_model(
         "wafer",
         ModelKind::Wafer,
         predictor,
@@ -223,6 +263,8 @@ pub fn train(args: &TrainArgs) -> Result<(), Error> {
         eval::fault_type_names(),
         &budget,
     )?;
+    let validation = eval::validation_run(args.seed);
+    operating_point::set_for_stream(&mut model, validation.traces.view(), &validation.labels, FALSE_ALARM)?;
     crate::modelfile::save(&model, &args.out)?;
     eprintln!("wrote {}", args.out.display());
     Ok(())
@@ -238,8 +280,13 @@ pub fn train_trace(args: &TraceTrainArgs) -> Result<(), Error> {
             if types.is_empty() {
                 return Err(Error::Usage(format!("no row has a label other than the normal one ({})", args.normal_label)));
             }
-            let predictor = train::fit_predictor(rows.view(), Some(&labels), &budget)?;
-            train::supervised_model(&args.name, ModelKind::Trace, predictor, rows.view(), &labels, types, &budget)?
+            let split = split_tail(rows.nrows(), args.validation)?;
+            let (train_rows, validation) = rows.view().split_at(ndarray::Axis(0), split);
+            let predictor = train::fit_predictor(train_rows, Some(&labels[..split]), &budget)?;
+            let mut model =
+                train::supervised_model(&args.name, ModelKind::Trace, predictor, train_rows, &labels[..split], types, &budget)?;
+            operating_point::set_for_stream(&mut model, validation, &labels[split..], args.false_alarm)?;
+            model
         }
         None => train::unsupervised_model(&args.name, ModelKind::Trace, rows.view(), &budget)?,
     };

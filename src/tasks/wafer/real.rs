@@ -7,9 +7,9 @@ use ndarray::{s, ArrayView2, Axis};
 use serde_json::{json, Value};
 
 use super::baselines::Pca;
-use super::eval::{compare, methods_json, print_table, run_stream};
+use super::eval::{compare, methods_json, print_table, run_stream, Operating};
 use super::train::unsupervised_model;
-use super::{fault_labels, rows_array, EvalArgs};
+use super::{fault_labels, rows_array, split_tail, EvalArgs};
 use crate::dataset::{read_table, TableLayout};
 use crate::filter::{Calibration, ModelKind};
 use crate::report::print_json;
@@ -58,8 +58,12 @@ pub fn labelled(train_path: &Path, test_path: Option<&Path>, args: &EvalArgs) ->
         return Err(Error::Usage(format!("the training rows have no label other than the normal one ({})", args.normal_label)));
     }
     let budget = args.nets.budget(args.seed);
+    let split = split_tail(rows.nrows(), args.validation)?;
+    let (fit_rows, validation) = rows.view().split_at(Axis(0), split);
+    let (fit_truth, validation_truth) = train_truth.split_at(split);
+    let operating = Operating { validation: (validation, validation_truth), false_alarm: args.operating_rate() };
     let (methods, _) =
-        compare(ModelKind::Trace, (rows.view(), &train_truth), (test_rows.view(), &test_truth), &types, &budget, true)?;
+        compare(ModelKind::Trace, (fit_rows, fit_truth), operating, (test_rows.view(), &test_truth), &types, &budget, true)?;
     if args.json {
         print_json(&json!({
             "task": "wafer",
