@@ -4,6 +4,7 @@ use expectd::filter::{step, StreamState, TaskOutput};
 use expectd::modelfile;
 use expectd::tasks::wafer::eval::{generated, run_stream};
 use expectd::tasks::wafer::generator::{generate, FAULT_TYPES, TRACE_LEN};
+use expectd::tasks::wafer::operating_point::set_for_stream;
 use expectd::tasks::wafer::train::{fit_predictor, supervised_model, Budget};
 
 fn small_budget(seed: u64) -> Budget {
@@ -53,4 +54,14 @@ fn a_wafer_model_round_trips_and_types_faults_through_the_step() {
     let flagged_faults = verdicts.iter().zip(&test.labels).filter(|(v, l)| v.flagged && l.is_some()).count();
     let faults = test.labels.iter().filter(|l| l.is_some()).count();
     assert!(flagged_faults * 2 > faults, "{flagged_faults} of {faults} faults flagged");
+
+    // Set to flag 5% of the good validation wafers, it does so (give or take the feed policy).
+    let validation = generate(800, 5);
+    let mut operated = model.clone();
+    set_for_stream(&mut operated, validation.traces.view(), &validation.labels, 0.05).expect("operating point");
+    let verdicts = run_stream(&operated, validation.traces.view(), 0.0).expect("stream");
+    let normal: Vec<bool> =
+        verdicts.iter().zip(&validation.labels).filter(|(_, l)| l.is_none()).map(|(v, _)| v.flagged).collect();
+    let share = normal.iter().filter(|&&f| f).count() as f32 / normal.len() as f32;
+    assert!((0.03..=0.07).contains(&share), "flags {share} of the good validation wafers");
 }
