@@ -39,11 +39,11 @@ pub(super) fn step(
     model: &Model,
     state: &StreamState,
     frame: &[f32],
-    expected: Option<&[f32]>,
+    expected: Option<Vec<f32>>,
     difference: Option<Vec<f32>>,
     judge: Judge,
 ) -> Step {
-    let reference = expected.unwrap_or(&model.background);
+    let reference = expected.as_deref().unwrap_or(&model.background);
     let against_reference: Vec<f32>;
     let judged_difference = match &difference {
         Some(d) => d.as_slice(),
@@ -71,7 +71,7 @@ pub(super) fn step(
         _ => fault_score < FEED_BELOW,
     };
     let basis = match &model.expectation {
-        Expectation::Predictor { .. } => match (expected, judge.residual_spread) {
+        Expectation::Predictor { .. } => match (expected.as_deref(), judge.residual_spread) {
             (Some(e), Some(spread)) if !judged_normal => Some(winsorised(frame, e, spread).into_boxed_slice()),
             (Some(_), None) if !judged_normal => state.basis.clone(),
             _ => Some(frame.into()),
@@ -79,7 +79,7 @@ pub(super) fn step(
         _ => None,
     };
     Step {
-        result: StepResult { output, expectation: expected.map(<[f32]>::to_vec), difference, filtered: None, fault_score },
+        result: StepResult { output, expectation: expected, difference, filtered: None, fault_score },
         state: StreamState { basis, track: None },
     }
 }

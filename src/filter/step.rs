@@ -81,8 +81,7 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
         return Err(FrameError::NotFinite { index });
     }
     let expected = expectation(model, state);
-    let expected = expected.as_deref();
-    let difference: Option<Vec<f32>> = expected.map(|e| frame.iter().zip(e).map(|(x, e)| (x - e).abs()).collect());
+    let difference: Option<Vec<f32>> = expected.as_deref().map(|e| frame.iter().zip(e).map(|(x, e)| (x - e).abs()).collect());
 
     match &model.role {
         Role::Emphasize { detector, residual_spread } => {
@@ -164,7 +163,7 @@ pub(super) fn calibrated(model: &Model, statistic: Option<f32>) -> f32 {
 fn learned(
     model: &Model,
     frame: &[f32],
-    expected: Option<&[f32]>,
+    expected: Option<Vec<f32>>,
     difference: Option<Vec<f32>>,
     filtered: Option<Vec<f32>>,
 ) -> Step {
@@ -176,13 +175,7 @@ fn learned(
     };
     let fault_score = calibrated(model, difference.as_deref().map(mean));
     Step {
-        result: StepResult {
-            output: read(model, units),
-            expectation: expected.map(<[f32]>::to_vec),
-            difference,
-            filtered,
-            fault_score,
-        },
+        result: StepResult { output: read(model, units), expectation: expected, difference, filtered, fault_score },
         state: StreamState { basis, track: None },
     }
 }
