@@ -75,13 +75,12 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
     if frame.len() != n {
         return Err(FrameError::Length { model: model.name.clone(), expected: n, got: frame.len() });
     }
-    // A branch-free pass (it vectorises); the index is looked for only when something is wrong.
-    if !frame.iter().fold(true, |ok, v| ok & v.is_finite()) {
+    if !all_finite(frame) {
         let index = frame.iter().position(|v| !v.is_finite()).unwrap_or(0);
         return Err(FrameError::NotFinite { index });
     }
     let expected = expectation(model, state);
-    let difference: Option<Vec<f32>> = expected.as_deref().map(|e| frame.iter().zip(e).map(|(x, e)| (x - e).abs()).collect());
+    let difference = expected.as_deref().map(|e| abs_difference(frame, e));
 
     match &model.role {
         Role::Emphasize { detector, residual_spread } => {
@@ -89,19 +88,35 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
             Ok(super::emphasize::step(model, state, frame, expected, difference, judge))
         }
         Role::Deemphasize { gain } => {
-            let filtered = difference.as_ref().map(|d| {
-                frame
-                    .iter()
-                    .zip(d)
-                    .zip(&model.background)
-                    .map(|((&x, &d), &b)| x + (gain * d).min(1.0) * (b - x))
-                    .collect::<Vec<f32>>()
-            });
+            let filtered = difference.as_ref().map(|d| deemphasized(frame, d, &model.background, *gain));
             Ok(learned(model, frame, expected, difference, filtered))
         }
         Role::Observe => Ok(learned(model, frame, expected, difference, None)),
         Role::Saliency(saliency) => Ok(super::saliency::step(model, state, frame, saliency)),
     }
+}
+
+// The per-input passes of a step, compiled for the same CPU levels as the layer kernels (one
+// value at a time, so every version gives the same result); at the default SSE2 level they were
+// a tenth of a lane step.
+
+/// Whether every value is finite: a branch-free pass; the index of a bad value is looked for
+/// only when there is one.
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
+fn all_finite(frame: &[f32]) -> bool {
+    frame.iter().fold(true, |ok, v| ok & v.is_finite())
+}
+
+/// `|x − e|` per input.
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
+fn abs_difference(frame: &[f32], expected: &[f32]) -> Vec<f32> {
+    frame.iter().zip(expected).map(|(x, e)| (x - e).abs()).collect()
+}
+
+/// De-emphasis: `x + min(1, gain·d)·(background − x)` per input.
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
+fn deemphasized(frame: &[f32], difference: &[f32], background: &[f32], gain: f32) -> Vec<f32> {
+    frame.iter().zip(difference).zip(background).map(|((&x, &d), &b)| x + (gain * d).min(1.0) * (b - x)).collect()
 }
 
 /// Task network output and hidden units for one input.
@@ -149,7 +164,7 @@ pub(super) fn argmax(values: &[f32]) -> usize {
 }
 
 pub(super) fn mean(values: &[f32]) -> f32 {
-    values.iter().sum::<f32>() / values.len().max(1) as f32
+    crate::net::sum(values) / values.len().max(1) as f32
 }
 
 pub(super) fn calibrated(model: &Model, statistic: Option<f32>) -> f32 {

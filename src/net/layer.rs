@@ -176,6 +176,22 @@ pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + tail
 }
 
+/// A sum with sixteen independent accumulators, summed in a fixed order (as [`dot`] does): one
+/// running sum over a 960-value difference map was a fifth of a lane step, waiting on each
+/// addition in turn.
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
+pub(crate) fn sum(values: &[f32]) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let chunks = values.chunks_exact(LANES);
+    let tail: f32 = chunks.remainder().iter().sum();
+    for chunk in chunks {
+        for i in 0..LANES {
+            acc[i] += chunk[i];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
 /// `out += Σ_k x[k] · column_k`, the columns stored one after another (`rows` values each).
 /// Four columns per pass, so `out` is loaded and stored a quarter as often.
 #[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]

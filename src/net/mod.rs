@@ -12,6 +12,7 @@ mod optim;
 mod train;
 
 pub use activation::Activation;
+pub(crate) use layer::sum;
 pub use layer::Dense;
 pub use loss::{softmax_in_place, Loss};
 pub use network::Network;
