@@ -181,10 +181,14 @@ pub struct TraceTrainArgs {
     pub nets: NetArgs,
 }
 
-/// Rows split at the end: the first for training, the last `share` (at least one row) held out.
+/// Rows split at the end: the first for training, the last `share` (at least one row) held out;
+/// a share of 0 holds out nothing (the classifiers then keep the argmax rule).
 pub fn split_tail(rows: usize, share: f32) -> Result<usize, Error> {
+    if share == 0.0 {
+        return Ok(rows);
+    }
     if !(0.05..=0.5).contains(&share) {
-        return Err(Error::Usage("--validation must be in [0.05, 0.5]".into()));
+        return Err(Error::Usage("--validation must be 0 or in [0.05, 0.5]".into()));
     }
     Ok(rows - ((rows as f32 * share).round() as usize).clamp(1, rows.saturating_sub(3).max(1)))
 }
