@@ -11,10 +11,11 @@
 //! alarms.
 //!
 //! Training: the detector learns on `[expected, actual, |difference|]` where `expected` is the
-//! prediction from the last truly normal trace (or the background), with every fault class
-//! repeated to weigh as much as the normal class, and then a second round on the expectations a
-//! stream of the first-round model really held. The baselines train on the same rows, balanced
-//! the same way, with the same hidden width and epochs.
+//! prediction from the last truly normal trace (or the background), with the fault classes
+//! repeated to weigh together as much as the normal class, and then a second round on the
+//! expectations a stream of the first-round model really held. The baselines train on the same
+//! rows, balanced the same way, with the same hidden width and epochs. Every classifier is then
+//! set to flag a stated share of good validation rows (`operating_point`).
 
 pub mod baselines;
 pub mod eval;

@@ -191,10 +191,13 @@ fn stack_rows(rows: &[Array1<f32>], width: usize) -> Array2<f32> {
     ndarray::stack(Axis(0), &views).unwrap_or_else(|_| Array2::zeros((0, width)))
 }
 
-/// Repeats the rows of each fault class so that each weighs as much as the normal class: every
-/// method's classifier trains on the same balanced samples.
+/// Repeats the rows of each fault class so that the fault classes together weigh as much as the
+/// normal class, each an equal share: every method's classifier trains on the same balanced
+/// samples. (Each fault class as heavy as the normal one repeated a few dozen faults ~36 times
+/// and did worse on development seeds; the operating point, not this prior, sets how readily a
+/// fault is flagged.)
 pub fn balanced(inputs: ArrayView2<f32>, classes: &[usize], class_count: usize) -> (Array2<f32>, Array2<f32>) {
-    let normal = classes.iter().filter(|&&c| c == 0).count().max(1);
+    let normal = classes.iter().filter(|&&c| c == 0).count().max(1) / class_count.saturating_sub(1).max(1);
     let mut rows = Vec::new();
     for class in 0..class_count {
         let members: Vec<usize> = (0..classes.len()).filter(|&i| classes[i] == class).collect();
