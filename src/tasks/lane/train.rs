@@ -13,19 +13,24 @@ use crate::filter::{fit_expectation_head, Calibration, Model};
 use crate::net::{fit, Loss, Optimizer, Progress, Samples, TrainConfig};
 use crate::Error;
 
-/// Hidden tanh units. ALVINN's 4–5 are enough to track, but the expectation head is linear in
-/// the hidden units, so with 8 its picture of the next frame is a smear a few columns wide and
-/// filtering eats the marking's own edges; 32 draw a sharp marking at any column and slope.
-/// The hidden units are trained on task error only, so they still carry no cars, reflections or
-/// extra markings, and the expectation cannot draw them. Chosen on development seeds 90–99
-/// (8/16/32/48 tried; 48 gave no lower attention error).
-pub const HIDDEN: usize = 32;
+/// Hidden tanh units. They are trained on task error only, so they carry what the tracker needs,
+/// and the expectation head, linear in them, can draw only that: fewer units leave less room for
+/// cars, reflections and extra markings in the expectation. Chosen on development seeds 90–99
+/// and checked on 80–89 (same-size baseline each time): improvement 0.34 with 8 units, 0.43 and
+/// 0.37 with 12, 0.40 with 16, 0.37 and 0.37 with 32. With 8 the expectation is a smear a few
+/// columns wide and filtering eats the marking's own edges. 32 units track better in absolute
+/// terms (attention 1.06 against 1.21 px on seeds 90–99, and the baseline likewise), but gain
+/// no more from the expectation, and a step costs ~2·960·H multiply-adds: 12 units meet issue
+/// 7's 3 µs step, 32 do not.
+pub const HIDDEN: usize = 12;
 
 /// De-emphasis gain `k` in `min(1, k·d)`. The marking is ≈ 0.8 above the road, so a surprise
 /// of its size (a car, an extra marking where none was expected) loses ≈ 80%, while the
 /// road's texture and noise (d ≲ 0.2) keep ≥ 80% of their value. Larger gains (1.5, 2.5) also
 /// remove the leading edge of a marking that moved more than expected, and lose on half the
-/// development seeds; smaller ones (0.6, 0.7) remove too little of the distractors.
+/// development seeds; smaller ones (0.6, 0.7) remove too little of the distractors. Rechecked at
+/// 12 hidden units on seeds 90–99: 0.8 gave 0.34 against 1.0's 0.43 (and 1.25 at 16 units 0.36
+/// against 1.0's 0.40).
 pub const GAIN: f32 = 1.0;
 
 #[derive(Clone, Debug, PartialEq)]
