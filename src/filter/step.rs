@@ -8,7 +8,7 @@ pub struct StreamState {
     /// What the expectation of the next frame is made from: the task network's hidden units
     /// (a task-hidden head) or the frame fed to the predictor. `None` on a stream's first frame
     /// (or after a gap). The expectation itself is made when the next frame arrives: for a lane
-    /// stream this holds 32 floats instead of a 960-pixel picture, and costs the same head pass.
+    /// stream this holds its 12 hidden units instead of a 960-pixel picture, and costs the same head pass.
     pub basis: Option<Box<[f32]>>,
     /// Last known position, for the saliency role.
     pub track: Option<Track>,
