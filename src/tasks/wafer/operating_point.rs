@@ -6,6 +6,12 @@
 //! stream, feed policy included) is flagged. The offset is folded into the output layer's bias,
 //! so the model file and the served step are unchanged, and a flagged row's type (the largest
 //! fault logit) is the same as before.
+//!
+//! The offset only ever adds sensitivity: where the validation rows say argmax already flags more
+//! than the stated share, argmax stays. Runs differ in their drift and maintenances, so a
+//! validation run whose good wafers look harder than the test run's would otherwise make the
+//! detector stricter than it was trained to be (on development seed 101 that missed 14% of the
+//! faults, against 4% with this rule).
 
 use ndarray::{Array1, ArrayView1, ArrayView2};
 
@@ -37,6 +43,11 @@ pub fn offset_for(normal_margins: &[f32], rate: f32) -> Option<f32> {
         k => 0.5 * (sorted[k - 1] + sorted[k]),
     };
     Some(-quantile)
+}
+
+/// The offset the classifiers get: [`offset_for`], but never above 0 (never stricter than argmax).
+pub fn sensitivity_offset(normal_margins: &[f32], rate: f32) -> Option<f32> {
+    offset_for(normal_margins, rate).map(|o| o.min(0.0))
 }
 
 /// `net` with `offset` added to its first output (the normal class's logit).
@@ -71,10 +82,10 @@ fn stream_margins(model: &Model, rows: ArrayView2<f32>, labels: &[Option<usize>]
 }
 
 /// Shifts the detector of `model` so that a share `rate` of the normal validation rows is
-/// flagged. A model without a detector is left as it is.
+/// flagged (or leaves argmax where it flags more). A model without a detector is left as it is.
 pub fn set_for_stream(model: &mut Model, rows: ArrayView2<f32>, labels: &[Option<usize>], rate: f32) -> Result<(), Error> {
     for _ in 0..PASSES {
-        let Some(offset) = offset_for(&stream_margins(model, rows, labels)?, rate) else { return Ok(()) };
+        let Some(offset) = sensitivity_offset(&stream_margins(model, rows, labels)?, rate) else { return Ok(()) };
         if let Role::Emphasize { detector: Some(d), .. } = &mut model.role {
             d.net = shift_normal_logit(&d.net, offset)?;
         }
@@ -84,12 +95,12 @@ pub fn set_for_stream(model: &mut Model, rows: ArrayView2<f32>, labels: &[Option
 }
 
 /// `net` (a classifier of single rows) shifted so that a share `rate` of the normal validation
-/// rows is flagged.
+/// rows is flagged (or left at argmax where it flags more).
 pub fn set_for_rows(net: &Network, rows: ArrayView2<f32>, labels: &[Option<usize>], rate: f32) -> Result<Network, NetError> {
     let logits = net.forward_batch(rows);
     let margins: Vec<f32> =
         logits.outer_iter().zip(labels).filter(|(_, l)| l.is_none()).map(|(z, _)| margin(&z.to_vec())).collect();
-    match offset_for(&margins, rate) {
+    match sensitivity_offset(&margins, rate) {
         Some(offset) => shift_normal_logit(net, offset),
         None => Ok(net.clone()),
     }
@@ -108,6 +119,9 @@ mod tests {
             assert_eq!(flagged, (rate * 200.0).round() as usize, "rate {rate}");
         }
         assert!(offset_for(&[], 0.01).is_none());
+        // Where argmax already flags more than asked (10 of 200 margins are below 0), it stays.
+        assert_eq!(sensitivity_offset(&margins, 0.01), Some(0.0));
+        assert!(sensitivity_offset(&margins, 0.2).is_some_and(|o| o < 0.0));
     }
 
     #[test]
