@@ -1,14 +1,15 @@
 //! The hand network (`48×48 → hidden → 2 × 48` Gaussian outputs) and the served model.
 
 use ndarray::Array2;
+use rand::Rng;
 
 use super::scene::{self, Hand, Motion, HAND_RADIUS, MAX_STEP, SIDE};
 use crate::filter::readout::gaussian_target;
 use crate::filter::{
     step, Axis, Calibration, Expectation, InputRange, Model, ModelKind, Readout, Role, Saliency, Shape, StreamState, TaskNet,
-    TaskOutput,
+    TaskOutput, Track,
 };
-use crate::net::{fit, Activation, Network, Optimizer, Progress, Samples, TrainConfig};
+use crate::net::{fit, rng_from_seed, Activation, Network, Optimizer, Progress, Samples, TrainConfig};
 use crate::Error;
 
 const HIDDEN: usize = 24;
@@ -19,6 +20,8 @@ pub const LOST_RATE: f32 = 0.02;
 /// Share of the salient radius seen at full weight (3.6 of 9 px: about the hand's own disc).
 /// Chosen on validation seeds 11..13 and confirmed on 21..23 (BENCHMARKS.md, `## Hand`).
 pub const SALIENT_CORE: f32 = 0.4;
+/// How far off the hand the salient region of a masked training copy may be centred (pixels).
+pub const MASK_JITTER: f32 = 4.0;
 
 /// How much simple training data to generate.
 #[derive(Clone, Copy, Debug)]
@@ -57,6 +60,28 @@ impl Examples {
         Self::from_rows(rows, positions)
     }
 
+    /// These frames, each followed by a copy seen through the salient region centred a little off
+    /// the hand (uniformly within [`MASK_JITTER`] px), as the tracker's region is at run time (the
+    /// background is 0, so masking is a product): the network learns to place a hand the region's
+    /// falloff has partly faded. The whole frames stay, so the bare network (method 1) is trained
+    /// as before.
+    fn with_masked_copies(&self, seed: u64) -> Result<Self, Error> {
+        let shape = Shape::new(SIDE, SIDE)?;
+        let region = saliency(0.0);
+        let mut rng = rng_from_seed(seed ^ 0x6d61_736b);
+        let (mut rows, mut positions) =
+            (Vec::with_capacity(2 * self.positions.len()), Vec::with_capacity(2 * self.positions.len()));
+        for (row, &(x, y)) in self.inputs.outer_iter().zip(&self.positions) {
+            let (angle, r) = (rng.random_range(0.0..std::f32::consts::TAU), MASK_JITTER * rng.random::<f32>().sqrt());
+            let centre = Track { x: x + r * angle.cos(), y: y + r * angle.sin(), radius: region.radius };
+            let mask = region.mask(shape, Some(&centre));
+            rows.push(row.to_vec());
+            rows.push(row.iter().zip(&mask).map(|(v, m)| v * m).collect());
+            positions.extend([(x, y), (x, y)]);
+        }
+        Self::from_rows(rows, positions)
+    }
+
     fn targets(&self) -> Array2<f32> {
         let mut t = Array2::zeros((self.positions.len(), 2 * SIDE));
         for (mut row, &(x, y)) in t.outer_iter_mut().zip(&self.positions) {
@@ -73,8 +98,10 @@ pub fn readout() -> Readout {
     }
 }
 
-/// Input → tanh hidden → logistic x and y units, on squared error to the Gaussian targets.
+/// Input → tanh hidden → logistic x and y units, on squared error to the Gaussian targets, over
+/// `examples` and their masked copies.
 pub fn train_task(examples: &Examples, max_epochs: usize, seed: u64) -> Result<TaskNet, Error> {
+    let examples = examples.with_masked_copies(seed)?;
     let mut net = Network::random(scene::PIXELS, &[(HIDDEN, Activation::Tanh), (2 * SIDE, Activation::Logistic)], seed);
     let targets = examples.targets();
     let config = TrainConfig {
