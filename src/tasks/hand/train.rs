@@ -182,3 +182,26 @@ pub fn synthetic_model(hand: Hand, size: TrainSize, seed: u64) -> Result<Model, 
     let clean = Examples::simple(hand, check, seed ^ 0xca1b)?;
     build_model(&format!("hand-{}", hand.name()), task, clean.inputs.outer_iter().map(|r| r.to_vec()).collect::<Vec<_>>())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn masked_copies_follow_each_frame_and_see_only_near_its_hand() {
+        let simple = Examples::simple(Hand::Right, TrainSize { sequences: 1, frames: 20, max_epochs: 1 }, 4).expect("frames");
+        let masked = simple.with_masked_copies(4).expect("copies");
+        assert_eq!(masked.positions.len(), 2 * simple.positions.len());
+        let reach = saliency(0.0).radius + MASK_JITTER;
+        for (k, &(x, y)) in simple.positions.iter().enumerate() {
+            let (whole, copy) = (masked.inputs.row(2 * k), masked.inputs.row(2 * k + 1));
+            assert_eq!(whole, simple.inputs.row(k));
+            assert_eq!(masked.positions[2 * k + 1], (x, y));
+            for (i, (&w, &c)) in whole.iter().zip(copy).enumerate() {
+                let d = ((i % SIDE) as f32 - x).hypot((i / SIDE) as f32 - y);
+                assert!(c <= w && (d <= reach || c == 0.0), "frame {k} pixel {i}: {c} of {w} at {d:.1} px from the hand");
+            }
+            assert!(copy.sum() > 0.0 && copy.sum() < whole.sum(), "frame {k}: the copy keeps the hand, not the rest");
+        }
+    }
+}
