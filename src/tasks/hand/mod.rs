@@ -21,6 +21,7 @@ use std::path::PathBuf;
 
 use serde_json::json;
 
+use super::SeedRange;
 use crate::report::{print_json, write_grey_png};
 use crate::Error;
 use eval::{distance_rule, methods_json, print_counts, EvalSize};
@@ -29,12 +30,9 @@ use train::TrainSize;
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
-    /// Evaluate K seeds from `--first-seed` (each trains both hands' networks and builds its own test sets).
-    #[arg(long, default_value_t = 5)]
-    pub seeds: u64,
-    /// First seed of the range (validation runs use seeds other than 1..5).
-    #[arg(long, default_value_t = 1)]
-    pub first_seed: u64,
+    /// Each seed trains both hands' networks and builds its own test sets.
+    #[command(flatten)]
+    pub range: SeedRange,
     /// One JSON object on stdout instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -107,11 +105,11 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
         }
         return Ok(());
     }
-    if args.seeds == 0 || args.test_sets == 0 || args.test_frames < 2 {
-        return Err(Error::Usage("--seeds and --test-sets must be positive and --test-frames at least 2".into()));
+    if args.test_sets == 0 || args.test_frames < 2 {
+        return Err(Error::Usage("--test-sets must be positive and --test-frames at least 2".into()));
     }
+    let seeds = args.range.list()?;
     let size = EvalSize { train: TrainSize::FULL, test_sets: args.test_sets, test_frames: args.test_frames };
-    let seeds: Vec<u64> = (args.first_seed..args.first_seed + args.seeds).collect();
     if let Some(dir) = &args.out {
         write_examples(dir, &seeds, size)?;
     }

@@ -16,19 +16,15 @@ use std::path::PathBuf;
 
 use serde_json::json;
 
+use super::SeedRange;
 use crate::report::print_json;
 use crate::Error;
 use eval::{generated_training, run_seed, run_user, Comparison, Size};
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
-    /// Generated data: evaluate K model seeds, from `--first-seed` on.
-    #[arg(long, default_value_t = 5)]
-    pub seeds: u64,
-    /// The first generated seed: 1 for the reported figures; development seeds (90..) are for
-    /// choosing the recipe, so that 1..=5 stay a held-out test.
-    #[arg(long, default_value_t = 1)]
-    pub first_seed: u64,
+    #[command(flatten)]
+    pub range: SeedRange,
     /// User data to train on (`frames/` and `labels.csv` with `frame,x`); needs `--test`.
     #[arg(long, requires = "test")]
     pub train: Option<PathBuf>,
@@ -66,11 +62,8 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
     if let (Some(train_dir), Some(test_dir)) = (&args.train, &args.test) {
         return eval_user(train_dir, test_dir, args);
     }
-    if args.seeds == 0 {
-        return Err(Error::Usage("--seeds must be at least 1".into()));
-    }
-    let last = args.first_seed.saturating_add(args.seeds - 1);
-    let reports = (args.first_seed..=last).map(|s| run_seed(s, Size::FULL)).collect::<Result<Vec<_>, _>>()?;
+    let seeds = args.range.list()?;
+    let reports = seeds.iter().map(|&s| run_seed(s, Size::FULL)).collect::<Result<Vec<_>, _>>()?;
     let all = Comparison::mean(reports.iter().map(|r| r.all));
     let per_type: Vec<(String, Comparison)> = reports[0]
         .per_distractor
@@ -110,7 +103,8 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
             "frames": {"train": Size::FULL.train_sequences * Size::FULL.frames, "validation": Size::FULL.valid_sequences * Size::FULL.frames, "test_per_scene": Size::FULL.test_sequences * Size::FULL.frames},
         }));
     } else {
-        println!("lane, seeds {}..={last}: mean absolute error of the marking column in row 20 (pixels of 32)", args.first_seed);
+        let (first, last) = (args.range.first_seed, seeds.last().copied().unwrap_or(args.range.first_seed));
+        println!("lane, seeds {first}..={last}: mean absolute error of the marking column in row 20 (pixels of 32)");
         println!("{:<16} {:>10} {:>10} {:>12}", "test scene", "baseline", "attention", "improvement");
         let line = |name: &str, c: &Comparison| {
             println!("{name:<16} {:>10.3} {:>10.3} {:>12.3}", c.baseline, c.attention, c.improvement())
