@@ -28,6 +28,7 @@ use std::path::PathBuf;
 
 use serde_json::json;
 
+use super::SeedRange;
 use crate::dataset::{read_table, Table, TableLayout};
 use crate::filter::ModelKind;
 use crate::report::print_json;
@@ -46,12 +47,9 @@ pub const TEST_WAFERS: usize = 2000;
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
-    /// Generated wafers: mean over K seeds from `--first-seed` on (develop on seeds other than
-    /// 1..=5, the reported ones).
-    #[arg(long, default_value_t = 5)]
-    pub seeds: u64,
-    #[arg(long, default_value_t = 1)]
-    pub first_seed: u64,
+    /// Generated wafers: the mean over these seeds.
+    #[command(flatten)]
+    pub range: SeedRange,
     #[arg(long, default_value_t = TRAIN_WAFERS)]
     pub wafers: usize,
     #[arg(long, default_value_t = TEST_WAFERS)]
@@ -221,12 +219,12 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
     if let Some(train) = &args.train {
         return real::labelled(train, args.test.as_deref(), args);
     }
-    if args.seeds == 0 || args.wafers < 50 || args.test_wafers < 10 {
-        return Err(Error::Usage("need --seeds >= 1, --wafers >= 50 and --test-wafers >= 10".into()));
+    if args.wafers < 50 || args.test_wafers < 10 {
+        return Err(Error::Usage("need --wafers >= 50 and --test-wafers >= 10".into()));
     }
     let mut per_seed = Vec::new();
     let mut all: std::collections::BTreeMap<&'static str, Vec<Rates>> = Default::default();
-    let seeds: Vec<u64> = (args.first_seed..args.first_seed.saturating_add(args.seeds)).collect();
+    let seeds = args.range.list()?;
     for &seed in &seeds {
         let methods = eval::generated(seed, args.wafers, args.test_wafers, args.operating_rate(), &args.nets.budget(seed))?;
         if !args.json {
@@ -250,7 +248,8 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
             "per_seed": per_seed,
         }));
     } else {
-        print_table(&format!("mean over seeds {}..={}", args.first_seed, seeds.last().unwrap_or(&args.first_seed)), &mean);
+        let (first, last) = (args.range.first_seed, seeds.last().copied().unwrap_or(args.range.first_seed));
+        print_table(&format!("mean over seeds {first}..={last}"), &mean);
     }
     Ok(())
 }
