@@ -13,7 +13,9 @@ fn small_budget(seed: u64) -> Budget {
 
 #[test]
 fn expectation_has_fewer_false_detections_than_the_no_state_net() {
-    let methods = generated(1, 2000, 1000, Some(0.01), &Budget::new(1)).expect("runs");
+    let (methods, confusion) = generated(1, 2000, 1000, Some(0.01), &Budget::new(1)).expect("runs");
+    let faulty: usize = confusion.iter().flatten().sum();
+    assert_eq!(faulty, methods["expectation"].faulty, "every faulty test wafer is in the confusion table");
     let expectation = methods["expectation"];
     let no_state = methods["no_state"];
     assert!(expectation.false_detection < no_state.false_detection, "expectation {expectation:?} vs no state {no_state:?}");

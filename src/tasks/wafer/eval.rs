@@ -110,6 +110,9 @@ pub fn judged(verdicts: &[Verdict]) -> Vec<Option<usize>> {
     verdicts.iter().map(|v| v.flagged.then(|| v.fault_type.unwrap_or(0))).collect()
 }
 
+/// Each method's rates, by name.
+pub type Methods = BTreeMap<&'static str, Rates>;
+
 /// Labelled rows in stream order: traces and, per row, the fault type (`None` = normal).
 pub type Labelled<'a> = (ArrayView2<'a, f32>, &'a [Option<usize>]);
 
@@ -191,19 +194,20 @@ pub fn validation_run(seed: u64) -> generator::WaferRun {
 }
 
 /// One seed on generated wafers: train on one run, set the operating points on a second and
-/// test on a third, all independent. `false_alarm`: see [`Operating`].
+/// test on a third, all independent. `false_alarm`: see [`Operating`]. Also returns the
+/// expectation method's [`confusion`] on the test run.
 pub fn generated(
     seed: u64,
     train_wafers: usize,
     test_wafers: usize,
     false_alarm: Option<f32>,
     budget: &Budget,
-) -> Result<BTreeMap<&'static str, Rates>, Error> {
+) -> Result<(Methods, Vec<Vec<usize>>), Error> {
     let train = generator::generate(train_wafers, seed);
     let validation = validation_run(seed);
     let test = generator::generate(test_wafers, seed.wrapping_add(0x5eed_0000));
     let budget = Budget { seed, ..*budget };
-    let (methods, _) = compare(
+    let (methods, model) = compare(
         ModelKind::Wafer,
         (train.traces.view(), &train.labels),
         Operating { validation: (validation.traces.view(), &validation.labels), false_alarm },
@@ -212,7 +216,48 @@ pub fn generated(
         &budget,
         false,
     )?;
-    Ok(methods)
+    let judged = judged(&run_stream(&model, test.traces.view(), 0.0)?);
+    Ok((methods, confusion(&test.labels, &judged, generator::FAULT_TYPES.len())))
+}
+
+/// Per true fault type, how its rows were judged: column 0 missed (judged normal), column k + 1
+/// judged type k.
+pub fn confusion(truth: &[Option<usize>], judged: &[Option<usize>], types: usize) -> Vec<Vec<usize>> {
+    let mut counts = vec![vec![0; types + 1]; types];
+    for (t, j) in truth.iter().zip(judged) {
+        if let Some(row) = t.and_then(|t| counts.get_mut(t)) {
+            if let Some(cell) = row.get_mut(j.map_or(0, |j| j + 1)) {
+                *cell += 1;
+            }
+        }
+    }
+    counts
+}
+
+/// [`confusion`] as `{true type: {"missed": n, judged type: n, ..}}`.
+pub fn confusion_json(counts: &[Vec<usize>], names: &[String]) -> Value {
+    let column = |k: usize| if k == 0 { "missed".to_string() } else { names.get(k - 1).cloned().unwrap_or_default() };
+    Value::Object(
+        counts
+            .iter()
+            .zip(names)
+            .map(|(row, name)| {
+                (name.clone(), Value::Object(row.iter().enumerate().map(|(k, &n)| (column(k), json!(n))).collect()))
+            })
+            .collect(),
+    )
+}
+
+pub fn print_confusion(title: &str, counts: &[Vec<usize>], names: &[String]) {
+    println!("{title}");
+    print!("{:<14} {:>7}", "true type", "missed");
+    names.iter().for_each(|n| print!(" {n:>13}"));
+    println!();
+    for (row, name) in counts.iter().zip(names) {
+        print!("{name:<14}");
+        row.iter().enumerate().for_each(|(k, n)| if k == 0 { print!(" {n:>7}") } else { print!(" {n:>13}") });
+        println!();
+    }
 }
 
 /// The JSON the issue specifies: `{"task":"wafer","methods":{name:{detection,..}}}` plus extras.
@@ -234,6 +279,13 @@ pub fn print_table(title: &str, methods: &BTreeMap<&'static str, Rates>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn confusion_counts_misses_and_types() {
+        let truth = [None, Some(0), Some(0), Some(1), Some(1)];
+        let judged = [Some(1), None, Some(0), Some(0), Some(1)];
+        assert_eq!(confusion(&truth, &judged, 2), vec![vec![1, 1, 0], vec![0, 1, 1]]);
+    }
 
     #[test]
     fn rates_count_each_kind_of_row() {

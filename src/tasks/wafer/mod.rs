@@ -225,12 +225,20 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
     let mut per_seed = Vec::new();
     let mut all: std::collections::BTreeMap<&'static str, Vec<Rates>> = Default::default();
     let seeds = args.range.list()?;
+    let mut confusions = vec![vec![0usize; generator::FAULT_TYPES.len() + 1]; generator::FAULT_TYPES.len()];
     for &seed in &seeds {
-        let methods = eval::generated(seed, args.wafers, args.test_wafers, args.operating_rate(), &args.nets.budget(seed))?;
+        let (methods, confusion) =
+            eval::generated(seed, args.wafers, args.test_wafers, args.operating_rate(), &args.nets.budget(seed))?;
         if !args.json {
             print_table(&format!("seed {seed}"), &methods);
         }
-        per_seed.push(json!({"seed": seed, "methods": methods_json(&methods)}));
+        let expectation_confusion = eval::confusion_json(&confusion, &eval::fault_type_names());
+        per_seed.push(json!({"seed": seed, "methods": methods_json(&methods), "expectation_confusion": expectation_confusion}));
+        for (total, row) in confusions.iter_mut().zip(&confusion) {
+            for (t, n) in total.iter_mut().zip(row) {
+                *t += n;
+            }
+        }
         for (name, r) in methods {
             all.entry(name).or_default().push(r);
         }
@@ -245,11 +253,17 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
             "test_wafers": args.test_wafers,
             "fault_types": generator::FAULT_TYPES,
             "methods": methods_json(&mean),
+            "expectation_confusion": eval::confusion_json(&confusions, &eval::fault_type_names()),
             "per_seed": per_seed,
         }));
     } else {
         let (first, last) = (args.range.first_seed, seeds.last().copied().unwrap_or(args.range.first_seed));
         print_table(&format!("mean over seeds {first}..={last}"), &mean);
+        eval::print_confusion(
+            "expectation: test faults by how they were judged, all seeds",
+            &confusions,
+            &eval::fault_type_names(),
+        );
     }
     Ok(())
 }
