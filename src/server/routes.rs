@@ -42,23 +42,6 @@ pub fn process(
     fields: Fields,
     transport: Transport,
 ) -> Result<String, ApiError> {
-    let (model, fault_score, replayed, reply) = step_frame(app, id, model, seq, body, fields)?;
-    if !replayed {
-        app.metrics.frame(&model.model.name, transport, fault_score);
-    }
-    Ok(reply)
-}
-
-type Stepped = (Arc<CatalogModel>, f32, bool, String);
-
-fn step_frame(
-    app: &App,
-    id: &StreamId,
-    model: Option<&Arc<CatalogModel>>,
-    seq: Option<u64>,
-    body: FrameBody<'_>,
-    fields: Fields,
-) -> Result<Stepped, ApiError> {
     let model = match model {
         Some(m) => m.clone(),
         None => app.store.model_of(id).ok_or(ApiError::ModelRequired)?,
@@ -84,7 +67,10 @@ fn step_frame(
     let processed = app.store.submit(id, &model, seq, &values)?;
     let reply = FrameReply { stream: id.as_str(), model: &model.model, processed: &processed, fields };
     let json = wire::to_json(&reply, reply.size_hint()).map_err(|_| ApiError::Internal)?;
-    Ok((model, processed.result.fault_score, processed.replayed, json))
+    if !processed.replayed {
+        app.metrics.frame(&model.model.name, transport, processed.result.fault_score);
+    }
+    Ok(json)
 }
 
 pub fn resolve_model(app: &App, name: Option<&str>) -> Result<Option<Arc<CatalogModel>>, ApiError> {
