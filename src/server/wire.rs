@@ -35,7 +35,30 @@ pub fn to_json<T: Serialize>(value: &T, size_hint: usize) -> Result<String, serd
 pub struct FrameRequest {
     pub model: Option<String>,
     pub seq: Option<u64>,
+    #[serde(deserialize_with = "frame_values")]
     pub frame: Vec<f32>,
+}
+
+/// Room for a lane frame (960 values) from the start: a JSON array does not say its length,
+/// and growing from empty reallocated ten times per frame.
+const FRAME_CAPACITY: usize = 1024;
+
+fn frame_values<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<Vec<f32>, D::Error> {
+    struct Values;
+    impl<'de> serde::de::Visitor<'de> for Values {
+        type Value = Vec<f32>;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("an array of numbers")
+        }
+        fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Vec<f32>, A::Error> {
+            let mut values = Vec::with_capacity(seq.size_hint().unwrap_or(FRAME_CAPACITY).min(FRAME_CAPACITY));
+            while let Some(value) = seq.next_element()? {
+                values.push(value);
+            }
+            Ok(values)
+        }
+    }
+    deserializer.deserialize_seq(Values)
 }
 
 /// `?model=..&seq=..&fields=..` on the frame routes.
