@@ -1,11 +1,13 @@
-//! One step of each built-in model, with and without its filtering role.
+//! One step of each built-in model, with and without its filtering role (the wafer model on
+//! generated traces, a good and a faulty one).
 
 use std::hint::black_box;
 use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use expectd::filter::{step, Role, StreamState};
+use expectd::filter::{step, Model, ModelKind, Role, StreamState};
 use expectd::modelfile;
+use expectd::tasks::wafer::generator::generate;
 
 fn bench_steps(c: &mut Criterion) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
@@ -14,6 +16,10 @@ fn bench_steps(c: &mut Criterion) {
     files.sort();
     for path in files.iter().filter(|p| p.extension().is_some_and(|e| e == "model")) {
         let Ok(model) = modelfile::load(path) else { continue };
+        if model.kind == ModelKind::Wafer {
+            bench_wafer_stream(c, &model);
+            continue;
+        }
         let frame: Vec<f32> = (0..model.shape.len()).map(|i| ((i * 37 % 101) as f32 / 101.0) * 0.5).collect();
         let warm = step(&model, &StreamState::default(), &frame).expect("valid frame");
         let warm = step(&model, &warm.state, &frame).expect("valid frame").state;
@@ -29,6 +35,23 @@ fn bench_steps(c: &mut Criterion) {
                 });
             }
         }
+    }
+}
+
+/// A wafer model steps real traces: a generated run is fed in order up to a good wafer and up to
+/// a faulty one (a made-up ramp is judged a fault, which takes the winsorised feed branch).
+fn bench_wafer_stream(c: &mut Criterion, model: &Model) {
+    let run = generate(400, 7);
+    let row = |i: usize| run.traces.row(i).to_vec();
+    let state_before =
+        |end: usize| (0..end).fold(StreamState::default(), |state, i| step(model, &state, &row(i)).expect("valid trace").state);
+    let good = (50..run.labels.len()).find(|&i| run.labels[i].is_none()).expect("a good wafer");
+    let faulty = (50..run.labels.len()).find(|&i| run.labels[i].is_some()).expect("a faulty wafer");
+    for (name, index) in [("good", good), ("faulty", faulty)] {
+        let (state, frame) = (state_before(index), row(index));
+        c.bench_function(&format!("step/{}/{}/{name}_wafer", model.name, model.role.name()), |b| {
+            b.iter(|| step(black_box(model), black_box(&state), black_box(&frame)))
+        });
     }
 }
 
