@@ -1,6 +1,6 @@
 use super::readout::fit_gaussian;
 use super::{Expectation, Model, Readout, Role, Track};
-use crate::net::softmax_in_place;
+use crate::net::{softmax_in_place, Network};
 
 /// What a stream carries from one frame to the next.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -19,12 +19,22 @@ pub struct StreamState {
 /// model (state carried over from another model).
 pub fn expectation(model: &Model, state: &StreamState) -> Option<Vec<f32>> {
     let basis = state.basis.as_deref()?;
+    expectation_net(model).filter(|net| net.input_len() == basis.len()).map(|net| net.forward_vec(basis))
+}
+
+/// Whether `basis` is the width `model` makes its expectation from (a restored state may not be).
+pub fn basis_fits(model: &Model, basis: &[f32]) -> bool {
+    expectation_net(model).is_some_and(|net| net.input_len() == basis.len())
+}
+
+/// The network that turns a state's basis into an expectation of a whole frame.
+fn expectation_net(model: &Model) -> Option<&Network> {
     let net = match &model.expectation {
         Expectation::TaskHidden { head } => head,
         Expectation::Predictor { net } => net,
         Expectation::APriori => return None,
     };
-    (basis.len() == net.input_len() && net.output_len() == model.shape.len()).then(|| net.forward_vec(basis))
+    (net.output_len() == model.shape.len()).then_some(net)
 }
 
 /// The task network's answer for one frame.

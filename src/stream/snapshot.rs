@@ -175,7 +175,7 @@ fn restore(record: StreamV2, catalog: &Catalog) -> Option<(StreamId, Stream)> {
         basis: record.prev_basis.map(|e| e.into_owned().into_boxed_slice()),
         track: record.prev_track.map(|(x, y, radius)| Track { x, y, radius }),
     };
-    let basis_fits = prev.basis.as_deref().is_none_or(|b| finite(b) && filter::expectation(&model.model, &prev).is_some());
+    let basis_fits = prev.basis.as_deref().is_none_or(|b| finite(b) && filter::basis_fits(&model.model, b));
     if record.last_frame.len() != model.model.shape.len() || !finite(&record.last_frame) || !basis_fits {
         return None;
     }
