@@ -42,7 +42,7 @@ pub const FALSE_ALARM: f32 = 0.01;
 pub const VALIDATION_SHARE: f32 = 0.2;
 
 /// Wafers in a generated training run and in its test run.
-pub const TRAIN_WAFERS: usize = 3000;
+pub const TRAIN_WAFERS: usize = 10000;
 pub const TEST_WAFERS: usize = 2000;
 
 #[derive(Debug, clap::Args)]
@@ -97,18 +97,33 @@ pub struct EvalArgs {
 /// Sizes of the nets (every method gets the same).
 #[derive(Debug, Clone, Copy, clap::Args)]
 pub struct NetArgs {
-    /// Hidden tanh units of the prediction net; 0 (the default) makes it linear, which keeps
-    /// the previous trace's details (e.g. the exact endpoint).
-    #[arg(long, default_value_t = 0)]
-    pub predictor_hidden: usize,
+    /// Linear hidden units of the prediction net (a rank-limited linear map); 0 makes it one
+    /// full linear layer. Default: 16 on generated wafers (the served wafer model), 0 on a
+    /// user's trace files (Tennessee Eastman's 52 variables lose detection through 16).
+    #[arg(long)]
+    pub predictor_hidden: Option<usize>,
     /// Hidden tanh units of the detector (and of the no-state baseline).
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = train::DETECTOR_HIDDEN)]
     pub detector_hidden: usize,
 }
 
 impl NetArgs {
+    /// The budget for generated wafers.
     pub fn budget(&self, seed: u64) -> Budget {
-        Budget { predictor_hidden: self.predictor_hidden, detector_hidden: self.detector_hidden, ..Budget::new(seed) }
+        self.budget_or(seed, train::PREDICTOR_HIDDEN)
+    }
+
+    /// The budget for a user's trace file.
+    pub fn trace_budget(&self, seed: u64) -> Budget {
+        self.budget_or(seed, 0)
+    }
+
+    fn budget_or(&self, seed: u64, predictor_hidden: usize) -> Budget {
+        Budget {
+            predictor_hidden: self.predictor_hidden.unwrap_or(predictor_hidden),
+            detector_hidden: self.detector_hidden,
+            ..Budget::new(seed)
+        }
     }
 }
 
@@ -291,7 +306,7 @@ pub fn train(args: &TrainArgs) -> Result<(), Error> {
 pub fn train_trace(args: &TraceTrainArgs) -> Result<(), Error> {
     let table = read_table(&args.table.data, &args.table.layout())?;
     let rows = rows_array(&table)?;
-    let budget = args.nets.budget(args.seed);
+    let budget = args.nets.trace_budget(args.seed);
     let model = match &table.labels {
         Some(labels) => {
             let (labels, types) = fault_labels(labels, &args.normal_label);

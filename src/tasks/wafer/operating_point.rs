@@ -13,10 +13,9 @@
 //! detector stricter than it was trained to be (on development seed 101 that missed 14% of the
 //! faults, against 4% with this rule).
 
-use ndarray::{Array1, ArrayView1, ArrayView2};
+use ndarray::{Array1, ArrayView2};
 
-use super::train::detector_input;
-use crate::filter::{step, Model, Role, StreamState};
+use crate::filter::{step, Model, Role, StreamState, TaskOutput};
 use crate::net::{Dense, NetError, Network};
 use crate::Error;
 
@@ -64,17 +63,25 @@ pub fn shift_normal_logit(net: &Network, offset: f32) -> Result<Network, NetErro
     Network::from_layers(layers)
 }
 
-/// The detector's margins on the normal rows of `rows`, stepped through `model` as one stream.
+/// [`margin`] from the softmax of the logits, as a step reports them: the log ratio of the normal
+/// class's probability to the largest fault class's. Probabilities are floored at the smallest
+/// normal f32, so a class whose exponential underflowed gives a large finite margin, not ±∞.
+pub fn margin_of_probabilities(probabilities: &[f32]) -> f32 {
+    let log = |p: f32| p.max(f32::MIN_POSITIVE).ln();
+    let fault = probabilities.iter().skip(1).copied().fold(0.0, f32::max);
+    log(probabilities.first().copied().unwrap_or(1.0)) - log(fault)
+}
+
+/// The detector's margins on the normal rows of `rows`, stepped through `model` as one stream
+/// (the step has already run the detector, so its probabilities give the margin).
 fn stream_margins(model: &Model, rows: ArrayView2<f32>, labels: &[Option<usize>]) -> Result<Vec<f32>, Error> {
-    let Role::Emphasize { detector: Some(detector), .. } = &model.role else { return Ok(Vec::new()) };
+    let Role::Emphasize { detector: Some(_), .. } = &model.role else { return Ok(Vec::new()) };
     let mut state = StreamState::default();
     let mut margins = Vec::new();
     for (row, label) in rows.outer_iter().zip(labels) {
         let s = step(model, &state, &row.to_vec())?;
-        if label.is_none() {
-            let expected = s.result.expectation.as_deref().unwrap_or(&model.background);
-            let input = detector_input(ArrayView1::from(expected), row);
-            margins.push(margin(&detector.net.forward(input.view()).to_vec()));
+        if let (None, TaskOutput::Fault { probabilities, .. }) = (label, &s.result.output) {
+            margins.push(margin_of_probabilities(probabilities));
         }
         state = s.state;
     }
@@ -131,5 +138,16 @@ mod tests {
         let (before, after) = (net.forward_vec(&x), shift_normal_logit(&net, 1.5).expect("shift").forward_vec(&x));
         assert!((after[0] - before[0] - 1.5).abs() < 1e-5);
         assert_eq!(&after[1..], &before[1..]);
+    }
+
+    #[test]
+    fn the_margin_from_probabilities_matches_the_logits() {
+        let logits = [2.0f32, -1.0, 0.5, 1.2];
+        let mut p = logits.to_vec();
+        crate::net::softmax_in_place(&mut p);
+        assert!((margin_of_probabilities(&p) - margin(&logits)).abs() < 1e-5);
+        // An underflowed class gives a large finite margin.
+        assert!(margin_of_probabilities(&[1.0, 0.0, 0.0]).is_finite());
+        assert!(margin_of_probabilities(&[0.0, 1.0, 0.0]) < -80.0);
     }
 }

@@ -57,7 +57,7 @@ pub fn labelled(train_path: &Path, test_path: Option<&Path>, args: &EvalArgs) ->
     if types.is_empty() || train_truth.iter().all(Option::is_none) {
         return Err(Error::Usage(format!("the training rows have no label other than the normal one ({})", args.normal_label)));
     }
-    let budget = args.nets.budget(args.seed);
+    let budget = args.nets.trace_budget(args.seed);
     let split = split_tail(rows.nrows(), args.validation)?;
     let (fit_rows, validation) = rows.view().split_at(Axis(0), split);
     let (fit_truth, validation_truth) = train_truth.split_at(split);
@@ -105,7 +105,7 @@ pub fn tep(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
         )));
     }
     let fit_rows = normal.slice(s![..TEP_FIT_ROWS, ..]);
-    let model = unsupervised_model("tep", ModelKind::Trace, fit_rows, &args.nets.budget(args.seed))?;
+    let model = unsupervised_model("tep", ModelKind::Trace, fit_rows, &args.nets.trace_budget(args.seed))?;
     let calibration_from = TEP_FIT_ROWS - (TEP_FIT_ROWS as f32 * super::train::CALIBRATION_SHARE).round() as usize;
     let pca = Pca::fit(normal.slice(s![..calibration_from, ..]))?;
     let pca_stats = |rows: ArrayView2<f32>| -> (Vec<f32>, Vec<f32>) { rows.outer_iter().map(|x| pca.statistics(x)).unzip() };
@@ -202,7 +202,7 @@ pub fn nab(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
             name,
             ModelKind::Trace,
             rows.slice_axis(Axis(0), (..probation).into()),
-            &args.nets.budget(args.seed),
+            &args.nets.trace_budget(args.seed),
         )?;
         let flagged: Vec<bool> = run_stream(&model, rows.view(), args.false_alarm)?.iter().map(|v| v.flagged).collect();
         let clip = |s: &str| s.chars().take(19).collect::<String>();
