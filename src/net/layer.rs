@@ -126,11 +126,12 @@ fn in_forward_order(weights: Array2<f32>) -> Array2<f32> {
 const LANES: usize = 16;
 
 /// `out[r] += row_r · x` for rows stored one after another. Four rows per pass share each load
-/// of `x`. Every row is summed exactly as [`dot`] sums it (sixteen accumulators, then the tail),
+/// of `x`. Every row is summed exactly as [`dot`] sums it (sixteen accumulators, the tail, the lanes),
 /// so results do not depend on the blocking.
 #[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
 fn add_row_dots(rows: &[f32], x: &[f32], out: &mut [f32]) {
     let n = x.len().max(1);
+    let last = rest_lanes(x.len());
     let mut blocks = rows.chunks_exact(4 * n).zip(out.chunks_exact_mut(4));
     for (block, o) in &mut blocks {
         let (r0, rest) = block.split_at(n);
@@ -146,11 +147,16 @@ fn add_row_dots(rows: &[f32], x: &[f32], out: &mut [f32]) {
                 acc[3][i] += d[i] * xc[i];
             }
         }
-        let done = x.len() / LANES * LANES;
-        for (k, (row, acc)) in [r0, r1, r2, r3].iter().zip(&acc).enumerate() {
-            let tail: f32 = row[done..].iter().zip(&x[done..]).map(|(w, x)| w * x).sum();
-            o[k] += acc.iter().sum::<f32>() + tail;
-        }
+        // Written out row by row, not looped over, so the accumulators stay in registers.
+        let [a0, a1, a2, a3] = &mut acc;
+        add_rest(a0, r0, x, &last);
+        add_rest(a1, r1, x, &last);
+        add_rest(a2, r2, x, &last);
+        add_rest(a3, r3, x, &last);
+        o[0] += lane_sum(a0);
+        o[1] += lane_sum(a1);
+        o[2] += lane_sum(a2);
+        o[3] += lane_sum(a3);
     }
     let done_rows = out.len() / 4 * 4;
     for (o, row) in out[done_rows..].iter_mut().zip(rows[done_rows * n..].chunks_exact(n)) {
@@ -165,15 +171,60 @@ fn add_row_dots(rows: &[f32], x: &[f32], out: &mut [f32]) {
 #[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
 pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; LANES];
-    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
+    for (x, y) in a.chunks_exact(LANES).zip(b.chunks_exact(LANES)) {
         for i in 0..LANES {
             acc[i] += x[i] * y[i];
         }
     }
-    let tail: f32 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
-    acc.iter().sum::<f32>() + tail
+    add_rest(&mut acc, a, b, &rest_lanes(a.len()));
+    lane_sum(&acc)
+}
+
+/// Which lanes of a row's last sixteen values hold the products that the whole chunks left
+/// out: the last `len % 16` lanes (none when the chunks cover the row).
+#[inline(always)]
+fn rest_lanes(len: usize) -> [bool; LANES] {
+    let rest = len % LANES;
+    std::array::from_fn(|i| rest > 0 && i >= LANES - rest)
+}
+
+/// Adds the products the whole chunks left out into the accumulators: one vector pass over the
+/// row's last sixteen values with the lanes counted already masked off. A scalar tail was a
+/// chain of dependent additions that took as long as a wafer row's products.
+#[inline(always)]
+fn add_rest(acc: &mut [f32; LANES], a: &[f32], b: &[f32], rest: &[bool; LANES]) {
+    let n = a.len().min(b.len());
+    if n % LANES == 0 {
+        return;
+    }
+    if n < LANES {
+        // No whole chunk to overlap: the products go one per lane.
+        for ((acc, a), b) in acc.iter_mut().zip(a).zip(b) {
+            *acc += a * b;
+        }
+        return;
+    }
+    let (a, b) = (&a[n - LANES..n], &b[n - LANES..n]);
+    for i in 0..LANES {
+        let product = a[i] * b[i];
+        acc[i] += if rest[i] { product } else { 0.0 };
+    }
+}
+
+/// The sixteen accumulators summed pairwise (8 + 8, 4 + 4, 2 + 2, 1 + 1): four dependent
+/// additions instead of fifteen, in the same order on every CPU. Summed one after another, the
+/// accumulators of a wafer model's rows took as long as the rows' products.
+#[inline(always)]
+fn lane_sum(acc: &[f32; LANES]) -> f32 {
+    let mut half = [0.0f32; LANES / 2];
+    for i in 0..LANES / 2 {
+        half[i] = acc[i] + acc[i + LANES / 2];
+    }
+    let mut quarter = [0.0f32; LANES / 4];
+    for i in 0..LANES / 4 {
+        quarter[i] = half[i] + half[i + LANES / 4];
+    }
+    (quarter[0] + quarter[2]) + (quarter[1] + quarter[3])
 }
 
 /// A sum with sixteen independent accumulators, summed in a fixed order (as [`dot`] does): one
@@ -183,13 +234,16 @@ pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
 pub(crate) fn sum(values: &[f32]) -> f32 {
     let mut acc = [0.0f32; LANES];
     let chunks = values.chunks_exact(LANES);
-    let tail: f32 = chunks.remainder().iter().sum();
+    let rest = chunks.remainder();
     for chunk in chunks {
         for i in 0..LANES {
             acc[i] += chunk[i];
         }
     }
-    acc.iter().sum::<f32>() + tail
+    for (acc, v) in acc.iter_mut().zip(rest) {
+        *acc += v;
+    }
+    lane_sum(&acc)
 }
 
 /// `out += Σ_k x[k] · column_k`, the columns stored one after another (`rows` values each).
