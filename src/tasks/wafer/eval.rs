@@ -186,7 +186,10 @@ pub fn fault_type_names() -> Vec<String> {
 }
 
 /// Wafers of the independent validation run on whose good wafers the operating points are set.
-pub const VALIDATION_WAFERS: usize = 1000;
+/// Runs differ in their maintenances, and a wafer after one is where false alarms cluster, so
+/// the run is long enough to hold a dozen (1000 wafers held four or five: on development seeds
+/// the 1% set there came out as up to 3.2% on a test run).
+pub const VALIDATION_WAFERS: usize = 3000;
 
 /// The validation run of a seed (its good wafers set the operating points).
 pub fn validation_run(seed: u64) -> generator::WaferRun {
