@@ -41,9 +41,9 @@ pub const FALSE_ALARM: f32 = 0.01;
 /// Share of a labelled training file held out to set the operating point.
 pub const VALIDATION_SHARE: f32 = 0.2;
 
-/// Wafers in a generated training run and in its test run. A training run of 10000 holds ~250
+/// Wafers in a generated training run and in its test run. A training run of 15000 holds ~375
 /// of each fault type (3000 held ~70, too few for the detector to learn power sags from).
-pub const TRAIN_WAFERS: usize = 10000;
+pub const TRAIN_WAFERS: usize = 15000;
 pub const TEST_WAFERS: usize = 2000;
 
 #[derive(Debug, clap::Args)]
