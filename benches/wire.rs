@@ -4,7 +4,7 @@ use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use expectd::filter::{step, StreamState};
-use expectd::server::wire::{to_json, Fields, FrameReply, FrameRequest};
+use expectd::server::wire::{Fields, FrameReply, FrameRequest};
 use expectd::stream::Processed;
 
 fn bench_wire(c: &mut Criterion) {
@@ -22,10 +22,7 @@ fn bench_wire(c: &mut Criterion) {
     for (name, fields) in [("full", None), ("output_fault_score", Some("output,fault_score"))] {
         let reply =
             FrameReply { stream: "cam1", model, processed: &processed, fields: Fields::parse(fields).expect("valid fields") };
-        let hint = reply.size_hint();
-        c.bench_function(&format!("wire/encode_lane_reply_{name}"), |b| {
-            b.iter(|| to_json(black_box(&reply), hint).expect("encodes"))
-        });
+        c.bench_function(&format!("wire/encode_lane_reply_{name}"), |b| b.iter(|| black_box(&reply).to_json().expect("encodes")));
     }
 }
 

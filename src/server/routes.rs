@@ -12,7 +12,7 @@ use super::error::ApiError;
 use super::metrics::Transport;
 use super::view::{self, Layer};
 use super::wire::{
-    self, Fields, FrameQuery, FrameReply, FrameRequest, ModelList, ModelWire, PageQuery, StreamPage, StreamWire, ViewQuery,
+    Fields, FrameQuery, FrameReply, FrameRequest, ModelList, ModelWire, PageQuery, StreamPage, StreamWire, ViewQuery,
 };
 use super::App;
 use crate::dataset::{decode_image, image_to_input};
@@ -66,7 +66,7 @@ pub fn process(
     };
     let processed = app.store.submit(id, &model, seq, &values)?;
     let reply = FrameReply { stream: id.as_str(), model: &model.model, processed: &processed, fields };
-    let json = wire::to_json(&reply, reply.size_hint()).map_err(|_| ApiError::Internal)?;
+    let json = reply.to_json().map_err(|_| ApiError::Internal)?;
     if !processed.replayed {
         app.metrics.frame(&model.model.name, transport, processed.result.fault_score);
     }

@@ -124,27 +124,86 @@ impl FrameReply<'_> {
     }
 }
 
-impl Serialize for FrameReply<'_> {
-    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+impl FrameReply<'_> {
+    /// The reply as JSON text. The small members go through serde; the float arrays, nearly
+    /// all of a full reply, are written straight into the buffer (see [`push_f32`]).
+    pub fn to_json(&self) -> Result<String, serde_json::Error> {
         let result = &self.processed.result;
-        let mut map = serializer.serialize_map(None)?;
-        map.serialize_entry("stream", self.stream)?;
-        map.serialize_entry("seq", &self.processed.seq)?;
-        map.serialize_entry("model", &self.model.name)?;
-        map.serialize_entry("gap", &self.processed.gap)?;
-        if self.fields.output {
-            map.serialize_entry("output", &OutputWire { model: self.model, output: &result.output })?;
-        }
+        let mut out = Vec::with_capacity(self.size_hint());
+        ReplyHead(self).serialize(&mut serde_json::Serializer::with_formatter(&mut out, FloatFormatter))?;
+        // The head is a JSON object: reopen it to append the arrays.
+        out.pop();
         if self.fields.expectation {
-            map.serialize_entry("expectation", &result.expectation)?;
+            out.extend_from_slice(b",\"expectation\":");
+            push_floats(&mut out, result.expectation.as_deref());
         }
         if self.fields.difference {
-            map.serialize_entry("difference", &result.difference)?;
+            out.extend_from_slice(b",\"difference\":");
+            push_floats(&mut out, result.difference.as_deref());
         }
         if self.fields.fault_score {
-            map.serialize_entry("fault_score", &result.fault_score)?;
+            out.extend_from_slice(b",\"fault_score\":");
+            push_f32(&mut out, result.fault_score);
+        }
+        out.push(b'}');
+        // serde_json and ryu write only UTF-8.
+        String::from_utf8(out).map_err(serde::ser::Error::custom)
+    }
+}
+
+/// The members of a reply before its float arrays.
+struct ReplyHead<'r, 'a>(&'r FrameReply<'a>);
+
+impl Serialize for ReplyHead<'_, '_> {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        let reply = self.0;
+        let mut map = serializer.serialize_map(None)?;
+        map.serialize_entry("stream", reply.stream)?;
+        map.serialize_entry("seq", &reply.processed.seq)?;
+        map.serialize_entry("model", &reply.model.name)?;
+        map.serialize_entry("gap", &reply.processed.gap)?;
+        if reply.fields.output {
+            map.serialize_entry("output", &OutputWire { model: reply.model, output: &reply.processed.result.output })?;
         }
         map.end()
+    }
+}
+
+/// `[v, ...]`, or `null` for no array.
+fn push_floats(out: &mut Vec<u8>, values: Option<&[f32]>) {
+    let Some(values) = values else {
+        out.extend_from_slice(b"null");
+        return;
+    };
+    out.push(b'[');
+    for (i, &v) in values.iter().enumerate() {
+        if i > 0 {
+            out.push(b',');
+        }
+        push_f32(out, v);
+    }
+    out.push(b']');
+}
+
+/// Longest text ryu writes for an f32 (`-1.2345678e-38` and the like).
+const F32_TEXT_MAX: usize = 16;
+
+/// One float's shortest round-trip text, written by ryu straight into `out`: through ryu's
+/// own buffer, each number was written, read back and copied (a `memmove` call and a
+/// store-forwarding stall per value), a tenth of the server's time under load. Not finite: `null`.
+fn push_f32(out: &mut Vec<u8>, value: f32) {
+    if !value.is_finite() {
+        out.extend_from_slice(b"null");
+        return;
+    }
+    out.reserve(F32_TEXT_MAX);
+    let len = out.len();
+    // SAFETY: `reserve` leaves at least F32_TEXT_MAX writable bytes after `len`; ryu's
+    // `format32` writes at most that many, all ASCII, and returns the count, so the first
+    // `len + written` bytes are initialised.
+    unsafe {
+        let written = ryu::raw::format32(value, out.as_mut_ptr().add(len));
+        out.set_len(len + written);
     }
 }
 
@@ -315,4 +374,54 @@ impl<'a> From<&'a CatalogModel> for ModelWire<'a> {
 #[derive(Serialize)]
 pub struct ModelList<'a> {
     pub models: Vec<ModelWire<'a>>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::filter::StepResult;
+
+    fn reply_json(expectation: Vec<f32>, fields: Fields) -> serde_json::Value {
+        let models = crate::builtin::builtin_models().expect("built-in models");
+        let model = models.iter().find(|m| m.name == "cross").expect("cross model");
+        let result = StepResult {
+            output: TaskOutput::None,
+            difference: Some(expectation.iter().map(|v| v.abs()).collect()),
+            expectation: Some(expectation),
+            filtered: None,
+            fault_score: 0.25,
+        };
+        let processed = Processed { seq: 3, gap: false, replayed: false, result };
+        let text = FrameReply { stream: "a \"quoted\" name", model, processed: &processed, fields }.to_json().expect("encodes");
+        serde_json::from_str(&text).expect("the reply is valid JSON")
+    }
+
+    #[test]
+    fn reply_floats_round_trip_exactly_and_non_finite_values_are_null() {
+        let values =
+            vec![0.0, -0.0, 1.0, -0.959_194_66, f32::MIN_POSITIVE, f32::MAX, -1.234_567_8e-38, 1e-45, f32::NAN, f32::INFINITY];
+        let json = reply_json(values.clone(), Fields::ALL);
+        assert_eq!(json["stream"], "a \"quoted\" name");
+        assert_eq!(json["seq"], 3);
+        assert_eq!(json["fault_score"], 0.25);
+        let written = json["expectation"].as_array().expect("an array");
+        assert_eq!(written.len(), values.len());
+        for (v, w) in values.iter().zip(written) {
+            match w.as_f64() {
+                Some(w) => assert_eq!(w as f32, *v, "{v} did not round-trip"),
+                None => assert!(!v.is_finite() && w.is_null(), "{v} was written as {w}"),
+            }
+        }
+        assert_eq!(json["difference"].as_array().map(Vec::len), Some(values.len()));
+    }
+
+    #[test]
+    fn a_trimmed_reply_has_only_the_fields_asked_for() {
+        let fields = Fields { output: false, expectation: false, difference: true, fault_score: false };
+        let json = reply_json(vec![0.5, -0.5], fields);
+        let mut keys: Vec<&str> = json.as_object().expect("an object").keys().map(String::as_str).collect();
+        keys.sort_unstable();
+        assert_eq!(keys, ["difference", "gap", "model", "seq", "stream"]);
+        assert_eq!(json["difference"], serde_json::json!([0.5, 0.5]));
+    }
 }
