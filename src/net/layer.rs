@@ -189,8 +189,8 @@ fn rest_lanes(len: usize) -> [bool; LANES] {
 }
 
 /// Adds the products the whole chunks left out into the accumulators: one vector pass over the
-/// row's last sixteen values with the lanes counted already masked off. A scalar tail was a
-/// chain of dependent additions that took as long as a wafer row's products.
+/// row's last sixteen values with the lanes counted already masked off, instead of a scalar
+/// tail (a chain of dependent additions).
 #[inline(always)]
 fn add_rest(acc: &mut [f32; LANES], a: &[f32], b: &[f32], rest: &[bool; LANES]) {
     let n = a.len().min(b.len());
@@ -212,8 +212,7 @@ fn add_rest(acc: &mut [f32; LANES], a: &[f32], b: &[f32], rest: &[bool; LANES]) 
 }
 
 /// The sixteen accumulators summed pairwise (8 + 8, 4 + 4, 2 + 2, 1 + 1): four dependent
-/// additions instead of fifteen, in the same order on every CPU. Summed one after another, the
-/// accumulators of a wafer model's rows took as long as the rows' products.
+/// additions instead of fifteen, in the same order on every CPU.
 #[inline(always)]
 fn lane_sum(acc: &[f32; LANES]) -> f32 {
     let mut half = [0.0f32; LANES / 2];
@@ -282,6 +281,24 @@ mod tests {
             for (a, b) in single.iter().zip(batch.row(0)) {
                 assert!((a - b).abs() < 1e-5, "{inputs}->{outputs}: {a} vs {b}");
             }
+        }
+    }
+
+    #[test]
+    fn blocked_rows_sum_exactly_as_dot_does_and_close_to_the_exact_value() {
+        // Lengths below, at and between multiples of the 16 lanes; 6 rows: a block of 4 and 2 left.
+        for n in [1, 7, 15, 16, 17, 31, 33, 140, 420] {
+            let x: Vec<f32> = (0..n).map(|i| (i as f32 * 0.61).cos()).collect();
+            let rows: Vec<f32> = (0..6 * n).map(|i| (i as f32 * 0.23).sin()).collect();
+            let mut out = vec![0.5f32; 6];
+            add_row_dots(&rows, &x, &mut out);
+            for (r, o) in rows.chunks_exact(n).zip(&out) {
+                assert_eq!(*o, 0.5 + dot(r, &x), "n = {n}");
+                let exact: f64 = r.iter().zip(&x).map(|(a, b)| f64::from(*a) * f64::from(*b)).sum();
+                assert!((f64::from(dot(r, &x)) - exact).abs() < 1e-4, "n = {n}");
+            }
+            let exact_sum: f64 = x.iter().map(|v| f64::from(*v)).sum();
+            assert!((f64::from(sum(&x)) - exact_sum).abs() < 1e-4, "n = {n}");
         }
     }
 }
