@@ -22,14 +22,6 @@ impl serde_json::ser::Formatter for FloatFormatter {
     }
 }
 
-/// `value` as JSON text, into a buffer of about `size_hint` bytes.
-pub fn to_json<T: Serialize>(value: &T, size_hint: usize) -> Result<String, serde_json::Error> {
-    let mut out = Vec::with_capacity(size_hint);
-    value.serialize(&mut serde_json::Serializer::with_formatter(&mut out, FloatFormatter))?;
-    // serde_json writes only UTF-8.
-    String::from_utf8(out).map_err(serde::ser::Error::custom)
-}
-
 /// A JSON frame: the body of a POST and a WebSocket text message.
 #[derive(Debug, Deserialize)]
 pub struct FrameRequest {

@@ -28,4 +28,9 @@ impl SeedRange {
         let last = last.ok_or_else(|| Error::Usage("--seeds must be at least 1 and the range must fit in u64".into()))?;
         Ok((self.first_seed..=last).collect())
     }
+
+    /// The last seed of the range (the first when it is empty), for titles.
+    pub fn last(&self) -> u64 {
+        self.first_seed.saturating_add(self.seeds.saturating_sub(1))
+    }
 }

@@ -103,7 +103,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
             "frames": {"train": Size::FULL.train_sequences * Size::FULL.frames, "validation": Size::FULL.valid_sequences * Size::FULL.frames, "test_per_scene": Size::FULL.test_sequences * Size::FULL.frames},
         }));
     } else {
-        let (first, last) = (args.range.first_seed, seeds.last().copied().unwrap_or(args.range.first_seed));
+        let (first, last) = (args.range.first_seed, args.range.last());
         println!("lane, seeds {first}..={last}: mean absolute error of the marking column in row 20 (pixels of 32)");
         println!("{:<16} {:>10} {:>10} {:>12}", "test scene", "baseline", "attention", "improvement");
         let line = |name: &str, c: &Comparison| {

@@ -124,8 +124,9 @@ pub struct Operating<'a> {
     pub false_alarm: Option<f32>,
 }
 
-/// Every method trained on `train`, put at its operating point and judged on `test`.
-/// `with_neighbour` adds 1-NN Euclidean, the usual reference on labelled archives.
+/// Every method trained on `train`, put at its operating point and judged on `test`, with the
+/// expectation method's judgement of each test row. `with_neighbour` adds 1-NN Euclidean, the
+/// usual reference on labelled archives.
 pub fn compare(
     kind: ModelKind,
     train: Labelled,
@@ -134,7 +135,7 @@ pub fn compare(
     fault_types: &[String],
     budget: &Budget,
     with_neighbour: bool,
-) -> Result<(BTreeMap<&'static str, Rates>, Model), Error> {
+) -> Result<(Methods, Vec<Option<usize>>), Error> {
     let (rows, labels) = train;
     let (validation, validation_labels) = operating.validation;
     let at_operating_point = |mut model: Model| -> Result<Model, Error> {
@@ -155,7 +156,8 @@ pub fn compare(
         at_operating_point(supervised_model(kind.name(), kind, predictor, rows, labels, fault_types.to_vec(), budget)?)?;
     let (test_rows, truth) = test;
     let mut methods = BTreeMap::new();
-    methods.insert("expectation", Rates::of(truth, &judged(&run_stream(&expectation, test_rows, 0.0)?)));
+    let expectation_judged = judged(&run_stream(&expectation, test_rows, 0.0)?);
+    methods.insert("expectation", Rates::of(truth, &expectation_judged));
     let last_good = at_operating_point(supervised_model(
         "last_good",
         kind,
@@ -178,7 +180,7 @@ pub fn compare(
         methods
             .insert("nearest_neighbour", Rates::of(truth, &nearest_neighbour(references.view(), &reference_labels, test_rows)));
     }
-    Ok((methods, expectation))
+    Ok((methods, expectation_judged))
 }
 
 pub fn fault_type_names() -> Vec<String> {
@@ -210,7 +212,7 @@ pub fn generated(
     let validation = validation_run(seed);
     let test = generator::generate(test_wafers, seed.wrapping_add(0x5eed_0000));
     let budget = Budget { seed, ..*budget };
-    let (methods, model) = compare(
+    let (methods, expectation_judged) = compare(
         ModelKind::Wafer,
         (train.traces.view(), &train.labels),
         Operating { validation: (validation.traces.view(), &validation.labels), false_alarm },
@@ -219,8 +221,7 @@ pub fn generated(
         &budget,
         false,
     )?;
-    let judged = judged(&run_stream(&model, test.traces.view(), 0.0)?);
-    Ok((methods, confusion(&test.labels, &judged, generator::FAULT_TYPES.len())))
+    Ok((methods, confusion(&test.labels, &expectation_judged, generator::FAULT_TYPES.len())))
 }
 
 /// Per true fault type, how its rows were judged: column 0 missed (judged normal), column k + 1

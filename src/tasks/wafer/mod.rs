@@ -273,7 +273,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
             "per_seed": per_seed,
         }));
     } else {
-        let (first, last) = (args.range.first_seed, seeds.last().copied().unwrap_or(args.range.first_seed));
+        let (first, last) = (args.range.first_seed, args.range.last());
         print_table(&format!("mean over seeds {first}..={last}"), &mean);
         eval::print_confusion(
             "expectation: test faults by how they were judged, all seeds",
