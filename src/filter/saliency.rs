@@ -1,5 +1,6 @@
 use super::step::{calibrated, read, run_task};
 use super::{Axis, Model, ModelError, Readout, Shape, Step, StepResult, StreamState, TaskOutput};
+use crate::net::Window;
 
 /// The a-priori expectation: the target will be near where it was, and nearer is likelier.
 /// Inputs within the circle's core (a share `core` of its radius) around the last position
@@ -34,6 +35,51 @@ pub struct Track {
     pub radius: f32,
 }
 
+/// A salient region's bounding box and its weights there, row by row.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Region {
+    pub window: Window,
+    pub weights: Vec<f32>,
+}
+
+impl Region {
+    /// The weights as a whole frame of `len` inputs, `outside` beyond the box.
+    pub fn scatter(&self, len: usize, outside: f32) -> Vec<f32> {
+        let mut all = vec![outside; len];
+        let width = self.window.cols.len().max(1);
+        for (row, ws) in self.window.rows.clone().zip(self.weights.chunks_exact(width)) {
+            let first = row * self.window.width + self.window.cols.start;
+            all[first..first + ws.len()].copy_from_slice(ws);
+        }
+        all
+    }
+
+    /// The whole frame as the network sees it: the background, plus the box's `values` (as
+    /// [`Region::weighted`] gives them).
+    fn seen(&self, values: &[f32], background: &[f32]) -> Vec<f32> {
+        let mut all = background.to_vec();
+        let width = self.window.cols.len().max(1);
+        for (row, vs) in self.window.rows.clone().zip(values.chunks_exact(width)) {
+            let first = row * self.window.width + self.window.cols.start;
+            all[first..first + vs.len()].iter_mut().zip(vs).for_each(|(b, v)| *b += v);
+        }
+        all
+    }
+
+    /// Each box input's `weight · (x − background)`, row by row: the frame seen through the
+    /// region, less the background.
+    fn weighted(&self, frame: &[f32], background: &[f32]) -> Vec<f32> {
+        let width = self.window.cols.len().max(1);
+        let mut out = Vec::with_capacity(self.weights.len());
+        for (row, ms) in self.window.rows.clone().zip(self.weights.chunks_exact(width)) {
+            let first = row * self.window.width + self.window.cols.start;
+            let (xs, bs) = (&frame[first..first + width], &background[first..first + width]);
+            out.extend(ms.iter().zip(xs).zip(bs).map(|((&m, &x), &b)| m * (x - b)));
+        }
+        out
+    }
+}
+
 impl Saliency {
     pub fn validate(&self) -> Result<(), ModelError> {
         let ok = self.radius > 0.0 && self.max_radius >= self.radius && self.growth >= 0.0 && (0.0..=1.0).contains(&self.core);
@@ -48,31 +94,36 @@ impl Saliency {
     /// track yet.
     pub fn mask(&self, shape: Shape, track: Option<&Track>) -> Vec<f32> {
         let Some(t) = track else { return vec![1.0; shape.len()] };
+        self.region(shape, t).scatter(shape.len(), 0.0)
+    }
+
+    /// The circle's bounding box (clipped to the frame) and the weights inside it: outside the
+    /// box every weight is 0.
+    pub fn region(&self, shape: Shape, t: &Track) -> Region {
         let core = self.core * t.radius;
         let (core2, radius2) = (core * core, t.radius * t.radius);
-        let mut mask = vec![0.0; shape.len()];
-        // Only the circle's bounding box can be non-zero.
         let span = |centre: f32, len: usize| {
-            let lo = (centre - t.radius).floor().max(0.0) as usize;
+            let lo = ((centre - t.radius).floor().max(0.0) as usize).min(len);
             let hi = ((centre + t.radius).ceil().max(-1.0) + 1.0).min(len as f32) as usize;
             lo..hi.max(lo)
         };
-        let cols = span(t.x, shape.cols());
-        for row in span(t.y, shape.rows()) {
+        let window = Window { width: shape.cols(), rows: span(t.y, shape.rows()), cols: span(t.x, shape.cols()) };
+        let mut weights = Vec::with_capacity(window.len());
+        for row in window.rows.clone() {
             let dy2 = (row as f32 - t.y).powi(2);
-            for col in cols.clone() {
+            for col in window.cols.clone() {
                 // Squared distances first: only the thin ring between core and radius needs a root.
                 let d2 = (col as f32 - t.x).powi(2) + dy2;
-                mask[row * shape.cols() + col] = if d2 <= core2 {
+                weights.push(if d2 <= core2 {
                     1.0
                 } else if d2 >= radius2 {
                     0.0
                 } else {
                     0.5 * (1.0 + (std::f32::consts::PI * (d2.sqrt() - core) / (t.radius - core)).cos())
-                };
+                });
             }
         }
-        mask
+        Region { window, weights }
     }
 
     /// The weaker axis's strongest unit of a Gaussian readout's outputs (0 when there are none).
@@ -91,48 +142,103 @@ impl Saliency {
         }
     }
 
+    /// Whether an output whose weakest peak is `peak` shows a target.
+    pub fn sees(&self, peak: f32) -> bool {
+        peak >= self.lost_peak
+    }
+
     /// The track after a new estimate `(x, y)` whose weakest output peak is `peak`.
     pub fn next_track(&self, previous: Option<&Track>, x: f32, y: f32, peak: f32) -> Track {
         match previous {
-            Some(p) if peak.is_nan() || peak < self.lost_peak => {
-                Track { x: p.x, y: p.y, radius: (p.radius + self.growth).min(self.max_radius) }
-            }
+            Some(p) if !self.sees(peak) => Track { x: p.x, y: p.y, radius: (p.radius + self.growth).min(self.max_radius) },
             _ => Track { x, y, radius: self.radius },
         }
     }
 }
 
-/// A-priori saliency around the last position.
+/// A-priori saliency around the last position. With no track yet the whole frame is seen.
 pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: &Saliency) -> Step {
-    let track = state.track.as_ref();
-    let mask = saliency.mask(model.shape, track);
-    let filtered: Vec<f32> = frame.iter().zip(&model.background).zip(&mask).map(|((&x, &b), &m)| b + m * (x - b)).collect();
-    let difference: Vec<f32> = frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect();
-    let (units, _) = run_task(model, &filtered);
+    let Some(track) = state.track.as_ref() else { return whole_frame(model, frame, saliency) };
+    let region = saliency.region(model.shape, track);
+    let values = region.weighted(frame, &model.background);
+    let units =
+        run_window(model, &region, &values).unwrap_or_else(|| run_task(model, &region.seen(&values, &model.background)).0);
     let output = read(model, units);
-    let (next_track, fit_error) = match (&output, model.task.as_ref().map(|t| &t.readout)) {
-        (TaskOutput::Position { values, fit_errors, units }, Some(Readout::Gaussian { axes })) if values.len() == 2 => {
-            let error = fit_errors.iter().copied().fold(0.0, f32::max);
-            let peak = Saliency::weakest_peak(units, axes);
-            (Some(saliency.next_track(track, values[0], values[1], peak)), Some(error))
-        }
-        _ => (state.track, None),
-    };
+    let (fit_error, estimate) = position(model, &output);
+    let filtered = region.seen(&values, &model.background);
+    let difference: Vec<f32> = frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect();
     Step {
         result: StepResult {
             output,
-            expectation: track.map(|_| mask),
+            expectation: Some(region.scatter(frame.len(), 0.0)),
             difference: Some(difference),
             filtered: Some(filtered),
             fault_score: calibrated(model, fit_error),
         },
-        state: StreamState { basis: None, track: next_track },
+        state: StreamState {
+            basis: None,
+            track: estimate.map(|(x, y, peak)| saliency.next_track(Some(track), x, y, peak)).or(state.track),
+        },
+    }
+}
+
+/// The fit error (worse axis) and the estimate with its weaker axis's output peak, for a
+/// two-axis position readout.
+fn position(model: &Model, output: &TaskOutput) -> (Option<f32>, Option<(f32, f32, f32)>) {
+    match (output, model.task.as_ref().map(|t| &t.readout)) {
+        (TaskOutput::Position { values, fit_errors, units }, Some(Readout::Gaussian { axes })) if values.len() == 2 => {
+            let error = fit_errors.iter().copied().fold(0.0, f32::max);
+            (Some(error), Some((values[0], values[1], Saliency::weakest_peak(units, axes))))
+        }
+        _ => (None, None),
+    }
+}
+
+/// Whether every value is 0: branch-free, so it vectorises (an early-exit scan over a 2 304-pixel
+/// background was a fifth of a step).
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
+fn all_zero(values: &[f32]) -> bool {
+    values.iter().fold(true, |zero, &v| zero & (v == 0.0))
+}
+
+/// The task network's output units for an input that is the background outside `region`'s box
+/// and `background + values` inside it: the first layer over the box only (about 19×19 of 48×48
+/// inputs at the hand's radius), starting from its pre-activation for the background. That is
+/// the bias when the background is 0, as it is for every a-priori model so far (no motion);
+/// another background costs one whole-input pass for it. `None` when the box does not fit the
+/// network (the caller runs the whole frame instead).
+fn run_window(model: &Model, region: &Region, values: &[f32]) -> Option<Vec<f32>> {
+    let mut layers = model.task.as_ref()?.net.layers().iter();
+    let first = layers.next()?;
+    let start = if all_zero(&model.background) { first.bias().to_vec() } else { first.pre_activation(&model.background) };
+    let hidden = first.forward_window(start, &region.window, values)?;
+    Some(layers.fold(hidden, |a, layer| layer.forward_vec(&a)))
+}
+
+/// No track yet: the whole frame, untouched (`b + (x − b)`, as a mask of ones gives it); the
+/// estimate starts the track.
+fn whole_frame(model: &Model, frame: &[f32], saliency: &Saliency) -> Step {
+    let filtered: Vec<f32> = frame.iter().zip(&model.background).map(|(&x, &b)| b + (x - b)).collect();
+    let difference: Vec<f32> = frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect();
+    let (units, _) = run_task(model, &filtered);
+    let output = read(model, units);
+    let (fit_error, estimate) = position(model, &output);
+    Step {
+        result: StepResult {
+            output,
+            expectation: None,
+            difference: Some(difference),
+            filtered: Some(filtered),
+            fault_score: calibrated(model, fit_error),
+        },
+        state: StreamState { basis: None, track: estimate.map(|(x, y, peak)| saliency.next_track(None, x, y, peak)) },
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::filter::Role;
 
     /// The weight rule written plainly over every pixel.
     fn naive(s: &Saliency, shape: Shape, t: &Track) -> Vec<f32> {
@@ -149,6 +255,51 @@ mod tests {
                 }
             })
             .collect()
+    }
+
+    /// A 48×48 → 24 tanh → 2 × 48 logistic model with the saliency role, random weights.
+    fn model(background: Vec<f32>) -> Model {
+        use crate::filter::{Expectation, InputRange, ModelKind, TaskNet};
+        use crate::net::{Activation, Network};
+        let axis = |name: &str| Axis { name: name.into(), units: 48, pixels: 48 };
+        let net = Network::random(48 * 48, &[(24, Activation::Tanh), (96, Activation::Logistic)], 3);
+        let model = Model {
+            name: "t".into(),
+            kind: ModelKind::Hand,
+            shape: Shape::new(48, 48).expect("shape"),
+            range: InputRange::UNIT,
+            task: Some(TaskNet { net, hidden_layers: 1, readout: Readout::Gaussian { axes: vec![axis("x"), axis("y")] } }),
+            expectation: Expectation::APriori,
+            role: Role::Saliency(Saliency { radius: 9.0, max_radius: 24.0, growth: 3.0, lost_peak: 0.0, core: 0.4 }),
+            background,
+            calibration: None,
+        };
+        model.validate().expect("valid");
+        model
+    }
+
+    #[test]
+    fn the_box_only_pass_gives_the_whole_frame_forward() {
+        let frame: Vec<f32> = (0..48 * 48).map(|i| ((i * 37 % 101) as f32 / 101.0) * 0.5).collect();
+        for background in [vec![0.0; 48 * 48], (0..48 * 48).map(|i| (i as f32 * 0.3).sin() * 0.1).collect()] {
+            let model = model(background);
+            let Role::Saliency(s) = model.role else { panic!("saliency role") };
+            for (x, y, radius) in [(20.3, 17.8, 9.0), (0.0, 0.0, 9.0), (47.0, 47.0, 24.0), (-5.0, 60.0, 9.0), (24.5, 24.5, 0.5)] {
+                let t = Track { x, y, radius };
+                let region = s.region(model.shape, &t);
+                let values = region.weighted(&frame, &model.background);
+                let fast = run_window(&model, &region, &values).expect("the box fits");
+                // The plain rule: every input through the mask, the whole network.
+                let mask = s.mask(model.shape, Some(&t));
+                let filtered: Vec<f32> =
+                    frame.iter().zip(&model.background).zip(&mask).map(|((&x, &b), &m)| b + m * (x - b)).collect();
+                assert_eq!(region.seen(&values, &model.background), filtered);
+                let (units, _) = run_task(&model, &filtered);
+                for (a, b) in fast.iter().zip(&units) {
+                    assert!((a - b).abs() < 1e-5, "track ({x}, {y}, r {radius}): {a} vs {b}");
+                }
+            }
+        }
     }
 
     #[test]

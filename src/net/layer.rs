@@ -83,6 +83,53 @@ impl Dense {
         out
     }
 
+    /// `b + W x` (no activation): a layer's pre-activation for `x`, e.g. for a fixed background
+    /// that [`Dense::forward_window`] then starts from.
+    pub fn pre_activation(&self, x: &[f32]) -> Vec<f32> {
+        let mut out = self.bias.to_vec();
+        self.accumulate(x, &mut out);
+        out
+    }
+
+    /// `f(start + W x)` for an input `x` that is zero outside `window`; `values` holds `x` inside
+    /// it, row by row. Only the window's weights are read, so a small window of a large input
+    /// costs a fraction of [`Dense::forward_vec`] (the same value up to float rounding: the sum
+    /// runs in another order). With `start` = `pre_activation(background)` and `values` =
+    /// `x − background` this is the layer on an input that is the background outside the window.
+    /// `None` when the window or `values` do not fit the layer.
+    pub fn forward_window(&self, mut start: Vec<f32>, window: &Window, values: &[f32]) -> Option<Vec<f32>> {
+        let (rows, cols) = (window.rows.clone(), window.cols.clone());
+        let fits = cols.end <= window.width
+            && rows.end.checked_mul(window.width).is_some_and(|n| n <= self.inputs())
+            && values.len() == window.len()
+            && start.len() == self.outputs();
+        if !fits {
+            return None;
+        }
+        if !cols.is_empty() {
+            match self.weights.as_slice_memory_order() {
+                Some(w) if self.weights.is_standard_layout() => add_window_dots(w, self.inputs(), window, values, &mut start),
+                Some(w) => {
+                    let n = self.outputs().max(1);
+                    for (row, xs) in rows.zip(values.chunks_exact(cols.len())) {
+                        let first = row * window.width + cols.start;
+                        add_scaled_columns(&w[first * n..(first + cols.len()) * n], n, xs, &mut start);
+                    }
+                }
+                None => {
+                    for (o, weights) in start.iter_mut().zip(self.weights.outer_iter()) {
+                        for (row, xs) in rows.clone().zip(values.chunks_exact(cols.len())) {
+                            let first = row * window.width + cols.start;
+                            *o += xs.iter().zip(weights.iter().skip(first)).map(|(x, w)| w * x).sum::<f32>();
+                        }
+                    }
+                }
+            }
+        }
+        self.activation.apply_slice(&mut start);
+        Some(start)
+    }
+
     /// `out += W x`. `x` must have `inputs()` values and `out` `outputs()`.
     fn accumulate(&self, x: &[f32], out: &mut [f32]) {
         debug_assert_eq!(x.len(), self.inputs());
@@ -108,6 +155,24 @@ impl Dense {
             y.mapv_inplace(|z| activation.apply(z));
         }
         y
+    }
+}
+
+/// A rectangle of inputs laid out row by row, `width` to a row (e.g. an image's pixels).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Window {
+    pub width: usize,
+    pub rows: std::ops::Range<usize>,
+    pub cols: std::ops::Range<usize>,
+}
+
+impl Window {
+    pub fn len(&self) -> usize {
+        self.rows.len() * self.cols.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
     }
 }
 
@@ -161,6 +226,79 @@ fn add_row_dots(rows: &[f32], x: &[f32], out: &mut [f32]) {
     let done_rows = out.len() / 4 * 4;
     for (o, row) in out[done_rows..].iter_mut().zip(rows[done_rows * n..].chunks_exact(n)) {
         *o += dot(row, x);
+    }
+}
+
+/// `out[o] += Σ row_o[window] · values` for weight rows of `n` values stored one after another.
+/// The window is a set of runs of consecutive inputs (one per window row, or a single run when
+/// the window is as wide as its grid). Each run is widened to whole chunks of sixteen, the added
+/// inputs given 0, so there is no masked tail per run; four rows per pass share each load of the
+/// values, as in [`add_row_dots`], and each row's sixteen accumulators are summed once at the end.
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
+fn add_window_dots(weights: &[f32], n: usize, window: &Window, values: &[f32], out: &mut [f32]) {
+    let (run, first, runs) = if window.cols.len() == window.width {
+        (values.len(), window.rows.start * window.width, 1)
+    } else {
+        (window.cols.len(), window.rows.start * window.width + window.cols.start, window.rows.len())
+    };
+    if run == 0 || n == 0 {
+        return;
+    }
+    let padded = run.next_multiple_of(LANES);
+    if padded > n {
+        // A layer narrower than one widened run: product by product.
+        for (o, row) in out.iter_mut().zip(weights.chunks_exact(n)) {
+            for (k, xs) in values.chunks_exact(run).enumerate() {
+                let start = first + k * window.width;
+                *o += row[start..start + run].iter().zip(xs).map(|(w, x)| w * x).sum::<f32>();
+            }
+        }
+        return;
+    }
+    // Each widened run starts early enough to end inside the row.
+    let mut xs = vec![0.0f32; runs * padded];
+    let mut starts = Vec::with_capacity(runs);
+    for (k, (chunk, vs)) in xs.chunks_exact_mut(padded).zip(values.chunks_exact(run)).enumerate() {
+        let start = first + k * window.width;
+        let widened = start.min(n - padded);
+        chunk[start - widened..start - widened + run].copy_from_slice(vs);
+        starts.push(widened);
+    }
+    let mut blocks = weights.chunks_exact(4 * n).zip(out.chunks_exact_mut(4));
+    for (block, o) in &mut blocks {
+        let (r0, rest) = block.split_at(n);
+        let (r1, rest) = rest.split_at(n);
+        let (r2, r3) = rest.split_at(n);
+        // Four separate accumulators (not one array): held in registers across the runs.
+        let (mut a0, mut a1, mut a2, mut a3) = ([0.0f32; LANES], [0.0f32; LANES], [0.0f32; LANES], [0.0f32; LANES]);
+        for (&start, xs) in starts.iter().zip(xs.chunks_exact(padded)) {
+            for (j, xc) in xs.chunks_exact(LANES).enumerate() {
+                let at = start + j * LANES;
+                let (a, b, c, d) = (&r0[at..at + LANES], &r1[at..at + LANES], &r2[at..at + LANES], &r3[at..at + LANES]);
+                for i in 0..LANES {
+                    a0[i] += a[i] * xc[i];
+                    a1[i] += b[i] * xc[i];
+                    a2[i] += c[i] * xc[i];
+                    a3[i] += d[i] * xc[i];
+                }
+            }
+        }
+        o[0] += lane_sum(&a0);
+        o[1] += lane_sum(&a1);
+        o[2] += lane_sum(&a2);
+        o[3] += lane_sum(&a3);
+    }
+    let done_rows = out.len() / 4 * 4;
+    for (o, row) in out[done_rows..].iter_mut().zip(weights[done_rows * n..].chunks_exact(n)) {
+        let mut acc = [0.0f32; LANES];
+        for (&start, xs) in starts.iter().zip(xs.chunks_exact(padded)) {
+            for (a, b) in row[start..start + padded].chunks_exact(LANES).zip(xs.chunks_exact(LANES)) {
+                for i in 0..LANES {
+                    acc[i] += a[i] * b[i];
+                }
+            }
+        }
+        *o += lane_sum(&acc);
     }
 }
 
@@ -281,6 +419,40 @@ mod tests {
             for (a, b) in single.iter().zip(batch.row(0)) {
                 assert!((a - b).abs() < 1e-5, "{inputs}->{outputs}: {a} vs {b}");
             }
+        }
+    }
+
+    #[test]
+    fn a_window_over_a_background_gives_the_full_forward_in_both_memory_orders() {
+        let mut rng = crate::net::rng_from_seed(9);
+        // (grid rows, width, outputs): narrowing (row-major) and widening (column-major) layers;
+        // windows narrower than, as wide as and wider than the 16 lanes; a layer narrower than a
+        // widened run (2 × 10).
+        for (grid_rows, width, outputs) in [(48, 48, 24), (6, 7, 60), (20, 40, 5), (2, 10, 3)] {
+            let inputs = grid_rows * width;
+            let layer = Dense::random(inputs, outputs, Activation::Tanh, &mut rng);
+            let background: Vec<f32> = (0..inputs).map(|i| (i as f32 * 0.13).cos() * 0.3).collect();
+            let frame: Vec<f32> = (0..inputs).map(|i| (i as f32 * 0.71).sin()).collect();
+            let start = layer.pre_activation(&background);
+            for window in [
+                Window { width, rows: 0..grid_rows, cols: 0..width },
+                Window { width, rows: 1..grid_rows.min(20), cols: 2..width.min(21) },
+                Window { width, rows: grid_rows - 1..grid_rows, cols: width - 3..width },
+                Window { width, rows: 2..2, cols: 0..width },
+            ] {
+                let inside = |i: usize| window.rows.contains(&(i / width)) && window.cols.contains(&(i % width));
+                let full: Vec<f32> = (0..inputs).map(|i| if inside(i) { frame[i] } else { background[i] }).collect();
+                let values: Vec<f32> = (0..inputs).filter(|&i| inside(i)).map(|i| frame[i] - background[i]).collect();
+                let fast = layer.forward_window(start.clone(), &window, &values).expect("fits");
+                for (a, b) in fast.iter().zip(layer.forward_vec(&full)) {
+                    assert!((a - b).abs() < 1e-5, "{inputs}->{outputs} {window:?}: {a} vs {b}");
+                }
+            }
+            let too_wide = Window { width, rows: 0..1, cols: 0..width + 1 };
+            assert!(layer.forward_window(start.clone(), &too_wide, &vec![0.0; width + 1]).is_none());
+            let past_the_end = Window { width, rows: grid_rows..grid_rows + 1, cols: 0..1 };
+            assert!(layer.forward_window(start.clone(), &past_the_end, &[0.0]).is_none());
+            assert!(layer.forward_window(start, &Window { width, rows: 0..1, cols: 0..2 }, &[0.0]).is_none());
         }
     }
 

@@ -13,7 +13,7 @@ mod train;
 
 pub use activation::Activation;
 pub(crate) use layer::sum;
-pub use layer::Dense;
+pub use layer::{Dense, Window};
 pub use loss::{softmax_in_place, Loss};
 pub use network::Network;
 pub use optim::Optimizer;
