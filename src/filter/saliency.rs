@@ -43,9 +43,9 @@ pub struct Region {
 }
 
 impl Region {
-    /// The weights as a whole frame of `len` inputs, `outside` beyond the box.
-    pub fn scatter(&self, len: usize, outside: f32) -> Vec<f32> {
-        let mut all = vec![outside; len];
+    /// The weights as a whole frame of `len` inputs (0 beyond the box).
+    pub fn scatter(&self, len: usize) -> Vec<f32> {
+        let mut all = vec![0.0; len];
         let width = self.window.cols.len().max(1);
         for (row, ws) in self.window.rows.clone().zip(self.weights.chunks_exact(width)) {
             let first = row * self.window.width + self.window.cols.start;
@@ -94,7 +94,7 @@ impl Saliency {
     /// track yet.
     pub fn mask(&self, shape: Shape, track: Option<&Track>) -> Vec<f32> {
         let Some(t) = track else { return vec![1.0; shape.len()] };
-        self.region(shape, t).scatter(shape.len(), 0.0)
+        self.region(shape, t).scatter(shape.len())
     }
 
     /// The circle's bounding box (clipped to the frame) and the weights inside it: outside the
@@ -170,7 +170,7 @@ pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: 
     Step {
         result: StepResult {
             output,
-            expectation: Some(region.scatter(frame.len(), 0.0)),
+            expectation: Some(region.scatter(frame.len())),
             difference: Some(difference),
             filtered: Some(filtered),
             fault_score: calibrated(model, fit_error),

@@ -232,7 +232,8 @@ fn add_row_dots(rows: &[f32], x: &[f32], out: &mut [f32]) {
 /// `out[o] += Σ row_o[window] · values` for weight rows of `n` values stored one after another.
 /// The window is a set of runs of consecutive inputs (one per window row, or a single run when
 /// the window is as wide as its grid). Each run is widened to whole chunks of sixteen, the added
-/// inputs given 0, so there is no masked tail per run; four rows per pass share each load of the
+/// inputs given 0 (their weights must be finite, as they are for the whole-input forward to be),
+/// so there is no masked tail per run; four rows per pass share each load of the
 /// values, as in [`add_row_dots`], and each row's sixteen accumulators are summed once at the end.
 #[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
 fn add_window_dots(weights: &[f32], n: usize, window: &Window, values: &[f32], out: &mut [f32]) {
