@@ -6,6 +6,7 @@
 //! tests run the real server in-process on `127.0.0.1:0`.
 
 mod error;
+mod floats;
 mod metrics;
 mod routes;
 mod view;

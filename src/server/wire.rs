@@ -5,6 +5,7 @@ use serde::ser::{SerializeMap, Serializer};
 use serde::{Deserialize, Serialize};
 
 use super::error::ApiError;
+use super::floats;
 use crate::filter::{Expectation, Model, Readout, Role, TaskOutput};
 use crate::stream::{CatalogModel, Processed, StreamSummary};
 
@@ -118,7 +119,7 @@ impl FrameReply<'_> {
 
 impl FrameReply<'_> {
     /// The reply as JSON text. The small members go through serde; the float arrays, nearly
-    /// all of a full reply, are written straight into the buffer (see [`push_f32`]).
+    /// all of a full reply, are written straight into the buffer (see [`floats`]).
     pub fn to_json(&self) -> Result<String, serde_json::Error> {
         let result = &self.processed.result;
         let mut out = Vec::with_capacity(self.size_hint());
@@ -127,15 +128,15 @@ impl FrameReply<'_> {
         out.pop();
         if self.fields.expectation {
             out.extend_from_slice(b",\"expectation\":");
-            push_floats(&mut out, result.expectation.as_deref());
+            floats::push_array(&mut out, result.expectation.as_deref());
         }
         if self.fields.difference {
             out.extend_from_slice(b",\"difference\":");
-            push_floats(&mut out, result.difference.as_deref());
+            floats::push_array(&mut out, result.difference.as_deref());
         }
         if self.fields.fault_score {
             out.extend_from_slice(b",\"fault_score\":");
-            push_f32(&mut out, result.fault_score);
+            floats::push_f32(&mut out, result.fault_score);
         }
         out.push(b'}');
         // serde_json and ryu write only UTF-8.
@@ -158,44 +159,6 @@ impl Serialize for ReplyHead<'_, '_> {
             map.serialize_entry("output", &OutputWire { model: reply.model, output: &reply.processed.result.output })?;
         }
         map.end()
-    }
-}
-
-/// `[v, ...]`, or `null` for no array.
-fn push_floats(out: &mut Vec<u8>, values: Option<&[f32]>) {
-    let Some(values) = values else {
-        out.extend_from_slice(b"null");
-        return;
-    };
-    out.push(b'[');
-    for (i, &v) in values.iter().enumerate() {
-        if i > 0 {
-            out.push(b',');
-        }
-        push_f32(out, v);
-    }
-    out.push(b']');
-}
-
-/// Longest text ryu writes for an f32 (`-1.2345678e-38` and the like).
-const F32_TEXT_MAX: usize = 16;
-
-/// One float's shortest round-trip text, written by ryu straight into `out`: through ryu's
-/// own buffer, each number was written, read back and copied (a `memmove` call and a
-/// store-forwarding stall per value), a tenth of the server's time under load. Not finite: `null`.
-fn push_f32(out: &mut Vec<u8>, value: f32) {
-    if !value.is_finite() {
-        out.extend_from_slice(b"null");
-        return;
-    }
-    out.reserve(F32_TEXT_MAX);
-    let len = out.len();
-    // SAFETY: `reserve` leaves at least F32_TEXT_MAX writable bytes after `len`; ryu's
-    // `format32` writes at most that many, all ASCII, and returns the count, so the first
-    // `len + written` bytes are initialised.
-    unsafe {
-        let written = ryu::raw::format32(value, out.as_mut_ptr().add(len));
-        out.set_len(len + written);
     }
 }
 
