@@ -13,7 +13,7 @@ fn bench_wire(c: &mut Criterion) {
     let frame: Vec<f32> = (0..model.shape.len()).map(|i| ((i * 37 % 101) as f32 / 101.0) * 2.0 - 1.0).collect();
     let body = serde_json::json!({"model": "lane", "seq": 17, "frame": frame.iter().map(|v| (f64::from(*v) * 1e4).round() / 1e4).collect::<Vec<_>>()}).to_string();
     c.bench_function("wire/decode_lane_frame_json", |b| {
-        b.iter(|| serde_json::from_str::<FrameRequest>(black_box(&body)).expect("valid body"))
+        b.iter(|| FrameRequest::from_json(black_box(body.as_bytes())).expect("valid body"))
     });
 
     let first = step(model, &StreamState::default(), &frame).expect("valid frame");

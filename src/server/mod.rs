@@ -7,6 +7,7 @@
 
 mod error;
 mod floats;
+mod frame_json;
 mod metrics;
 mod routes;
 mod view;

@@ -138,7 +138,7 @@ fn frame_request(
     let media = content_type.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
     let (model, seq, body) = match media.as_str() {
         "application/json" => {
-            let request: FrameRequest = serde_json::from_slice(&body).map_err(|e| ApiError::MalformedJson(e.to_string()))?;
+            let request = FrameRequest::from_json(&body).map_err(|e| ApiError::MalformedJson(e.to_string()))?;
             (request.model.or(q.model), request.seq.or(q.seq), FrameBody::Values(request.frame))
         }
         "application/octet-stream" => (q.model, q.seq, FrameBody::Binary(&body)),

@@ -5,7 +5,7 @@ use serde::ser::{SerializeMap, Serializer};
 use serde::{Deserialize, Serialize};
 
 use super::error::ApiError;
-use super::floats;
+use super::{floats, frame_json};
 use crate::filter::{Expectation, Model, Readout, Role, TaskOutput};
 use crate::stream::{CatalogModel, Processed, StreamSummary};
 
@@ -32,9 +32,17 @@ pub struct FrameRequest {
     pub frame: Vec<f32>,
 }
 
+impl FrameRequest {
+    /// A JSON body: read directly when it has the plain shape clients send, else by serde_json
+    /// (the same result either way; see [`frame_json`]).
+    pub fn from_json(body: &[u8]) -> Result<FrameRequest, serde_json::Error> {
+        frame_json::read_plain(body).map_or_else(|| serde_json::from_slice(body), Ok)
+    }
+}
+
 /// Room for a lane frame (960 values) from the start: a JSON array does not say its length,
 /// and growing from empty reallocated ten times per frame.
-const FRAME_CAPACITY: usize = 1024;
+pub(super) const FRAME_CAPACITY: usize = 1024;
 
 fn frame_values<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<Vec<f32>, D::Error> {
     struct Values;

@@ -128,7 +128,7 @@ impl Session {
                 Transport::WebSocket,
             );
         }
-        let request: FrameRequest = serde_json::from_slice(payload).map_err(|e| ApiError::MalformedJson(e.to_string()))?;
+        let request = FrameRequest::from_json(payload).map_err(|e| ApiError::MalformedJson(e.to_string()))?;
         let model = match request.model.as_deref() {
             Some(name) => resolve_model(app, Some(name))?,
             None => self.model.clone(),
