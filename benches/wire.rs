@@ -15,6 +15,10 @@ fn bench_wire(c: &mut Criterion) {
     c.bench_function("wire/decode_lane_frame_json", |b| {
         b.iter(|| FrameRequest::from_json(black_box(body.as_bytes())).expect("valid body"))
     });
+    // What the plain-shape reader saves: the same body through serde_json alone.
+    c.bench_function("wire/decode_lane_frame_json_serde_only", |b| {
+        b.iter(|| serde_json::from_slice::<FrameRequest>(black_box(body.as_bytes())).expect("valid body"))
+    });
 
     let first = step(model, &StreamState::default(), &frame).expect("valid frame");
     let result = step(model, &first.state, &frame).expect("valid frame").result;
