@@ -105,14 +105,20 @@ impl<'a> Cursor<'a> {
     /// Digits, without a leading zero unless alone; their value and count.
     fn digits(&mut self) -> Option<(u64, usize)> {
         let start = self.at;
-        let mut value = 0u64;
+        let (value, count) = self.digit_run(0);
+        let leading_zero = count > 1 && self.text[start] == b'0';
+        (count > 0 && count <= MAX_DIGITS && !leading_zero).then_some((value, count))
+    }
+
+    /// The digits from the cursor on, appended to `value` (wrapping past 19 digits, which the
+    /// callers reject), and how many there were.
+    fn digit_run(&mut self, mut value: u64) -> (u64, usize) {
+        let start = self.at;
         while let Some(d) = self.peek().map(|b| b.wrapping_sub(b'0')).filter(|&d| d <= 9) {
             value = value.wrapping_mul(10).wrapping_add(u64::from(d));
             self.at += 1;
         }
-        let count = self.at - start;
-        let leading_zero = count > 1 && self.text[start] == b'0';
-        (count > 0 && count <= MAX_DIGITS && !leading_zero).then_some((value, count))
+        (value, self.at - start)
     }
 
     fn unsigned(&mut self) -> Option<u64> {
@@ -129,28 +135,20 @@ impl<'a> Cursor<'a> {
         let (integer, integer_digits) = self.digits()?;
         let value = if self.peek() == Some(b'.') {
             self.at += 1;
-            let start = self.at;
-            let mut significand = integer;
-            while let Some(d) = self.peek().map(|b| b.wrapping_sub(b'0')).filter(|&d| d <= 9) {
-                significand = significand.wrapping_mul(10).wrapping_add(u64::from(d));
-                self.at += 1;
-            }
-            let fraction_digits = self.at - start;
+            let (significand, fraction_digits) = self.digit_run(integer);
             if fraction_digits == 0 || integer_digits + fraction_digits > MAX_DIGITS {
                 return None;
             }
-            let magnitude = significand as f64 / POW10[fraction_digits];
-            (if negative { -magnitude } else { magnitude }) as f32
+            // ≤ 19 digits: below 2^63 unless the full 19, and the signed conversion is one instruction.
+            let significand = i64::try_from(significand).map_or(significand as f64, |s| s as f64);
+            let magnitude = significand / POW10[fraction_digits];
+            // Negation without a branch (the sign is a coin toss in a frame).
+            f64::from_bits(magnitude.to_bits() | u64::from(negative) << 63) as f32
         } else {
             if integer_digits > MAX_EXACT_INTEGER_DIGITS {
                 return None;
             }
-            let magnitude = integer as f32;
-            if negative {
-                -magnitude
-            } else {
-                magnitude
-            }
+            f32::from_bits((integer as f32).to_bits() | u32::from(negative) << 31)
         };
         (!matches!(self.peek(), Some(b'e' | b'E'))).then_some(value)
     }
