@@ -6,6 +6,8 @@
 //! tests run the real server in-process on `127.0.0.1:0`.
 
 mod error;
+mod floats;
+mod frame_json;
 mod metrics;
 mod routes;
 mod view;
