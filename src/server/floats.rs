@@ -2,9 +2,10 @@
 //!
 //! Every value gets its shortest round-trip text, byte for byte what `ryu::raw::format32`
 //! writes; not finite is `null`. Under load, ryu was 44% of the server's CPU. Model outputs and
-//! difference maps mostly lie in 1.9e-6 ≤ |v| < 1, written `0.ddd`: on CPUs with AVX-512 those
-//! take a batched path, [`LANES`] at a time, written so that the compiler vectorises it
-//! (Schubfach's shortest digits, then eight digits at once in one 64-bit word). Every other
+//! difference maps are mostly written `0.ddd` or `d.ddd` (1.9e-6 ≤ |v| < 2^24, not an
+//! integer): on CPUs with AVX-512 those take a batched path, [`LANES`] at a time, written so
+//! that the compiler vectorises it (Schubfach's shortest digits, then eight digits at once in
+//! one 64-bit word). Every other
 //! value, and every CPU without AVX-512, goes through ryu. The batched path is checked against
 //! ryu on every f32 it accepts (`every_fast_path_value_matches_ryu`, an ignored test).
 
@@ -118,8 +119,8 @@ impl Default for LaneText {
     }
 }
 
-/// Biased exponents of the values the batched path takes: 2^-19 ≤ |v| < 2^43 (the text is
-/// `0.ddd` only below 1; larger values are sent to ryu by the length rule).
+/// Biased exponents of the values the batched path takes: 2^-19 ≤ |v| < 2^43; of those, it
+/// writes `0.000ddd` and `dd.ddd`, and leaves integers (`120.0`) to ryu.
 const FAST_EXPONENTS: std::ops::Range<u64> = 108..170;
 
 /// Schubfach's decimal exponents over [`FAST_EXPONENTS`] (`k` = ⌊log10 2^q⌋, or of ¾·2^q at a
@@ -149,6 +150,12 @@ static G: [u64; 19] = [
 
 const LOW32: u64 = 0xffff_ffff;
 
+/// x·y for x, y < 2^32, written so that it compiles to the 32×32→64 vector multiply.
+#[inline(always)]
+fn mul32(x: u64, y: u64) -> u64 {
+    (x & LOW32) * (y & LOW32)
+}
+
 /// Shifts that give 0 from 64 on, as vector shifts do (Rust's would wrap the count).
 #[inline(always)]
 fn shr(x: u64, n: u64) -> u64 {
@@ -173,23 +180,40 @@ fn shl(x: u64, n: u64) -> u64 {
 /// it vectorises: the 64×64→128 form is scalar on x86.
 #[inline(always)]
 fn round_to_odd(g_high: u64, g_low: u64, cb: u64, h: u64) -> u64 {
-    let upper = g_high * cb + ((g_low * cb) >> 32);
-    let lower = (g_low * cb) & LOW32;
+    let upper = mul32(g_high, cb) + (mul32(g_low, cb) >> 32);
+    let lower = mul32(g_low, cb) & LOW32;
     let s = 64 - h;
     let x = if s <= 32 { shl(upper, 32 - s) | shr(lower, s) } else { shr(upper, s - 32) };
     (x >> 31) | (((x & LOW32) + LOW32) >> 32)
 }
 
 /// Eight decimal digits of n < 10^8 as byte values 0..=9 in one word, the most significant in
-/// the lowest byte (first in memory).
+/// the lowest byte (first in memory). Every product has 32-bit factors, so that it maps to one
+/// short vector multiply (the 64-bit lane multiply takes three times as long).
 #[inline(always)]
 fn eight_digits(n: u64) -> u64 {
-    let high4 = (n * 3_518_437_209) >> 45; // n / 10_000
-    let fours = high4 | (n - high4 * 10_000) << 32;
-    let high2 = ((fours * 10_486) >> 20) & 0x0000_007f_0000_007f; // / 100 in each half
-    let twos = high2 | (fours - high2 * 100) << 16;
-    let high1 = ((twos * 103) >> 10) & 0x000f_000f_000f_000f; // / 10 in each quarter
-    high1 | (twos - high1 * 10) << 8
+    let first4 = mul32(n, 3_518_437_209) >> 45; // n / 10_000
+    let last4 = n - mul32(first4, 10_000);
+    let [d0, d1, d2, d3] = four_digits(first4);
+    let [d4, d5, d6, d7] = four_digits(last4);
+    d0 | d1 << 8 | d2 << 16 | d3 << 24 | d4 << 32 | d5 << 40 | d6 << 48 | d7 << 56
+}
+
+/// The digits of n < 10^4, most significant first.
+#[inline(always)]
+fn four_digits(n: u64) -> [u64; 4] {
+    let high = mul32(n, 10_486) >> 20; // n / 100
+    let low = n - mul32(high, 100);
+    let [d0, d1] = two_digits(high);
+    let [d2, d3] = two_digits(low);
+    [d0, d1, d2, d3]
+}
+
+/// The digits of n < 100.
+#[inline(always)]
+fn two_digits(n: u64) -> [u64; 2] {
+    let tens = mul32(n, 103) >> 10; // n / 10
+    [tens, n - ((tens << 3) + (tens << 1))]
 }
 
 /// The text of each value in `values` as ryu would write it, for the lanes the fast path
@@ -227,7 +251,8 @@ fn value_text(value: f32) -> (u64, u64, u64) {
     // Shortest digits: one digit fewer if exactly one multiple of ten is inside the
     // rounding interval, else the nearer of s and s + 1 (ties to even).
     let s = vb >> 2;
-    let sp10 = 10 * ((s * 1_717_986_919) >> 34);
+    let s_tenths = mul32(s, 1_717_986_919) >> 34; // s / 10
+    let sp10 = (s_tenths << 3) + (s_tenths << 1);
     let tp10 = sp10 + 10;
     let sp10_in = vbl + odd <= sp10 << 2;
     let tp10_in = (tp10 << 2) + odd <= vbr;
@@ -246,15 +271,32 @@ fn value_text(value: f32) -> (u64, u64, u64) {
     let trailing = u64::from(digits.leading_zeros()) / 8;
     let leading = if ninth { 0 } else { u64::from(digits.trailing_zeros()) / 8 };
     let length = if ninth { 9 - trailing } else { 8 - leading - trailing };
-    // The value is 0.(zeros)(digits): `point` = its decimal exponent + 1, at most 0 here.
+    // Where the decimal point goes: after `point` digits (0.(zeros)(digits) when point ≤ 0).
     let point = length as i64 + k + trailing as i64;
     let ascii = (digits + 0x3030_3030_3030_3030) & shr(u64::MAX, 8 * trailing);
+    // The digits' text: bytes 0..8 and the ninth.
     let first8 = if ninth { u64::from(b'1') | ascii << 8 } else { shr(ascii, 8 * leading) };
     let last = if ninth { ascii >> 56 } else { 0 };
-    let lead = (2 - point) as u64; // "0." and the zeros before the digits: 2..=7 bytes
-    let prefix = u64::from_le_bytes(*b"0.000000") & shr(u64::MAX, 64 - 8 * lead);
-    let taken = in_range & (-6 < point) & (point <= 0);
-    (prefix | shl(first8, 8 * lead), shr(first8, 64 - 8 * lead) | shl(last, 8 * lead), if taken { lead + length } else { 0 })
+    let dot = u64::from(b'.');
+    let (low, high, len) = if point <= 0 {
+        // 0.001234: "0." and -point zeros (2..=7 bytes), then the digits.
+        let lead = (2 - point) as u64;
+        let prefix = u64::from_le_bytes(*b"0.000000") & shr(u64::MAX, 64 - 8 * lead);
+        (prefix | shl(first8, 8 * lead), shr(first8, 64 - 8 * lead) | shl(last, 8 * lead), lead + length)
+    } else {
+        // 12.34: `point` (1..=8 when taken) digits, the dot, the rest (at most 8 bytes).
+        let p = (point as u64).min(8);
+        let head = first8 & shr(u64::MAX, 64 - 8 * p);
+        let tail = shr(first8, 8 * p) | shl(last, 64 - 8 * p);
+        let tail_at = 8 * (p + 1);
+        let low = head | shl(dot, 8 * p) | shl(tail, tail_at);
+        let high =
+            shr(tail, 64u64.wrapping_sub(tail_at)) | shl(tail, tail_at.wrapping_sub(64)) | shl(dot, (8 * p).wrapping_sub(64));
+        (low, high, length + 1)
+    };
+    // Exponent notation and integers ("1e-7", "120.0") are left to ryu.
+    let taken = in_range & (-6 < point) & (point < length as i64);
+    (low, high, if taken { len } else { 0 })
 }
 
 #[cfg(test)]
