@@ -7,6 +7,9 @@ info:
     its first frame and is processed strictly in order; `expectation` in a reply is the
     prediction made at the previous frame. Errors are `{"error":{"code":..,"message":..}}` with
     a stable `code`. The WebSocket messages are described in `schemas/*.schema.json`.
+    Numbers in replies are f32 values written as the shortest decimal that reads back to the
+    same f32 (a value that is not finite is `null`); JSON frames are read as JSON numbers and
+    rounded to f32.
 servers:
   - url: http://127.0.0.1:8080
 paths:
