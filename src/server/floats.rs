@@ -57,14 +57,20 @@ pub fn push_array(out: &mut Vec<u8>, values: Option<&[f32]>) {
             }
         }
     } else {
-        for (i, &value) in values.iter().enumerate() {
-            if i > 0 {
-                out.push(b',');
-            }
-            push_f32(out, value);
-        }
+        push_each(out, values);
     }
     out.push(b']');
+}
+
+/// `v,v,...` through ryu, one value at a time: the path without AVX-512, and what the batched
+/// path must equal.
+fn push_each(out: &mut Vec<u8>, values: &[f32]) {
+    for (i, &value) in values.iter().enumerate() {
+        if i > 0 {
+            out.push(b',');
+        }
+        push_f32(out, value);
+    }
 }
 
 /// Longest text ryu writes for an f32 (`-1.2345678e-38` and the like).
@@ -303,15 +309,9 @@ fn value_text(value: f32) -> (u64, u64, u64) {
 mod tests {
     use super::*;
 
-    /// What the batched path must equal: ryu, value by value.
     fn reference(values: &[f32]) -> Vec<u8> {
         let mut out = b"[".to_vec();
-        for (i, &v) in values.iter().enumerate() {
-            if i > 0 {
-                out.push(b',');
-            }
-            push_f32(&mut out, v);
-        }
+        push_each(&mut out, values);
         out.push(b']');
         out
     }
