@@ -2,11 +2,12 @@
 //!
 //! A frame body is `{"model":..,"seq":..,"frame":[numbers]}`, and decoding it through serde_json
 //! took ~13 µs for a lane frame: as long as the rest of a trimmed reply's work. [`read_plain`]
-//! reads the shape clients send (keys without escapes, each once; numbers without exponents,
-//! ≤ 19 digits) and gives up on anything else, which then goes to serde_json: so every body
-//! decodes to exactly what serde_json makes of it, errors included. Numbers are converted as
-//! serde_json converts them (significand as f64, divided by the f64 power of ten, then f32), so
-//! the fast path changes no bit of any frame (`tests` compare it with serde_json).
+//! reads the shape clients send (keys without escapes, each once; numbers of ≤ 19 digits whose
+//! power of ten, fraction and exponent together, is within 10^±22) and gives up on anything
+//! else, which then goes to serde_json: so every body decodes to exactly what serde_json makes
+//! of it, errors included. Numbers are converted as serde_json converts them (significand as
+//! f64, times or divided by the f64 power of ten, then f32), so the fast path changes no bit of
+//! any frame (`tests` compare it with serde_json).
 
 use super::wire::{FrameRequest, FRAME_CAPACITY};
 
@@ -40,12 +41,23 @@ pub fn read_plain(body: &[u8]) -> Option<FrameRequest> {
     Some(FrameRequest { model: model.flatten(), seq: seq.flatten(), frame: frame? })
 }
 
+/// A significand of ≤ 19 digits as f64, as serde_json converts it: below 2^63 unless it has
+/// all 19, and then the signed conversion is one instruction.
+fn as_f64(significand: u64) -> f64 {
+    i64::try_from(significand).map_or(significand as f64, |s| s as f64)
+}
+
+/// The f64 negated (without a branch: the sign is a coin toss in a frame), then narrowed.
+fn narrowed(negative: bool, magnitude: f64) -> f32 {
+    f64::from_bits(magnitude.to_bits() | u64::from(negative) << 63) as f32
+}
+
 struct Cursor<'a> {
     text: &'a [u8],
     at: usize,
 }
 
-/// serde_json's divisors for a number's fraction digits: the f64 literals 1e0..1e22.
+/// serde_json's powers of ten for a number's fraction and exponent: the f64 literals 1e0..1e22.
 const POW10: [f64; 23] = [
     1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20, 1e21,
     1e22,
@@ -126,31 +138,50 @@ impl<'a> Cursor<'a> {
         (!matches!(self.peek(), Some(b'.' | b'e' | b'E'))).then_some(value)
     }
 
-    /// One number as serde_json makes an f32 of it: a decimal through f64 (significand divided
-    /// by the power of ten, negated, narrowed); an integer through u64 or i64, which for
-    /// ≤ 15 digits is exact either way.
+    /// One number as serde_json makes an f32 of it: a decimal through f64 (the significand
+    /// divided by the power of ten, negated, narrowed), an exponent form likewise (see
+    /// [`Cursor::scaled`]), an integer through u64 or i64, which for ≤ 15 digits is exact either way.
     fn number(&mut self) -> Option<f32> {
         let negative = self.peek() == Some(b'-');
         self.at += usize::from(negative);
         let (integer, integer_digits) = self.digits()?;
-        let value = if self.peek() == Some(b'.') {
+        let exponent_follows = |c: &Self| matches!(c.peek(), Some(b'e' | b'E'));
+        if self.peek() == Some(b'.') {
             self.at += 1;
             let (significand, fraction_digits) = self.digit_run(integer);
             if fraction_digits == 0 || integer_digits + fraction_digits > MAX_DIGITS {
                 return None;
             }
-            // ≤ 19 digits: below 2^63 unless the full 19, and the signed conversion is one instruction.
-            let significand = i64::try_from(significand).map_or(significand as f64, |s| s as f64);
-            let magnitude = significand / POW10[fraction_digits];
-            // Negation without a branch (the sign is a coin toss in a frame).
-            f64::from_bits(magnitude.to_bits() | u64::from(negative) << 63) as f32
-        } else {
-            if integer_digits > MAX_EXACT_INTEGER_DIGITS {
-                return None;
+            if exponent_follows(self) {
+                return self.scaled(negative, significand, -(fraction_digits as i64));
             }
-            f32::from_bits((integer as f32).to_bits() | u32::from(negative) << 31)
-        };
-        (!matches!(self.peek(), Some(b'e' | b'E'))).then_some(value)
+            Some(narrowed(negative, as_f64(significand) / POW10[fraction_digits]))
+        } else if exponent_follows(self) {
+            self.scaled(negative, integer, 0)
+        } else if integer_digits <= MAX_EXACT_INTEGER_DIGITS {
+            Some(f32::from_bits((integer as f32).to_bits() | u32::from(negative) << 31))
+        } else {
+            None
+        }
+    }
+
+    /// The rest of a number from its `e`: `significand · 10^(power + exponent)` as serde_json
+    /// computes it (times or divided by the f64 power of ten). `None` when the exponent is
+    /// malformed or the power beyond 10^±22. Out of line: most frames have no exponents, and
+    /// the number loop stays small without it.
+    #[inline(never)]
+    fn scaled(&mut self, negative: bool, significand: u64, power: i64) -> Option<f32> {
+        self.at += 1;
+        let exponent_negative = self.peek() == Some(b'-');
+        self.at += usize::from(matches!(self.peek(), Some(b'+' | b'-')));
+        let (exponent, count) = self.digit_run(0);
+        if count == 0 || count > 4 {
+            return None;
+        }
+        let power = power + if exponent_negative { -(exponent as i64) } else { exponent as i64 };
+        let scale = *POW10.get(usize::try_from(power.unsigned_abs()).ok()?)?;
+        let significand = as_f64(significand);
+        Some(narrowed(negative, if power >= 0 { significand * scale } else { significand / scale }))
     }
 
     /// `[n, n, ...]`.
@@ -205,6 +236,7 @@ mod tests {
             "{\"frame\":[0.123456789012345678]}",
             "{\"frame\":[123456789012345678.9,0.00000000000000001,999999999999999]}",
             "{\"model\":\"l\u{e4}ne\",\"frame\":[-0.0]}",
+            r#"{"frame":[1e-05,-2.5E+3,7e22,1e-22,3E0,-0e5,1.25e-7,12345678901234567e5]}"#,
         ] {
             assert!(agrees(body).is_ok_and(|fast| fast), "{body}");
         }
@@ -213,7 +245,12 @@ mod tests {
     #[test]
     fn anything_else_is_left_to_serde() {
         for body in [
-            r#"{"frame":[1e3]}"#,
+            r#"{"frame":[1e23]}"#,
+            r#"{"frame":[1.5e-22]}"#,
+            r#"{"frame":[1e]}"#,
+            r#"{"frame":[1e+]}"#,
+            r#"{"frame":[1e00001]}"#,
+            r#"{"frame":[1.e5]}"#,
             r#"{"frame":[01]}"#,
             r#"{"frame":[1.]}"#,
             r#"{"frame":[.5]}"#,
@@ -259,7 +296,7 @@ mod tests {
         }
 
         #[test]
-        fn plain_numbers_always_take_the_fast_path(numbers in prop::collection::vec("-?(0|[1-9][0-9]{0,8})(\\.[0-9]{1,9})?", 0..40)) {
+        fn plain_numbers_always_take_the_fast_path(numbers in prop::collection::vec("-?(0|[1-9][0-9]{0,8})(\\.[0-9]{1,9})?([eE][+-]?(0?[0-9]|1[0-2]))?", 0..40)) {
             let body = format!("{{\"frame\":[{}]}}", numbers.join(","));
             prop_assert!(agrees(&body)?, "{}", body);
         }
