@@ -161,11 +161,10 @@ pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: 
     let Some(track) = state.track.as_ref() else { return whole_frame(model, frame, saliency) };
     let region = saliency.region(model.shape, track);
     let values = region.weighted(frame, &model.background);
-    let units =
-        run_window(model, &region, &values).unwrap_or_else(|| run_task(model, &region.seen(&values, &model.background)).0);
+    let filtered = region.seen(&values, &model.background);
+    let units = run_window(model, &region, &values).unwrap_or_else(|| run_task(model, &filtered).0);
     let output = read(model, units);
     let (fit_error, estimate) = position(model, &output);
-    let filtered = region.seen(&values, &model.background);
     let difference: Vec<f32> = frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect();
     Step {
         result: StepResult {
