@@ -164,6 +164,8 @@ enum RoleV1 {
     Emphasize { detector: Option<(NetV1, Vec<String>)>, residual_spread: Option<Vec<f32>> },
     Saliency { radius: f32, core: f32, max_radius: f32, growth: f32, lost_peak: f32 },
     Observe,
+    // Appended, so that every file written before it decodes (and encodes) as before.
+    EmphasizeWithDrift { detector: Option<(NetV1, Vec<String>)>, residual_spread: Option<Vec<f32>>, drift: Vec<f32> },
 }
 
 #[derive(Serialize, Deserialize)]
@@ -255,9 +257,14 @@ impl From<&Model> for ModelV1 {
             },
             role: match &m.role {
                 Role::Deemphasize { gain } => RoleV1::Deemphasize { gain: *gain },
-                Role::Emphasize { detector, residual_spread } => RoleV1::Emphasize {
+                Role::Emphasize { detector, residual_spread, drift: None } => RoleV1::Emphasize {
                     detector: detector.as_ref().map(|d| ((&d.net).into(), d.fault_types.clone())),
                     residual_spread: residual_spread.clone(),
+                },
+                Role::Emphasize { detector, residual_spread, drift: Some(drift) } => RoleV1::EmphasizeWithDrift {
+                    detector: detector.as_ref().map(|d| ((&d.net).into(), d.fault_types.clone())),
+                    residual_spread: residual_spread.clone(),
+                    drift: drift.clone(),
                 },
                 Role::Saliency(s) => RoleV1::Saliency {
                     radius: s.radius,
@@ -272,6 +279,10 @@ impl From<&Model> for ModelV1 {
             calibration: m.calibration.as_ref().map(|c| c.values().to_vec()),
         }
     }
+}
+
+fn detector_of(file: Option<(NetV1, Vec<String>)>) -> Result<Option<Detector>, ModelFileError> {
+    file.map(|(net, fault_types)| Ok(Detector { net: net.into_network()?, fault_types })).transpose()
 }
 
 impl ModelV1 {
@@ -300,13 +311,12 @@ impl ModelV1 {
         };
         let role = match self.role {
             RoleV1::Deemphasize { gain } => Role::Deemphasize { gain },
-            RoleV1::Emphasize { detector, residual_spread } => Role::Emphasize {
-                detector: match detector {
-                    Some((net, fault_types)) => Some(Detector { net: net.into_network()?, fault_types }),
-                    None => None,
-                },
-                residual_spread,
-            },
+            RoleV1::Emphasize { detector, residual_spread } => {
+                Role::Emphasize { detector: detector_of(detector)?, residual_spread, drift: None }
+            }
+            RoleV1::EmphasizeWithDrift { detector, residual_spread, drift } => {
+                Role::Emphasize { detector: detector_of(detector)?, residual_spread, drift: Some(drift) }
+            }
             RoleV1::Saliency { radius, core, max_radius, growth, lost_peak } => {
                 Role::Saliency(Saliency { radius, core, max_radius, growth, lost_peak })
             }

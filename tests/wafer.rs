@@ -1,6 +1,6 @@
 //! The wafer task end to end on a short generated run.
 
-use expectd::filter::{step, StreamState, TaskOutput};
+use expectd::filter::{step, Role, StreamState, TaskOutput};
 use expectd::modelfile;
 use expectd::tasks::wafer::eval::{generated, run_stream};
 use expectd::tasks::wafer::generator::{generate, FAULT_TYPES, TRACE_LEN};
@@ -34,6 +34,8 @@ fn a_wafer_model_round_trips_and_types_faults_through_the_step() {
     let model =
         supervised_model("wafer", expectd::filter::ModelKind::Wafer, predictor, run.traces.view(), &run.labels, types, &budget)
             .expect("model");
+    // A generated wafer model carries its chamber's drift direction, and the file keeps it.
+    assert!(matches!(&model.role, Role::Emphasize { drift: Some(d), .. } if d.len() == TRACE_LEN));
     let decoded = modelfile::decode(&modelfile::encode(&model).expect("encode")).expect("decode");
     assert_eq!(decoded, model);
 

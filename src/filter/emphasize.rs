@@ -10,11 +10,17 @@ pub const FEED_BELOW: f32 = 0.99;
 /// was expected, per input.
 pub const FEED_CLIP: f32 = 3.0;
 
-/// What judges a frame: the supervised detector, or the calibrated statistic of the difference.
+/// With a drift direction, what is left of a faulty frame's change once the part along the
+/// drift is taken out feeds the expectation only within this many residual spreads.
+pub const DRIFT_FEED_CLIP: f32 = 1.0;
+
+/// What judges a frame: the supervised detector, or the calibrated statistic of the difference;
+/// and the model's drift direction, which shapes what a faulty frame feeds.
 #[derive(Clone, Copy, Debug)]
 pub(super) struct Judge<'a> {
     pub detector: Option<&'a Detector>,
     pub residual_spread: Option<&'a [f32]>,
+    pub drift: Option<&'a [f32]>,
 }
 
 /// The statistic that an unsupervised model calibrates: the mean squared difference in units of
@@ -33,8 +39,10 @@ pub fn difference_statistic(difference: &[f32], residual_spread: Option<&[f32]>)
 /// winsorised: each input is first clipped to within [`FEED_CLIP`] residual spreads of what was
 /// expected, so a fault does not become the new normal, yet a lasting change (a maintenance, a
 /// new operating point) is followed at a bounded rate instead of locking the stream into
-/// alarms. Without a residual spread the stream keeps the expectation it had. A stream's first
-/// frame always feeds the expectation, since there is nothing better to hold.
+/// alarms. A model with a drift direction feeds the change along it whole and only the rest
+/// winsorised, at [`DRIFT_FEED_CLIP`] (see [`along_drift`]). Without a residual spread the
+/// stream keeps the expectation it had. A stream's first frame always feeds the expectation,
+/// since there is nothing better to hold.
 pub(super) fn step(
     model: &Model,
     state: &StreamState,
@@ -72,7 +80,13 @@ pub(super) fn step(
     };
     let basis = match &model.expectation {
         Expectation::Predictor { .. } => match (expected.as_deref(), judge.residual_spread) {
-            (Some(e), Some(spread)) if !judged_normal => Some(winsorised(frame, e, spread).into_boxed_slice()),
+            (Some(e), Some(spread)) if !judged_normal => Some(
+                match judge.drift {
+                    Some(drift) => along_drift(frame, e, drift, spread),
+                    None => winsorised(frame, e, spread, FEED_CLIP),
+                }
+                .into_boxed_slice(),
+            ),
             (Some(_), None) if !judged_normal => state.basis.clone(),
             _ => Some(frame.into()),
         },
@@ -84,7 +98,60 @@ pub(super) fn step(
     }
 }
 
-/// Each input clipped to within [`FEED_CLIP`] spreads of its expectation.
-fn winsorised(frame: &[f32], expected: &[f32], spread: &[f32]) -> Vec<f32> {
-    frame.iter().zip(expected).zip(spread).map(|((&x, &e), &s)| x.clamp(e - FEED_CLIP * s, e + FEED_CLIP * s)).collect()
+/// Each input clipped to within `clip` spreads of its expectation.
+fn winsorised(frame: &[f32], expected: &[f32], spread: &[f32], clip: f32) -> Vec<f32> {
+    frame.iter().zip(expected).zip(spread).map(|((&x, &e), &s)| x.clamp(e - clip * s, e + clip * s)).collect()
+}
+
+/// What a faulty frame feeds when the model knows its drift direction `d` (unit length): the
+/// expectation moved by the whole of the change along `d`, plus the rest of the change clipped to
+/// [`DRIFT_FEED_CLIP`] spreads. A maintenance resets the chamber mostly along `d`, so the stream
+/// follows it at once; a fault's shape (an endpoint shift, a pressure step, a sag, an arc) lies
+/// mostly off `d`, so little of it leaks into the next expectation. Two passes over the frame.
+fn along_drift(frame: &[f32], expected: &[f32], d: &[f32], spread: &[f32]) -> Vec<f32> {
+    let along: f32 = frame.iter().zip(expected).zip(d).map(|((x, e), d)| (x - e) * d).sum();
+    frame
+        .iter()
+        .zip(expected)
+        .zip(d)
+        .zip(spread)
+        .map(|(((&x, &e), &d), &s)| {
+            let moved = e + along * d;
+            moved + (x - moved).clamp(-DRIFT_FEED_CLIP * s, DRIFT_FEED_CLIP * s)
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_change_along_the_drift_is_fed_whole_and_one_across_it_is_clipped() {
+        let expected = [1.0f32, 1.0, 1.0, 1.0];
+        let spread = [0.1f32; 4];
+        let d = [0.5f32, 0.5, 0.5, 0.5];
+        // Along the drift (a whole-trace step of 0.8): fed as it is.
+        let along = [1.4f32, 1.4, 1.4, 1.4];
+        for (fed, x) in along_drift(&along, &expected, &d, &spread).iter().zip(&along) {
+            assert!((fed - x).abs() < 1e-6, "{fed} vs {x}");
+        }
+        // Across it (a local step of ±0.5): only DRIFT_FEED_CLIP spreads of it are fed.
+        let across = [1.5f32, 0.5, 1.0, 1.0];
+        let fed = along_drift(&across, &expected, &d, &spread);
+        let clip = DRIFT_FEED_CLIP * 0.1;
+        for (f, want) in fed.iter().zip([1.0 + clip, 1.0 - clip, 1.0, 1.0]) {
+            assert!((f - want).abs() < 1e-6, "{fed:?}");
+        }
+        // Both at once: the part along is whole, the rest clipped.
+        let both: Vec<f32> = along.iter().zip(&across).map(|(a, c)| a + c - 1.0).collect();
+        for (f, (a, c)) in along_drift(&both, &expected, &d, &spread).iter().zip(along.iter().zip(&fed)) {
+            assert!((f - (a + c - 1.0)).abs() < 1e-6);
+        }
+        // Without a drift direction the same frame is winsorised at FEED_CLIP.
+        assert_eq!(
+            winsorised(&across, &expected, &spread, FEED_CLIP),
+            vec![1.0 + FEED_CLIP * 0.1, 1.0 - FEED_CLIP * 0.1, 1.0, 1.0]
+        );
+    }
 }

@@ -10,7 +10,7 @@ mod saliency;
 mod step;
 
 pub use calibration::Calibration;
-pub use emphasize::{difference_statistic, FEED_BELOW, FEED_CLIP};
+pub use emphasize::{difference_statistic, DRIFT_FEED_CLIP, FEED_BELOW, FEED_CLIP};
 pub use learn::{fit_expectation_head, hidden_activations, mean_background};
 pub use saliency::{Region, Saliency, Track};
 pub use step::{basis_fits, expectation, step, FrameError, Step, StepResult, StreamState, TaskOutput};
@@ -141,8 +141,11 @@ pub enum Role {
     /// The difference is evidence of a fault. With a detector, the fault score is its
     /// probability of fault; without one, the calibrated mean difference, measured in units of
     /// `residual_spread` (per input, the spread of the prediction residual on normal data) when
-    /// the model has one, so that inputs on large scales do not drown the others.
-    Emphasize { detector: Option<Detector>, residual_spread: Option<Vec<f32>> },
+    /// the model has one, so that inputs on large scales do not drown the others. `drift`, when
+    /// present, is the unit direction in which normal frames vary most over a run (a chamber's
+    /// wear and its maintenance resets): a frame judged faulty feeds the expectation whole along
+    /// it (see `emphasize`).
+    Emphasize { detector: Option<Detector>, residual_spread: Option<Vec<f32>>, drift: Option<Vec<f32>> },
     /// Inputs outside a circle around the last position are moved to the background.
     Saliency(Saliency),
     /// The expectation and difference are reported; the input is used as it is.
@@ -239,11 +242,21 @@ impl Model {
             Role::Deemphasize { gain } if !(gain.is_finite() && *gain >= 0.0) => {
                 return Err(ModelError::Inconsistent("de-emphasis gain must be finite and non-negative"))
             }
-            Role::Emphasize { detector, residual_spread } => {
+            Role::Emphasize { detector, residual_spread, drift } => {
                 if let Some(spread) = residual_spread {
                     width("residual spread", spread.len())?;
                     if !spread.iter().all(|s| s.is_finite() && *s > 0.0) {
                         return Err(ModelError::Inconsistent("residual spread must be finite and positive"));
+                    }
+                }
+                if let Some(d) = drift {
+                    width("drift direction", d.len())?;
+                    if residual_spread.is_none() {
+                        return Err(ModelError::Inconsistent("a drift direction needs a residual spread"));
+                    }
+                    let norm = d.iter().map(|v| f64::from(*v).powi(2)).sum::<f64>().sqrt();
+                    if !(d.iter().all(|v| v.is_finite()) && (norm - 1.0).abs() < 1e-3) {
+                        return Err(ModelError::Inconsistent("drift direction must be a finite unit vector"));
                     }
                 }
                 if let Some(d) = detector {

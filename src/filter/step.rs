@@ -93,8 +93,12 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
     let difference = expected.as_deref().map(|e| abs_difference(frame, e));
 
     match &model.role {
-        Role::Emphasize { detector, residual_spread } => {
-            let judge = super::emphasize::Judge { detector: detector.as_ref(), residual_spread: residual_spread.as_deref() };
+        Role::Emphasize { detector, residual_spread, drift } => {
+            let judge = super::emphasize::Judge {
+                detector: detector.as_ref(),
+                residual_spread: residual_spread.as_deref(),
+                drift: drift.as_deref(),
+            };
             Ok(super::emphasize::step(model, state, frame, expected, difference, judge))
         }
         Role::Deemphasize { gain } => {

@@ -6,9 +6,11 @@
 //! model kind serves any stream of fixed-length numeric vectors (`expectd train trace`).
 //!
 //! Feed policy (see `filter::emphasize`): a trace judged normal feeds the next expectation; one
-//! judged faulty feeds it only winsorised to within a few residual spreads of what was expected,
-//! so a fault does not become the new normal and a maintenance does not lock the stream into
-//! alarms.
+//! judged faulty feeds it whole along the chamber's drift direction (the first principal
+//! component of the good training wafers: wear, and the maintenance that resets it) and only
+//! within one residual spread of what was expected across it, so a fault does not become the new
+//! normal and a maintenance does not lock the stream into alarms. Models of a user's trace files
+//! have no drift direction and feed a faulty row winsorised to within three spreads.
 //!
 //! Training: the detector learns on `[expected, actual, |difference|]` where `expected` is the
 //! prediction from the last truly normal trace (or the background), with the fault classes
@@ -114,9 +116,10 @@ impl NetArgs {
         self.budget_or(seed, train::PREDICTOR_HIDDEN)
     }
 
-    /// The budget for a user's trace file.
+    /// The budget for a user's trace file: no drift direction (the feed stays winsorised), since a
+    /// user's rows need not drift along one direction as a worn chamber does.
     pub fn trace_budget(&self, seed: u64) -> Budget {
-        self.budget_or(seed, 0)
+        Budget { follow_drift: false, ..self.budget_or(seed, 0) }
     }
 
     fn budget_or(&self, seed: u64, predictor_hidden: usize) -> Budget {

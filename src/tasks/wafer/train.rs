@@ -23,6 +23,9 @@ pub struct Budget {
     pub learning_rate: f32,
     pub weight_decay: f32,
     pub seed: u64,
+    /// Supervised models learn the direction their normal rows drift in most (see
+    /// [`drift_direction`]), along which a faulty frame feeds the expectation whole.
+    pub follow_drift: bool,
 }
 
 /// Linear hidden units of the prediction net, and tanh hidden units of the detector.
@@ -39,6 +42,7 @@ impl Budget {
             learning_rate: 0.003,
             weight_decay: 1e-4,
             seed,
+            follow_drift: true,
         }
     }
 
@@ -156,6 +160,28 @@ pub fn residual_spread(predictor: &Network, rows: ArrayView2<f32>, labels: Optio
     sum.iter().map(|s| (s / count.max(1) as f32).sqrt().max(floor)).collect()
 }
 
+/// The unit direction in which `rows` vary most (their first principal component, on raw
+/// values); `None` when they do not vary. On a drifting chamber it is the wear: the trace dims,
+/// the endpoint comes later and the over-etch level rises together over a maintenance cycle, and
+/// a maintenance jumps back along it (on development seeds the first component held 80% of the
+/// variance of the good training wafers).
+pub fn drift_direction(rows: ArrayView2<f32>) -> Option<Vec<f32>> {
+    let mean = rows.mean_axis(Axis(0))?;
+    let centred = (&rows - &mean.view().insert_axis(Axis(0))).mapv(f64::from);
+    let covariance = centred.t().dot(&centred);
+    let n = covariance.nrows();
+    let eigen = nalgebra::DMatrix::from_fn(n, n, |r, c| covariance[[r, c]]).symmetric_eigen();
+    let first = (0..n).max_by(|&a, &b| eigen.eigenvalues[a].total_cmp(&eigen.eigenvalues[b]))?;
+    if eigen.eigenvalues[first] <= 0.0 {
+        return None;
+    }
+    let direction = eigen.eigenvectors.column(first);
+    let norm = direction.norm();
+    // The sign is arbitrary; fixing it keeps the model file the same on every platform's solver.
+    let sign = if direction.iter().sum::<f64>() < 0.0 { -1.0 } else { 1.0 };
+    (norm > 0.0 && direction.iter().all(|v| v.is_finite())).then(|| direction.iter().map(|v| (sign * v / norm) as f32).collect())
+}
+
 /// The identity map: "the expectation is the last fault-free trace" (a baseline).
 pub fn identity(n: usize) -> Result<Network, NetError> {
     Network::from_layers(vec![Dense::from_parts(Array2::eye(n), Array1::zeros(n), Activation::Linear)?])
@@ -255,6 +281,7 @@ pub fn supervised_model(
     let background = mean_background(rows.select(Axis(0), &normal_rows).view());
     let (mut inputs, mut classes) = detector_inputs(&predictor, rows, labels, ArrayView1::from(&background[..]));
     let spread = residual_spread(&predictor, rows, Some(labels));
+    let drift = budget.follow_drift.then(|| drift_direction(rows.select(Axis(0), &normal_rows).view())).flatten();
     let class_count = fault_types.len() + 1;
     let fit_detector = |inputs: &Array2<f32>, classes: &[usize], seed_offset| {
         let scale = Standardizer::fit(inputs.view());
@@ -262,6 +289,9 @@ pub fn supervised_model(
     };
     let net = fit_detector(&inputs, &classes, 2)?;
     let mut model = trace_model(name, kind, rows, predictor, Some(Detector { net, fault_types }), spread, background)?;
+    if let Role::Emphasize { drift: d, .. } = &mut model.role {
+        *d = drift;
+    }
     // A second round on the expectations the stream really holds under the feed policy (after a
     // misjudged wafer they differ from the ideal ones), so the detector learns to recover.
     let (seen, seen_classes) = stream_inputs(&model, rows, labels)?;
@@ -293,7 +323,7 @@ fn trace_model(
         range: value_range(rows),
         task: None,
         expectation: Expectation::Predictor { net: predictor },
-        role: Role::Emphasize { detector, residual_spread: Some(residual_spread) },
+        role: Role::Emphasize { detector, residual_spread: Some(residual_spread), drift: None },
         background,
         calibration: None,
     })
@@ -388,6 +418,20 @@ mod tests {
         for (a, b) in got.iter().zip(expected.iter()) {
             assert!((a - b).abs() < 1e-3 * b.abs().max(1.0), "{a} vs {b}");
         }
+    }
+
+    #[test]
+    fn the_drift_direction_is_the_way_the_rows_vary_most() {
+        // Rows that drift along (1, 2, 2)/3, with a little noise across it.
+        let rows = Array2::from_shape_fn((300, 3), |(i, j)| {
+            let t = (i as f32 * 0.05).sin();
+            [1.0, 2.0, 2.0][j] * t + 0.01 * ((i * 7 + j * 3) as f32).cos()
+        });
+        let d = drift_direction(rows.view()).expect("a direction");
+        for (got, want) in d.iter().zip([1.0f32 / 3.0, 2.0 / 3.0, 2.0 / 3.0]) {
+            assert!((got - want).abs() < 0.01, "{d:?}");
+        }
+        assert!(drift_direction(Array2::<f32>::ones((5, 3)).view()).is_none());
     }
 
     #[test]
