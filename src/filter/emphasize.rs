@@ -107,9 +107,17 @@ fn winsorised(frame: &[f32], expected: &[f32], spread: &[f32], clip: f32) -> Vec
 /// expectation moved by the whole of the change along `d`, plus the rest of the change clipped to
 /// [`DRIFT_FEED_CLIP`] spreads. A maintenance resets the chamber mostly along `d`, so the stream
 /// follows it at once; a fault's shape (an endpoint shift, a pressure step, a sag, an arc) lies
-/// mostly off `d`, so little of it leaks into the next expectation. Two passes over the frame.
+/// mostly off `d`, so little of it leaks into the next expectation.
 fn along_drift(frame: &[f32], expected: &[f32], d: &[f32], spread: &[f32]) -> Vec<f32> {
     let along: f32 = frame.iter().zip(expected).zip(d).map(|((x, e), d)| (x - e) * d).sum();
+    moved_and_clipped(frame, expected, d, spread, along)
+}
+
+/// `e + along·d` plus the rest of the change clipped to [`DRIFT_FEED_CLIP`] spreads, per input
+/// (compiled for the CPU levels of the layer kernels; min/max instead of `clamp`, whose check
+/// kept the loop from vectorising).
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
+fn moved_and_clipped(frame: &[f32], expected: &[f32], d: &[f32], spread: &[f32], along: f32) -> Vec<f32> {
     frame
         .iter()
         .zip(expected)
@@ -117,7 +125,8 @@ fn along_drift(frame: &[f32], expected: &[f32], d: &[f32], spread: &[f32]) -> Ve
         .zip(spread)
         .map(|(((&x, &e), &d), &s)| {
             let moved = e + along * d;
-            moved + (x - moved).clamp(-DRIFT_FEED_CLIP * s, DRIFT_FEED_CLIP * s)
+            let limit = DRIFT_FEED_CLIP * s;
+            moved + (x - moved).max(-limit).min(limit)
         })
         .collect()
 }
