@@ -3,9 +3,9 @@
 
 use expectd::filter::{step, Role, StreamState, TaskOutput, Track};
 use expectd::report::write_grey_png;
-use expectd::tasks::hand::eval::{classify, score, test_sequences, EvalSize, Found, Scored};
+use expectd::tasks::hand::eval::{classify, judge, score, test_sequences, EvalSize, Found, Scored};
 use expectd::tasks::hand::scene::{generate, Hand, Motion, SIDE};
-use expectd::tasks::hand::track::Method;
+use expectd::tasks::hand::track::{avoidances, track_both, Method, SAME_BLOB};
 use expectd::tasks::hand::train::{synthetic_model, TrainSize};
 use expectd::tasks::hand::user;
 
@@ -17,17 +17,37 @@ const SMALL: TrainSize = TrainSize { sequences: 8, frames: 200, max_epochs: 40 }
 fn expectation_beats_the_bare_network_for_both_hands() {
     let size = EvalSize { train: SMALL, test_sets: 4, test_frames: 300 };
     let tests = test_sequences(SEED, size);
-    for hand in Hand::BOTH {
-        let model = synthetic_model(hand, SMALL, SEED).expect("trains");
-        let correct = |method| {
-            tests
-                .iter()
-                .map(|seq| score(&model, method, &Scored::synthetic(seq, hand), hand).expect("scores").0.on(hand))
-                .sum::<usize>()
-        };
-        let (bare, expectation) = (correct(Method::None), correct(Method::Expectation));
-        assert!(expectation > bare, "{} hand: expectation {expectation} vs none {bare} of 1200 frames", hand.name());
+    let models = Hand::BOTH.map(|hand| synthetic_model(hand, SMALL, SEED).expect("trains"));
+    // Frames on the target, per hand, one hand at a time and both hands at once.
+    let correct = |method| {
+        let mut single = [0usize; 2];
+        let mut joint = [0usize; 2];
+        for seq in &tests {
+            let both = track_both([&models[0], &models[1]], method, &seq.frames, [seq.left[0], seq.right[0]]).expect("tracks");
+            for (k, hand) in Hand::BOTH.into_iter().enumerate() {
+                let data = Scored::synthetic(seq, hand);
+                single[k] += score(&models[k], method, &data, hand).expect("scores").0.on(hand);
+                joint[k] += judge(&models[k], &both[k], &data, hand).0.on(hand);
+            }
+        }
+        (single, joint)
+    };
+    let (bare, _) = correct(Method::None);
+    let (expectation, joint) = correct(Method::Expectation);
+    for (k, hand) in Hand::BOTH.into_iter().enumerate() {
+        let name = hand.name();
+        assert!(expectation[k] > bare[k], "{name} hand: expectation {} vs none {} of 1200 frames", expectation[k], bare[k]);
+        assert!(joint[k] > bare[k], "{name} hand: both hands at once {} vs none {} of 1200 frames", joint[k], bare[k]);
     }
+}
+
+#[test]
+fn tracking_both_hands_gives_the_other_hand_up_only_when_apart() {
+    let t = |x, y| Some(Track { x, y, radius: 9.0 });
+    let [a, b] = avoidances(t(10.0, 20.0), t(24.0, 20.0));
+    assert_eq!((a.map(|a| (a.x, a.y)), b.map(|b| (b.x, b.y))), (Some((24.0, 20.0)), Some((10.0, 20.0))));
+    assert_eq!(avoidances(t(10.0, 20.0), t(10.0 + 0.9 * SAME_BLOB, 20.0)), [None, None], "one blob: plain circles");
+    assert_eq!(avoidances(t(10.0, 20.0), None), [None, None]);
 }
 
 #[test]

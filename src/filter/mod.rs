@@ -12,8 +12,8 @@ mod step;
 pub use calibration::Calibration;
 pub use emphasize::{difference_statistic, FEED_BELOW, FEED_CLIP};
 pub use learn::{fit_expectation_head, hidden_activations, mean_background};
-pub use saliency::{Region, Saliency, Track};
-pub use step::{basis_fits, expectation, step, FrameError, Step, StepResult, StreamState, TaskOutput};
+pub use saliency::{Avoid, Region, Saliency, Track};
+pub use step::{basis_fits, expectation, step, step_avoiding, FrameError, Step, StepResult, StreamState, TaskOutput};
 
 use crate::net::{NetError, Network};
 

@@ -35,6 +35,42 @@ pub struct Track {
     pub radius: f32,
 }
 
+/// Another target's last position: a region that avoids it gives up the part of the frame
+/// nearer to it than to the region's own centre (the two tracks split the frame along their
+/// perpendicular bisector), so that target's blob cannot pull this track while the other track
+/// is on it. `edge`: the width in pixels over which the weight ramps from 0 to 1 across the
+/// bisector (0: a hard split).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Avoid {
+    pub x: f32,
+    pub y: f32,
+    pub edge: f32,
+}
+
+impl Avoid {
+    /// The weight of the pixel at (`col`, `row`) for a region centred at `t`: 1 on `t`'s side of
+    /// the bisector, 0 on the other's, a linear ramp `edge` wide across it; 1 everywhere when
+    /// the two centres coincide (no side to give up).
+    pub fn weight(&self, t: &Track, col: f32, row: f32) -> f32 {
+        let (ux, uy) = (t.x - self.x, t.y - self.y);
+        let gap = ux.hypot(uy);
+        if gap == 0.0 {
+            return 1.0;
+        }
+        // Signed distance from the bisector, positive toward `t`.
+        let s = ((col - 0.5 * (t.x + self.x)) * ux + (row - 0.5 * (t.y + self.y)) * uy) / gap;
+        if self.edge > 0.0 {
+            (0.5 + s / self.edge).clamp(0.0, 1.0)
+        } else if s > 0.0 {
+            1.0
+        } else if s < 0.0 {
+            0.0
+        } else {
+            0.5
+        }
+    }
+}
+
 /// A salient region's bounding box and its weights there, row by row.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Region {
@@ -94,12 +130,13 @@ impl Saliency {
     /// track yet.
     pub fn mask(&self, shape: Shape, track: Option<&Track>) -> Vec<f32> {
         let Some(t) = track else { return vec![1.0; shape.len()] };
-        self.region(shape, t).scatter(shape.len())
+        self.region(shape, t, None).scatter(shape.len())
     }
 
     /// The circle's bounding box (clipped to the frame) and the weights inside it: outside the
-    /// box every weight is 0.
-    pub fn region(&self, shape: Shape, t: &Track) -> Region {
+    /// box every weight is 0. With `avoid`, each weight is also multiplied by
+    /// [`Avoid::weight`].
+    pub fn region(&self, shape: Shape, t: &Track, avoid: Option<&Avoid>) -> Region {
         let core = self.core * t.radius;
         let (core2, radius2) = (core * core, t.radius * t.radius);
         let span = |centre: f32, len: usize| {
@@ -114,12 +151,16 @@ impl Saliency {
             for col in window.cols.clone() {
                 // Squared distances first: only the thin ring between core and radius needs a root.
                 let d2 = (col as f32 - t.x).powi(2) + dy2;
-                weights.push(if d2 <= core2 {
+                let w = if d2 <= core2 {
                     1.0
                 } else if d2 >= radius2 {
                     0.0
                 } else {
                     0.5 * (1.0 + (std::f32::consts::PI * (d2.sqrt() - core) / (t.radius - core)).cos())
+                };
+                weights.push(match avoid {
+                    Some(a) if w > 0.0 => w * a.weight(t, col as f32, row as f32),
+                    _ => w,
                 });
             }
         }
@@ -156,10 +197,11 @@ impl Saliency {
     }
 }
 
-/// A-priori saliency around the last position. With no track yet the whole frame is seen.
-pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: &Saliency) -> Step {
+/// A-priori saliency around the last position, giving up the side of `avoid` if given. With no
+/// track yet the whole frame is seen.
+pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: &Saliency, avoid: Option<&Avoid>) -> Step {
     let Some(track) = state.track.as_ref() else { return whole_frame(model, frame, saliency) };
-    let region = saliency.region(model.shape, track);
+    let region = saliency.region(model.shape, track, avoid);
     let values = region.weighted(frame, &model.background);
     let filtered = region.seen(&values, &model.background);
     let units = run_window(model, &region, &values).unwrap_or_else(|| run_task(model, &filtered).0);
@@ -285,7 +327,7 @@ mod tests {
             let Role::Saliency(s) = model.role else { panic!("saliency role") };
             for (x, y, radius) in [(20.3, 17.8, 9.0), (0.0, 0.0, 9.0), (47.0, 47.0, 24.0), (-5.0, 60.0, 9.0), (24.5, 24.5, 0.5)] {
                 let t = Track { x, y, radius };
-                let region = s.region(model.shape, &t);
+                let region = s.region(model.shape, &t, None);
                 let values = region.weighted(&frame, &model.background);
                 let fast = run_window(&model, &region, &values).expect("the box fits");
                 // The plain rule: every input through the mask, the whole network.
@@ -314,5 +356,72 @@ mod tests {
                 assert!((a - b).abs() < 1e-5, "track ({x}, {y}, r {radius}) pixel {i}: {a} vs {b}");
             }
         }
+    }
+
+    #[test]
+    fn avoiding_gives_up_the_other_side_of_the_bisector() {
+        let t = Track { x: 10.0, y: 20.0, radius: 9.0 };
+        let hard = Avoid { x: 20.0, y: 20.0, edge: 0.0 };
+        // The bisector is the column x = 15.
+        assert_eq!(hard.weight(&t, 14.9, 3.0), 1.0);
+        assert_eq!(hard.weight(&t, 15.1, 40.0), 0.0);
+        assert_eq!(hard.weight(&t, 15.0, 20.0), 0.5);
+        let soft = Avoid { edge: 1.0, ..hard };
+        assert_eq!(soft.weight(&t, 14.5, 20.0), 1.0);
+        assert_eq!(soft.weight(&t, 15.5, 20.0), 0.0);
+        assert!((soft.weight(&t, 14.75, 0.0) - 0.75).abs() < 1e-6, "a linear ramp across the bisector");
+        // A diagonal pair: the side is decided by distance, not by a coordinate.
+        let diag = Avoid { x: 16.0, y: 26.0, edge: 0.0 };
+        for (col, row) in [(13.0, 22.0), (12.0, 30.0), (19.0, 14.0), (17.0, 25.0), (8.0, 27.0)] {
+            let nearer_own = (col - t.x).hypot(row - t.y) < (col - diag.x).hypot(row - diag.y);
+            assert_eq!(diag.weight(&t, col, row), if nearer_own { 1.0 } else { 0.0 }, "({col}, {row})");
+        }
+        let same = Avoid { x: t.x, y: t.y, edge: 1.0 };
+        assert_eq!(same.weight(&t, 0.0, 0.0), 1.0, "no side to give up when the tracks coincide");
+    }
+
+    #[test]
+    fn an_avoiding_region_is_the_circle_times_the_split() {
+        let s = Saliency { radius: 9.0, max_radius: 24.0, growth: 3.0, lost_peak: 0.1, core: 0.4 };
+        let shape = Shape::new(48, 48).expect("shape");
+        for (t, other) in [
+            (Track { x: 20.3, y: 17.8, radius: 9.0 }, (27.0, 21.0)),
+            (Track { x: 2.0, y: 45.0, radius: 12.0 }, (8.0, 40.0)),
+            (Track { x: 24.0, y: 24.0, radius: 9.0 }, (24.0, 24.0)),
+        ] {
+            let a = Avoid { x: other.0, y: other.1, edge: 1.0 };
+            let plain = naive(&s, shape, &t);
+            let split = s.region(shape, &t, Some(&a)).scatter(shape.len());
+            for (i, (&w, &p)) in split.iter().zip(&plain).enumerate() {
+                let (col, row) = ((i % 48) as f32, (i / 48) as f32);
+                assert!((w - p * a.weight(&t, col, row)).abs() < 1e-5, "pixel ({col}, {row}): {w} vs {p}");
+                let margin = (col - a.x).hypot(row - a.y) - (col - t.x).hypot(row - t.y);
+                if margin < -1.0 {
+                    assert_eq!(w, 0.0, "pixel ({col}, {row}) is well on the other track's side");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_other_hands_blob_is_not_seen_while_its_track_is_on_it() {
+        let model = model(vec![0.0; 48 * 48]);
+        // Two blobs 8 px apart: within one plain circle.
+        let frame: Vec<f32> = (0..48 * 48)
+            .map(|i| {
+                let (col, row) = ((i % 48) as f32, (i / 48) as f32);
+                let blob = |x: f32, y: f32| if (col - x).hypot(row - y) <= 3.0 { 0.8 } else { 0.0 };
+                blob(20.0, 20.0) + blob(28.0, 20.0)
+            })
+            .collect();
+        let state = StreamState { basis: None, track: Some(Track { x: 20.0, y: 20.0, radius: 9.0 }) };
+        let seen = |avoid: Option<&Avoid>| {
+            let stepped = super::super::step::step_avoiding(&model, &state, &frame, avoid).expect("steps");
+            stepped.result.filtered.expect("saliency filters")
+        };
+        let (plain, avoiding) = (seen(None), seen(Some(&Avoid { x: 28.0, y: 20.0, edge: 1.0 })));
+        assert!(plain[20 * 48 + 26] > 0.0, "the plain circle reaches the other blob");
+        assert!((25..=31).all(|col| avoiding[20 * 48 + col] == 0.0), "the other blob is the background");
+        assert_eq!(avoiding[20 * 48 + 20], 0.8, "the own blob is untouched");
     }
 }

@@ -1,5 +1,5 @@
 use super::readout::fit_gaussian;
-use super::{Expectation, Model, Readout, Role, Track};
+use super::{Avoid, Expectation, Model, Readout, Role, Track};
 use crate::net::{softmax_in_place, Network};
 
 /// What a stream carries from one frame to the next.
@@ -81,6 +81,12 @@ pub enum FrameError {
 
 /// One frame through the model: a pure function of the model, the stream's state and the frame.
 pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, FrameError> {
+    step_avoiding(model, state, frame, None)
+}
+
+/// [`step`], with a saliency model's region giving up the side of another target's track
+/// (`avoid`; ignored by the other roles).
+pub fn step_avoiding(model: &Model, state: &StreamState, frame: &[f32], avoid: Option<&Avoid>) -> Result<Step, FrameError> {
     let n = model.shape.len();
     if frame.len() != n {
         return Err(FrameError::Length { model: model.name.clone(), expected: n, got: frame.len() });
@@ -102,7 +108,7 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
             Ok(learned(model, frame, expected, difference, filtered))
         }
         Role::Observe => Ok(learned(model, frame, expected, difference, None)),
-        Role::Saliency(saliency) => Ok(super::saliency::step(model, state, frame, saliency)),
+        Role::Saliency(saliency) => Ok(super::saliency::step(model, state, frame, saliency, avoid)),
     }
 }
 

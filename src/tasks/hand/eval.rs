@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use serde_json::{json, Value};
 
 use super::scene::{self, Hand, Motion, Sequence, HAND_RADIUS};
-use super::track::{track, Estimate, Method};
+use super::track::{track, track_both, Estimate, Method};
 use super::train::{synthetic_model, TrainSize};
 use crate::filter::{Model, Role};
 use crate::Error;
@@ -168,6 +168,11 @@ impl<'a> Scored<'a> {
 pub fn score(model: &Model, method: Method, data: &Scored, hand: Hand) -> Result<(Counts, Reacquisition), Error> {
     let Some(&start) = data.target.first() else { return Ok(Default::default()) };
     let estimates = track(model, method, data.frames, start)?;
+    Ok(judge(model, &estimates, data, hand))
+}
+
+/// Counts and the re-acquisition record of `estimates` of `data`'s target `hand`.
+pub fn judge(model: &Model, estimates: &[Estimate], data: &Scored, hand: Hand) -> (Counts, Reacquisition) {
     let found: Vec<Found> =
         estimates.iter().zip(&data.target).zip(&data.other).map(|((e, &t), &o)| classify((e.x, e.y), t, o)).collect();
     let mut counts = Counts::default();
@@ -176,7 +181,7 @@ pub fn score(model: &Model, method: Method, data: &Scored, hand: Hand) -> Result
         Role::Saliency(s) => s.radius,
         _ => f32::INFINITY,
     };
-    Ok((counts, Reacquisition::measure(&estimates, &found, base)))
+    (counts, Reacquisition::measure(estimates, &found, base))
 }
 
 /// How hard the test sequences are.
@@ -231,36 +236,84 @@ pub fn test_sequences(seed: u64, size: EvalSize) -> Vec<Sequence> {
         .collect()
 }
 
-/// Trains both hands' networks on each seed and scores every method on hard test sequences.
+/// A row of Table 1: a method, run one hand at a time or (an expectation method) on both hands
+/// at once ([`track_both`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Row {
+    pub method: Method,
+    pub joint: bool,
+}
+
+impl Row {
+    /// The four methods, the expectation ones tracking both hands at once, then the
+    /// expectation methods one hand at a time (the earlier figures, for comparison).
+    pub const TABLE: [Row; 6] = [
+        Row { method: Method::None, joint: false },
+        Row { method: Method::Heuristics, joint: false },
+        Row { method: Method::Expectation, joint: true },
+        Row { method: Method::ExpectationHeuristics, joint: true },
+        Row { method: Method::Expectation, joint: false },
+        Row { method: Method::ExpectationHeuristics, joint: false },
+    ];
+
+    pub fn name(self) -> &'static str {
+        match (self.method, self.joint) {
+            (Method::Expectation, false) => "expectation_one_hand",
+            (Method::ExpectationHeuristics, false) => "expectation_heuristics_one_hand",
+            (method, _) => method.name(),
+        }
+    }
+
+    /// Both hands' estimates over `seq`, `models` the left and right hands'.
+    fn track(self, models: [&Model; 2], seq: &Sequence) -> Result<[Vec<Estimate>; 2], Error> {
+        let starts = [seq.left.first().copied().unwrap_or_default(), seq.right.first().copied().unwrap_or_default()];
+        if self.joint {
+            return Ok(track_both(models, self.method, &seq.frames, starts)?);
+        }
+        Ok([track(models[0], self.method, &seq.frames, starts[0])?, track(models[1], self.method, &seq.frames, starts[1])?])
+    }
+}
+
+/// Trains both hands' networks on each seed and scores every row on hard test sequences.
 pub fn run(seeds: &[u64], size: EvalSize) -> Result<HandReport, Error> {
     let mut report = HandReport { seeds: seeds.to_vec(), ..Default::default() };
     for &seed in seeds {
         let tests = test_sequences(seed, size);
         tests.iter().for_each(|s| report.scene.add(s));
-        let mut seed_percent = BTreeMap::new();
-        for hand in Hand::BOTH {
-            let model = synthetic_model(hand, size.train, seed)?;
+        let models = [synthetic_model(Hand::Left, size.train, seed)?, synthetic_model(Hand::Right, size.train, seed)?];
+        for (hand, model) in Hand::BOTH.into_iter().zip(&models) {
             if let Role::Saliency(s) = &model.role {
                 report.lost_peaks.push((seed, hand.name(), s.lost_peak));
             }
-            let fixed = without_widening(&model);
-            for method in Method::ALL {
-                let mut seed_counts = Counts::default();
-                for seq in &tests {
+        }
+        let fixed = [without_widening(&models[0]), without_widening(&models[1])];
+        let mut seed_counts: BTreeMap<(&'static str, &'static str), Counts> = BTreeMap::new();
+        for seq in &tests {
+            for row in Row::TABLE {
+                let estimates = row.track([&models[0], &models[1]], seq)?;
+                // Re-acquisition is measured on the main expectation row, against the same
+                // without widening.
+                let main = row == Row::TABLE[2];
+                let fixed_estimates = if main { Some(row.track([&fixed[0], &fixed[1]], seq)?) } else { None };
+                for (k, hand) in Hand::BOTH.into_iter().enumerate() {
                     let data = Scored::synthetic(seq, hand);
-                    let (counts, reacq) = score(&model, method, &data, hand)?;
-                    seed_counts.merge(&counts);
-                    if method == Method::Expectation {
-                        let (fixed_counts, fixed_reacq) = score(&fixed, method, &data, hand)?;
+                    let (counts, reacq) = judge(&models[k], &estimates[k], &data, hand);
+                    seed_counts.entry((row.name(), hand.name())).or_default().merge(&counts);
+                    if let Some(f) = &fixed_estimates {
+                        let (fixed_counts, fixed_reacq) = judge(&fixed[k], &f[k], &data, hand);
                         let entry = report.reacquisition.entry(hand.name()).or_default();
                         entry.0.merge(&reacq);
                         entry.1.merge(&fixed_counts);
                         entry.2.merge(&fixed_reacq);
                     }
                 }
-                seed_percent.insert((method.name(), hand.name()), seed_counts.percent(hand));
-                report.counts.entry((method.name(), hand.name())).or_default().merge(&seed_counts);
             }
+        }
+        let mut seed_percent = BTreeMap::new();
+        for ((row, hand), counts) in seed_counts {
+            let target = Hand::from_name(hand).unwrap_or(Hand::Right);
+            seed_percent.insert((row, hand), counts.percent(target));
+            report.counts.entry((row, hand)).or_default().merge(&counts);
         }
         report.per_seed.push(seed_percent);
     }
@@ -282,14 +335,14 @@ fn round(v: f32) -> f32 {
 
 pub fn methods_json(counts: &BTreeMap<(&'static str, &'static str), Counts>, hands: &[Hand]) -> Value {
     let mut methods = serde_json::Map::new();
-    for method in Method::ALL {
-        let mut per_hand = serde_json::Map::new();
-        for &hand in hands {
-            if let Some(c) = counts.get(&(method.name(), hand.name())) {
-                per_hand.insert(hand.name().into(), c.json(hand));
-            }
+    for name in Row::TABLE.map(Row::name) {
+        let per_hand: serde_json::Map<String, Value> = hands
+            .iter()
+            .filter_map(|&hand| counts.get(&(name, hand.name())).map(|c| (hand.name().to_string(), c.json(hand))))
+            .collect();
+        if !per_hand.is_empty() {
+            methods.insert(name.into(), Value::Object(per_hand));
         }
-        methods.insert(method.name().into(), Value::Object(per_hand));
     }
     Value::Object(methods)
 }
@@ -364,13 +417,13 @@ impl HandReport {
 }
 
 pub fn print_counts(counts: &BTreeMap<(&'static str, &'static str), Counts>, hands: &[Hand]) {
-    println!("{:<24} {:>6} {:>9} {:>6} {:>6} {:>6}", "method", "target", "correct", "L", "R", "none");
-    for method in Method::ALL {
+    println!("{:<32} {:>6} {:>9} {:>6} {:>6} {:>6}", "method", "target", "correct", "L", "R", "none");
+    for name in Row::TABLE.map(Row::name) {
         for &hand in hands {
-            if let Some(c) = counts.get(&(method.name(), hand.name())) {
+            if let Some(c) = counts.get(&(name, hand.name())) {
                 println!(
-                    "{:<24} {:>6} {:>8.1}% {:>6} {:>6} {:>6}",
-                    method.name(),
+                    "{:<32} {:>6} {:>8.1}% {:>6} {:>6} {:>6}",
+                    name,
                     hand.name(),
                     c.percent(hand),
                     c.left,

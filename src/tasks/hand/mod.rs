@@ -1,13 +1,14 @@
 //! Hand tracking with an a-priori expectation (paper §3.3, Table 1): the hand will be near
 //! where it was. A network trained on simple sequences (only the target hand moves) finds a
 //! hand in a 48×48 difference image; on hard sequences (both hands, body and head move) a
-//! salient circle around the last estimate is what keeps it on the right one. It does so far
-//! from always: when the other hand comes within a circle's width the track can swap to it
-//! (measured in BENCHMARKS.md, `## Hand`).
+//! salient circle around the last estimate is what keeps it on the right one. Alone it does so
+//! far from always: when the other hand comes within a circle's width the track can swap to it.
+//! Tracking both hands at once, each circle giving up the side of the frame nearer the other
+//! hand's track, removes most of those swaps (measured in BENCHMARKS.md, `## Hand`).
 //!
 //! - [`scene`]: the seeded person generator.
 //! - [`train`]: the network and the served model (`expectd train hand`, the right hand).
-//! - [`track`]: the four methods of Table 1.
+//! - [`track`]: the four methods of Table 1, one hand at a time or both hands at once.
 //! - [`eval`]: the distance rule, counts and reports (`expectd eval hand`).
 //! - [`user`]: the same on users' labelled frames.
 

@@ -63,7 +63,8 @@ fn push_run(runs: &mut Vec<Labelled>, run: &mut Labelled) {
 }
 
 /// Trains on `train`'s labelled frames (calibrating the fit error on its last fifth), scores
-/// each method on `test`'s runs for the user's target `hand`.
+/// each method on `test`'s runs for the user's target `hand`. One network, so the expectation
+/// methods track that hand alone (both hands at once needs both hands' labels to train on).
 pub fn run(train: &Path, test: &Path, hand: Hand, raw: bool, seed: u64, max_epochs: usize) -> Result<UserReport, Error> {
     let train_runs = load(train, raw)?;
     let test_runs = load(test, raw)?;
