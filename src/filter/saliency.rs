@@ -52,13 +52,33 @@ impl Avoid {
     /// the bisector, 0 on the other's, a linear ramp `edge` wide across it; 1 everywhere when
     /// the two centres coincide (no side to give up).
     pub fn weight(&self, t: &Track, col: f32, row: f32) -> f32 {
+        self.split(t).map_or(1.0, |split| split.weight(col, row))
+    }
+
+    /// The bisector between `t` and this position, `None` when they coincide.
+    fn split(&self, t: &Track) -> Option<Split> {
         let (ux, uy) = (t.x - self.x, t.y - self.y);
         let gap = ux.hypot(uy);
-        if gap == 0.0 {
-            return 1.0;
-        }
-        // Signed distance from the bisector, positive toward `t`.
-        let s = ((col - 0.5 * (t.x + self.x)) * ux + (row - 0.5 * (t.y + self.y)) * uy) / gap;
+        (gap > 0.0).then(|| {
+            let (nx, ny) = (ux / gap, uy / gap);
+            Split { nx, ny, offset: 0.5 * ((t.x + self.x) * nx + (t.y + self.y) * ny), edge: self.edge }
+        })
+    }
+}
+
+/// A bisector, worked out once per region: a pixel's signed distance from it (positive toward
+/// the region's own centre) is `nx·col + ny·row − offset`.
+#[derive(Clone, Copy, Debug)]
+struct Split {
+    nx: f32,
+    ny: f32,
+    offset: f32,
+    edge: f32,
+}
+
+impl Split {
+    fn weight(&self, col: f32, row: f32) -> f32 {
+        let s = self.nx * col + self.ny * row - self.offset;
         if self.edge > 0.0 {
             (0.5 + s / self.edge).clamp(0.0, 1.0)
         } else if s > 0.0 {
@@ -145,6 +165,7 @@ impl Saliency {
             lo..hi.max(lo)
         };
         let window = Window { width: shape.cols(), rows: span(t.y, shape.rows()), cols: span(t.x, shape.cols()) };
+        let split = avoid.and_then(|a| a.split(t));
         let mut weights = Vec::with_capacity(window.len());
         for row in window.rows.clone() {
             let dy2 = (row as f32 - t.y).powi(2);
@@ -158,8 +179,8 @@ impl Saliency {
                 } else {
                     0.5 * (1.0 + (std::f32::consts::PI * (d2.sqrt() - core) / (t.radius - core)).cos())
                 };
-                weights.push(match avoid {
-                    Some(a) if w > 0.0 => w * a.weight(t, col as f32, row as f32),
+                weights.push(match split {
+                    Some(split) if w > 0.0 => w * split.weight(col as f32, row as f32),
                     _ => w,
                 });
             }
