@@ -245,21 +245,21 @@ pub struct Row {
 }
 
 impl Row {
-    /// The four methods, the expectation ones tracking both hands at once, then the
-    /// expectation methods one hand at a time (the earlier figures, for comparison).
+    /// The four methods, one hand at a time (the expectation rows are the served step),
+    /// then the expectation methods tracking both hands at once (evaluated, not yet served).
     pub const TABLE: [Row; 6] = [
         Row { method: Method::None, joint: false },
         Row { method: Method::Heuristics, joint: false },
-        Row { method: Method::Expectation, joint: true },
-        Row { method: Method::ExpectationHeuristics, joint: true },
         Row { method: Method::Expectation, joint: false },
         Row { method: Method::ExpectationHeuristics, joint: false },
+        Row { method: Method::Expectation, joint: true },
+        Row { method: Method::ExpectationHeuristics, joint: true },
     ];
 
     pub fn name(self) -> &'static str {
         match (self.method, self.joint) {
-            (Method::Expectation, false) => "expectation_one_hand",
-            (Method::ExpectationHeuristics, false) => "expectation_heuristics_one_hand",
+            (Method::Expectation, true) => "expectation_both_hands",
+            (Method::ExpectationHeuristics, true) => "expectation_heuristics_both_hands",
             (method, _) => method.name(),
         }
     }
@@ -291,7 +291,7 @@ pub fn run(seeds: &[u64], size: EvalSize) -> Result<HandReport, Error> {
         for seq in &tests {
             for row in Row::TABLE {
                 let estimates = row.track([&models[0], &models[1]], seq)?;
-                // Re-acquisition is measured on the main expectation row, against the same
+                // Re-acquisition is measured on the served expectation row, against the same
                 // without widening.
                 let main = row == Row::TABLE[2];
                 let fixed_estimates = if main { Some(row.track([&fixed[0], &fixed[1]], seq)?) } else { None };
@@ -417,12 +417,12 @@ impl HandReport {
 }
 
 pub fn print_counts(counts: &BTreeMap<(&'static str, &'static str), Counts>, hands: &[Hand]) {
-    println!("{:<32} {:>6} {:>9} {:>6} {:>6} {:>6}", "method", "target", "correct", "L", "R", "none");
+    println!("{:<34} {:>6} {:>9} {:>6} {:>6} {:>6}", "method", "target", "correct", "L", "R", "none");
     for name in Row::TABLE.map(Row::name) {
         for &hand in hands {
             if let Some(c) = counts.get(&(name, hand.name())) {
                 println!(
-                    "{:<32} {:>6} {:>8.1}% {:>6} {:>6} {:>6}",
+                    "{:<34} {:>6} {:>8.1}% {:>6} {:>6} {:>6}",
                     name,
                     hand.name(),
                     c.percent(hand),
