@@ -1,9 +1,14 @@
-//! The on-disk model format, version 1.
+//! The on-disk model format, versions 1 and 2.
 //!
 //! Layout: an 8-byte magic `EXPECTD\0`, then a little-endian header — format version (u16),
 //! model kind (u8 length + UTF-8 name), input rows and columns (u32 each), body length (u64),
 //! CRC-32 of the body (u32) — then the body, a postcard encoding of the file types below. The
 //! file types are separate from the domain types so the format can change only on purpose.
+//!
+//! Version 2 adds one role, de-emphasis with the two-frame surprise (`Surprise::LastTwo`). A
+//! file is written in the oldest version that holds its model, so every other model's file is
+//! byte for byte what version 1 wrote, and a version-1 reader refuses a two-frame model by its
+//! version instead of misreading it.
 
 use std::path::Path;
 
@@ -11,12 +16,16 @@ use ndarray::{Array1, Array2};
 use serde::{Deserialize, Serialize};
 
 use crate::filter::{
-    Axis, Calibration, Detector, Expectation, InputRange, Model, ModelError, ModelKind, Readout, Role, Saliency, Shape, TaskNet,
+    Axis, Calibration, Detector, Expectation, InputRange, Model, ModelError, ModelKind, Readout, Role, Saliency, Shape, Surprise,
+    TaskNet,
 };
 use crate::net::{Activation, Dense, Network};
 
 pub const MAGIC: &[u8; 8] = b"EXPECTD\0";
-pub const FORMAT_VERSION: u16 = 1;
+/// The newest format version, read and written.
+pub const FORMAT_VERSION: u16 = 2;
+/// The oldest format version read.
+pub const OLDEST_VERSION: u16 = 1;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ModelFileError {
@@ -26,7 +35,9 @@ pub enum ModelFileError {
     BadMagic,
     #[error("model file is truncated ({0})")]
     Truncated(&'static str),
-    #[error("model file format version {found} is not supported (this expectd reads version {FORMAT_VERSION})")]
+    #[error(
+        "model file format version {found} is not supported (this expectd reads versions {OLDEST_VERSION} to {FORMAT_VERSION})"
+    )]
     Version { found: u16 },
     #[error("unknown model kind {0:?}")]
     UnknownKind(String),
@@ -58,7 +69,7 @@ pub fn encode(model: &Model) -> Result<Vec<u8>, ModelFileError> {
     let kind = model.kind.name().as_bytes();
     let mut out = Vec::with_capacity(body.len() + 40);
     out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&version_needed(model).to_le_bytes());
     out.push(kind.len() as u8);
     out.extend_from_slice(kind);
     out.extend_from_slice(&(model.shape.rows() as u32).to_le_bytes());
@@ -67,6 +78,14 @@ pub fn encode(model: &Model) -> Result<Vec<u8>, ModelFileError> {
     out.extend_from_slice(&crc32fast::hash(&body).to_le_bytes());
     out.extend_from_slice(&body);
     Ok(out)
+}
+
+/// The oldest format version that can hold `model`.
+fn version_needed(model: &Model) -> u16 {
+    match model.role {
+        Role::Deemphasize { surprise: Surprise::LastTwo { .. }, .. } => 2,
+        _ => 1,
+    }
 }
 
 /// A bounds-checked reader over the header.
@@ -95,7 +114,7 @@ pub fn decode(bytes: &[u8]) -> Result<Model, ModelFileError> {
         return Err(ModelFileError::BadMagic);
     }
     let version = u16::from_le_bytes(cur.array("version")?);
-    if version != FORMAT_VERSION {
+    if !(OLDEST_VERSION..=FORMAT_VERSION).contains(&version) {
         return Err(ModelFileError::Version { found: version });
     }
     let kind_len = cur.array::<1>("kind")?[0] as usize;
@@ -112,6 +131,9 @@ pub fn decode(bytes: &[u8]) -> Result<Model, ModelFileError> {
     }
     let file: ModelV1 = postcard::from_bytes(body).map_err(|e| ModelFileError::Decode(e.to_string()))?;
     let model = file.into_model()?;
+    if version_needed(&model) > version {
+        return Err(bad("the model's role needs a newer format version than its header says"));
+    }
     if model.kind != kind || model.shape.rows() != rows || model.shape.cols() != cols {
         return Err(ModelFileError::HeaderMismatch {
             header: format!("{} {rows}x{cols}", kind.name()),
@@ -122,7 +144,7 @@ pub fn decode(bytes: &[u8]) -> Result<Model, ModelFileError> {
     Ok(model)
 }
 
-// ---- file types (version 1) ----
+// ---- file types (version 1; version 2 adds a role variant at the end) ----
 
 #[derive(Serialize, Deserialize)]
 struct ModelV1 {
@@ -160,10 +182,27 @@ enum ExpectationV1 {
 
 #[derive(Serialize, Deserialize)]
 enum RoleV1 {
-    Deemphasize { gain: f32 },
-    Emphasize { detector: Option<(NetV1, Vec<String>)>, residual_spread: Option<Vec<f32>> },
-    Saliency { radius: f32, core: f32, max_radius: f32, growth: f32, lost_peak: f32 },
+    Deemphasize {
+        gain: f32,
+    },
+    Emphasize {
+        detector: Option<(NetV1, Vec<String>)>,
+        residual_spread: Option<Vec<f32>>,
+    },
+    Saliency {
+        radius: f32,
+        core: f32,
+        max_radius: f32,
+        growth: f32,
+        lost_peak: f32,
+    },
     Observe,
+    /// Version 2: de-emphasis with `Surprise::LastTwo`. Appended, so that version 1's variants
+    /// keep their postcard indices.
+    DeemphasizeLastTwo {
+        gain: f32,
+        darker: f32,
+    },
 }
 
 #[derive(Serialize, Deserialize)]
@@ -254,7 +293,10 @@ impl From<&Model> for ModelV1 {
                 Expectation::APriori => ExpectationV1::APriori,
             },
             role: match &m.role {
-                Role::Deemphasize { gain } => RoleV1::Deemphasize { gain: *gain },
+                Role::Deemphasize { gain, surprise: Surprise::Last } => RoleV1::Deemphasize { gain: *gain },
+                Role::Deemphasize { gain, surprise: Surprise::LastTwo { darker } } => {
+                    RoleV1::DeemphasizeLastTwo { gain: *gain, darker: *darker }
+                }
                 Role::Emphasize { detector, residual_spread } => RoleV1::Emphasize {
                     detector: detector.as_ref().map(|d| ((&d.net).into(), d.fault_types.clone())),
                     residual_spread: residual_spread.clone(),
@@ -299,7 +341,8 @@ impl ModelV1 {
             ExpectationV1::APriori => Expectation::APriori,
         };
         let role = match self.role {
-            RoleV1::Deemphasize { gain } => Role::Deemphasize { gain },
+            RoleV1::Deemphasize { gain } => Role::Deemphasize { gain, surprise: Surprise::Last },
+            RoleV1::DeemphasizeLastTwo { gain, darker } => Role::Deemphasize { gain, surprise: Surprise::LastTwo { darker } },
             RoleV1::Emphasize { detector, residual_spread } => Role::Emphasize {
                 detector: match detector {
                     Some((net, fault_types)) => Some(Detector { net: net.into_network()?, fault_types }),
@@ -330,5 +373,49 @@ impl ModelV1 {
                 None => None,
             },
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn model(surprise: Surprise) -> Model {
+        Model {
+            name: "small".into(),
+            kind: ModelKind::Lane,
+            shape: Shape::new(2, 3).unwrap(),
+            range: InputRange::SIGNED,
+            task: Some(TaskNet {
+                net: Network::random(6, &[(3, Activation::Tanh), (6, Activation::Linear)], 1),
+                hidden_layers: 1,
+                readout: Readout::Gaussian { axes: vec![Axis { name: "x".into(), units: 6, pixels: 3 }] },
+            }),
+            expectation: Expectation::TaskHidden { head: Network::random(3, &[(6, Activation::Linear)], 2) },
+            role: Role::Deemphasize { gain: 1.0, surprise },
+            background: vec![0.0; 6],
+            calibration: None,
+        }
+    }
+
+    fn version(bytes: &[u8]) -> u16 {
+        u16::from_le_bytes([bytes[8], bytes[9]])
+    }
+
+    #[test]
+    fn each_surprise_rule_survives_a_round_trip_in_the_oldest_version_that_holds_it() {
+        for (surprise, v) in [(Surprise::Last, 1), (Surprise::LastTwo { darker: 2.0 }, 2)] {
+            let m = model(surprise);
+            let bytes = encode(&m).unwrap();
+            assert_eq!(version(&bytes), v, "{surprise:?}");
+            assert_eq!(decode(&bytes).unwrap(), m);
+        }
+    }
+
+    #[test]
+    fn a_two_frame_model_under_a_version_1_header_is_refused() {
+        let mut bytes = encode(&model(Surprise::LastTwo { darker: 2.0 })).unwrap();
+        bytes[8..10].copy_from_slice(&1u16.to_le_bytes());
+        assert!(matches!(decode(&bytes), Err(ModelFileError::Decode(_))));
     }
 }

@@ -2,7 +2,7 @@
 
 use expectd::filter::{
     expectation, step, Axis, Calibration, Expectation, FrameError, InputRange, Model, ModelKind, Readout, Role, Shape,
-    StreamState, TaskNet, TaskOutput,
+    StreamState, Surprise, TaskNet, TaskOutput,
 };
 use expectd::modelfile::{self, ModelFileError, FORMAT_VERSION, MAGIC};
 use expectd::net::{Activation, Network};
@@ -22,7 +22,7 @@ fn small_model(gain: f32) -> Model {
             readout: Readout::Gaussian { axes: vec![Axis { name: "x".into(), units: 6, pixels: 3 }] },
         }),
         expectation: Expectation::TaskHidden { head },
-        role: Role::Deemphasize { gain },
+        role: Role::Deemphasize { gain, surprise: Surprise::Last },
         background: vec![0.0; 6],
         calibration: Calibration::from_normal([0.1, 0.2, 0.3, 0.4]),
     }
@@ -128,7 +128,7 @@ fn inconsistent_models_are_refused() {
     assert!(model.validate().is_err());
     assert!(modelfile::encode(&model).is_err());
     let mut model = small_model(1.0);
-    model.role = Role::Deemphasize { gain: f32::NAN };
+    model.role = Role::Deemphasize { gain: f32::NAN, surprise: Surprise::Last };
     assert!(model.validate().is_err());
     let mut model = small_model(1.0);
     model.expectation = Expectation::Predictor { net: Network::random(5, &[(6, Activation::Linear)], 1) };

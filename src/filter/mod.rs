@@ -136,8 +136,8 @@ pub struct Detector {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Role {
     /// Unexpected inputs are pulled toward the background before the task network sees them:
-    /// `filtered = x + min(1, gain·d)·(background − x)`.
-    Deemphasize { gain: f32 },
+    /// `filtered = x + min(1, gain·d)·(background − x)`, with `d` measured as `surprise` says.
+    Deemphasize { gain: f32, surprise: Surprise },
     /// The difference is evidence of a fault. With a detector, the fault score is its
     /// probability of fault; without one, the calibrated mean difference, measured in units of
     /// `residual_spread` (per input, the spread of the prediction residual on normal data) when
@@ -158,6 +158,20 @@ impl Role {
             Role::Observe => "observe",
         }
     }
+}
+
+/// How a de-emphasising model measures an input's surprise `d`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Surprise {
+    /// `d = |x − e|`, `e` drawn from the last frame's hidden units.
+    Last,
+    /// `d = min(s(x − e₁), s(x − e₂))`, `e₁` and `e₂` drawn from the last and the second-last
+    /// frame's hidden units, `s(r) = r` above the expectation and `darker·|r|` below it: an input
+    /// is surprising only if neither frame expected it. A tracker that jumps onto a distractor for
+    /// one frame still has the real target expected by `e₂`, so the target is not dimmed on the
+    /// next frame; something new is in neither and stays filtered. The stream state holds both
+    /// hidden vectors.
+    LastTwo { darker: f32 },
 }
 
 /// Where image inputs are scaled to: pixel 0 maps to `low`, full white to `high`.
@@ -236,8 +250,11 @@ impl Model {
             }
         }
         match &self.role {
-            Role::Deemphasize { gain } if !(gain.is_finite() && *gain >= 0.0) => {
+            Role::Deemphasize { gain, .. } if !(gain.is_finite() && *gain >= 0.0) => {
                 return Err(ModelError::Inconsistent("de-emphasis gain must be finite and non-negative"))
+            }
+            Role::Deemphasize { surprise: Surprise::LastTwo { darker }, .. } if !(darker.is_finite() && *darker >= 0.0) => {
+                return Err(ModelError::Inconsistent("the weight of darker surprises must be finite and non-negative"))
             }
             Role::Emphasize { detector, residual_spread } => {
                 if let Some(spread) = residual_spread {

@@ -1,5 +1,5 @@
 use super::readout::fit_gaussian;
-use super::{Expectation, Model, Readout, Role, Track};
+use super::{Expectation, Model, Readout, Role, Surprise, Track};
 use crate::net::{softmax_in_place, Network};
 
 /// What a stream carries from one frame to the next.
@@ -8,7 +8,8 @@ pub struct StreamState {
     /// What the expectation of the next frame is made from: the task network's hidden units
     /// (a task-hidden head) or the frame fed to the predictor. `None` on a stream's first frame
     /// (or after a gap). The expectation itself is made when the next frame arrives: for a lane
-    /// stream this holds its 12 hidden units instead of a 960-pixel picture, and costs the same head pass.
+    /// stream this holds hidden units instead of a 960-pixel picture, and costs the same head pass.
+    /// With `Surprise::LastTwo` it holds the last frame's hidden units, then the second-last's.
     pub basis: Option<Box<[f32]>>,
     /// Last known position, for the saliency role.
     pub track: Option<Track>,
@@ -18,13 +19,31 @@ pub struct StreamState {
 /// applied to the state's basis. `None` without a basis, or when the basis does not fit the
 /// model (state carried over from another model).
 pub fn expectation(model: &Model, state: &StreamState) -> Option<Vec<f32>> {
-    let basis = state.basis.as_deref()?;
-    expectation_net(model).filter(|net| net.input_len() == basis.len()).map(|net| net.forward_vec(basis))
+    let basis = state.basis.as_deref().filter(|b| basis_fits(model, b))?;
+    let net = expectation_net(model)?;
+    Some(net.forward_vec(&basis[..net.input_len()]))
+}
+
+/// The expectations made from the last and the second-last frame's hidden units, for a basis
+/// that holds both; one pass over the head's weights.
+fn two_expectations(model: &Model, state: &StreamState) -> Option<(Vec<f32>, Vec<f32>)> {
+    let basis = state.basis.as_deref().filter(|b| basis_fits(model, b) && basis_views(model) == 2)?;
+    let net = expectation_net(model)?;
+    let (last, older) = basis.split_at(net.input_len());
+    Some(net.forward_two(last, older))
 }
 
 /// Whether `basis` is the width `model` makes its expectation from (a restored state may not be).
 pub fn basis_fits(model: &Model, basis: &[f32]) -> bool {
-    expectation_net(model).is_some_and(|net| net.input_len() == basis.len())
+    expectation_net(model).is_some_and(|net| net.input_len() * basis_views(model) == basis.len())
+}
+
+/// How many frames' hidden units a state's basis holds.
+fn basis_views(model: &Model) -> usize {
+    match model.role {
+        Role::Deemphasize { surprise: Surprise::LastTwo { .. }, .. } => 2,
+        _ => 1,
+    }
 }
 
 /// The network that turns a state's basis into an expectation of a whole frame.
@@ -55,7 +74,8 @@ pub struct StepResult {
     pub output: TaskOutput,
     /// The expectation used for this frame (for saliency: the salient mask).
     pub expectation: Option<Vec<f32>>,
-    /// `|frame − expected|`, per input (for saliency: what the mask removed).
+    /// `|frame − expected|`, per input (for saliency: what the mask removed; for the two-frame
+    /// surprise, the surprise as that rule measures it).
     pub difference: Option<Vec<f32>>,
     /// What the task network saw, when the role changes the input.
     pub filtered: Option<Vec<f32>>,
@@ -89,6 +109,17 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
         let index = frame.iter().position(|v| !v.is_finite()).unwrap_or(0);
         return Err(FrameError::NotFinite { index });
     }
+    if let Role::Deemphasize { gain, surprise: Surprise::LastTwo { darker } } = model.role {
+        let (expected, difference) = match two_expectations(model, state) {
+            Some((last, older)) => {
+                let d = narrowed(weighted_difference(frame, &last, darker), frame, &older, darker);
+                (Some(last), Some(d))
+            }
+            None => (None, None),
+        };
+        let filtered = difference.as_ref().map(|d| deemphasized(frame, d, &model.background, gain));
+        return Ok(learned(model, state, frame, expected, difference, filtered));
+    }
     let expected = expectation(model, state);
     let difference = expected.as_deref().map(|e| abs_difference(frame, e));
 
@@ -97,11 +128,12 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
             let judge = super::emphasize::Judge { detector: detector.as_ref(), residual_spread: residual_spread.as_deref() };
             Ok(super::emphasize::step(model, state, frame, expected, difference, judge))
         }
-        Role::Deemphasize { gain } => {
+        // The two-frame surprise returned above.
+        Role::Deemphasize { gain, .. } => {
             let filtered = difference.as_ref().map(|d| deemphasized(frame, d, &model.background, *gain));
-            Ok(learned(model, frame, expected, difference, filtered))
+            Ok(learned(model, state, frame, expected, difference, filtered))
         }
-        Role::Observe => Ok(learned(model, frame, expected, difference, None)),
+        Role::Observe => Ok(learned(model, state, frame, expected, difference, None)),
         Role::Saliency(saliency) => Ok(super::saliency::step(model, state, frame, saliency)),
     }
 }
@@ -121,6 +153,33 @@ fn all_finite(frame: &[f32]) -> bool {
 #[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
 fn abs_difference(frame: &[f32], expected: &[f32]) -> Vec<f32> {
     frame.iter().zip(expected).map(|(x, e)| (x - e).abs()).collect()
+}
+
+/// `x − e` where the input is brighter than expected, `darker·(e − x)` where it is darker.
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
+fn weighted_difference(frame: &[f32], expected: &[f32], darker: f32) -> Vec<f32> {
+    frame.iter().zip(expected).map(|(x, e)| weighted(x - e, darker)).collect()
+}
+
+/// The smaller of `d` and the weighted difference from a second expectation, per input: the
+/// surprise left when either expectation may explain an input.
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
+fn narrowed(mut difference: Vec<f32>, frame: &[f32], expected: &[f32], darker: f32) -> Vec<f32> {
+    for ((d, x), e) in difference.iter_mut().zip(frame).zip(expected) {
+        let s = weighted(x - e, darker);
+        // A select, not `f32::min`: the values are finite, and the compare vectorises.
+        *d = if s < *d { s } else { *d };
+    }
+    difference
+}
+
+#[inline(always)]
+fn weighted(r: f32, darker: f32) -> f32 {
+    if r < 0.0 {
+        -darker * r
+    } else {
+        r
+    }
 }
 
 /// De-emphasis: `x + min(1, gain·d)·(background − x)` per input.
@@ -187,6 +246,7 @@ pub(super) fn calibrated(model: &Model, statistic: Option<f32>) -> f32 {
 /// Learned expectation from the task network's hidden units (de-emphasise and observe roles).
 fn learned(
     model: &Model,
+    state: &StreamState,
     frame: &[f32],
     expected: Option<Vec<f32>>,
     difference: Option<Vec<f32>>,
@@ -194,7 +254,7 @@ fn learned(
 ) -> Step {
     let (units, hidden) = run_task(model, filtered.as_deref().unwrap_or(frame));
     let basis = match (&model.expectation, hidden) {
-        (Expectation::TaskHidden { .. }, Some(h)) => Some(h.into_boxed_slice()),
+        (Expectation::TaskHidden { .. }, Some(h)) => Some(hidden_basis(model, state, h)),
         (Expectation::Predictor { .. }, _) => Some(frame.into()),
         _ => None,
     };
@@ -202,5 +262,117 @@ fn learned(
     Step {
         result: StepResult { output: read(model, units), expectation: expected, difference, filtered, fault_score },
         state: StreamState { basis, track: None },
+    }
+}
+
+/// The next state's basis from this frame's hidden units; with two views they are followed by
+/// the last frame's (by this frame's again where the stream has none yet).
+fn hidden_basis(model: &Model, state: &StreamState, hidden: Vec<f32>) -> Box<[f32]> {
+    if basis_views(model) == 1 {
+        return hidden.into_boxed_slice();
+    }
+    let width = hidden.len();
+    let last = state.basis.as_deref().filter(|b| basis_fits(model, b)).map_or(&hidden[..], |b| &b[..width]);
+    let mut basis = Vec::with_capacity(2 * width);
+    basis.extend_from_slice(&hidden);
+    basis.extend_from_slice(last);
+    basis.into_boxed_slice()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::filter::{Axis, Calibration, InputRange, ModelKind, Shape, TaskNet};
+    use crate::net::{Activation, Network};
+
+    /// A 2×3 → 3 tanh → 6 de-emphasising model with random weights.
+    fn model(surprise: Surprise) -> Model {
+        Model {
+            name: "small".into(),
+            kind: ModelKind::Lane,
+            shape: Shape::new(2, 3).unwrap(),
+            range: InputRange::SIGNED,
+            task: Some(TaskNet {
+                net: Network::random(6, &[(3, Activation::Tanh), (6, Activation::Linear)], 1),
+                hidden_layers: 1,
+                readout: Readout::Gaussian { axes: vec![Axis { name: "x".into(), units: 6, pixels: 3 }] },
+            }),
+            expectation: Expectation::TaskHidden { head: Network::random(3, &[(6, Activation::Linear)], 2) },
+            role: Role::Deemphasize { gain: 1.0, surprise },
+            background: vec![0.0; 6],
+            calibration: Calibration::from_normal([0.1, 0.2, 0.3]),
+        }
+    }
+
+    fn head(model: &Model) -> &Network {
+        match &model.expectation {
+            Expectation::TaskHidden { head } => head,
+            _ => unreachable!(),
+        }
+    }
+
+    const FRAME: [f32; 6] = [0.9, -0.4, 0.1, 0.6, -0.9, 0.3];
+
+    #[test]
+    fn two_frame_surprise_is_the_smaller_of_the_two_expectations_misses() {
+        let model = model(Surprise::LastTwo { darker: 2.0 });
+        let (last, older) = ([0.5, -0.2, 0.9], [-0.7, 0.4, -0.1]);
+        let state = StreamState { basis: Some([last, older].concat().into_boxed_slice()), track: None };
+        let step = step(&model, &state, &FRAME).unwrap();
+        let (e1, e2) = (head(&model).forward_vec(&last), head(&model).forward_vec(&older));
+        assert_eq!(step.result.expectation.as_deref(), Some(&e1[..]));
+        let d = step.result.difference.unwrap();
+        let mut narrowed_somewhere = false;
+        for i in 0..6 {
+            let s = |e: f32| if FRAME[i] < e { 2.0 * (e - FRAME[i]) } else { FRAME[i] - e };
+            let (d1, d2) = (s(e1[i]), s(e2[i]));
+            assert!((d[i] - d1.min(d2)).abs() < 1e-6, "input {i}: {} against {d1} and {d2}", d[i]);
+            narrowed_somewhere |= d2 < d1 - 1e-3;
+        }
+        assert!(narrowed_somewhere, "the second expectation should matter for this frame");
+        let filtered = step.result.filtered.unwrap();
+        for i in 0..6 {
+            assert!((filtered[i] - FRAME[i] * (1.0 - d[i].min(1.0))).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn the_basis_rolls_the_last_frames_hidden_units_into_the_second_view() {
+        let model = model(Surprise::LastTwo { darker: 2.0 });
+        let first = step(&model, &StreamState::default(), &FRAME).unwrap();
+        let basis = first.state.basis.clone().unwrap();
+        assert_eq!(basis.len(), 6);
+        assert_eq!(basis[..3], basis[3..], "a first frame is both views");
+        let second = step(&model, &first.state, &FRAME.map(|x| -x)).unwrap();
+        let rolled = second.state.basis.unwrap();
+        let (_, hidden) = run_task(&model, second.result.filtered.as_deref().unwrap());
+        assert_eq!(rolled[..3], hidden.unwrap()[..]);
+        assert_eq!(rolled[3..], basis[..3]);
+    }
+
+    #[test]
+    fn each_rule_takes_only_its_own_basis_width() {
+        let (one, two) = (model(Surprise::Last), model(Surprise::LastTwo { darker: 1.0 }));
+        assert!(basis_fits(&one, &[0.0; 3]) && !basis_fits(&one, &[0.0; 6]));
+        assert!(basis_fits(&two, &[0.0; 6]) && !basis_fits(&two, &[0.0; 3]));
+        let narrow = StreamState { basis: Some(vec![0.1; 3].into_boxed_slice()), track: None };
+        assert!(expectation(&two, &narrow).is_none());
+        let step = step(&two, &narrow, &FRAME).unwrap();
+        assert!(step.result.filtered.is_none());
+        assert_eq!(step.state.basis.map(|b| b.len()), Some(6));
+    }
+
+    #[test]
+    fn the_one_frame_rule_is_unchanged() {
+        let model = model(Surprise::Last);
+        let last = [0.5, -0.2, 0.9];
+        let state = StreamState { basis: Some(last.into()), track: None };
+        let step = step(&model, &state, &FRAME).unwrap();
+        let e = head(&model).forward_vec(&last);
+        let d = step.result.difference.unwrap();
+        for i in 0..6 {
+            assert!((d[i] - (FRAME[i] - e[i]).abs()).abs() < 1e-6);
+        }
+        assert_eq!(step.state.basis.map(|b| b.len()), Some(3));
     }
 }

@@ -83,6 +83,22 @@ impl Dense {
         out
     }
 
+    /// [`Dense::forward_vec`] of two inputs, the same values. A widening layer (stored column by
+    /// column, e.g. an expectation head) reads each column once for both.
+    pub fn forward_two(&self, a: &[f32], b: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        match self.weights.as_slice_memory_order() {
+            Some(w) if !self.weights.is_standard_layout() && a.len() == b.len() => {
+                debug_assert_eq!(a.len(), self.inputs());
+                let (mut oa, mut ob) = (self.bias.to_vec(), self.bias.to_vec());
+                add_scaled_columns_two(w, self.outputs().max(1), [a, b], [&mut oa, &mut ob]);
+                self.activation.apply_slice(&mut oa);
+                self.activation.apply_slice(&mut ob);
+                (oa, ob)
+            }
+            _ => (self.forward_vec(a), self.forward_vec(b)),
+        }
+    }
+
     /// `b + W x` (no activation): a layer's pre-activation for `x`, e.g. for a fixed background
     /// that [`Dense::forward_window`] then starts from.
     pub fn pre_activation(&self, x: &[f32]) -> Vec<f32> {
@@ -384,6 +400,31 @@ pub(crate) fn sum(values: &[f32]) -> f32 {
     lane_sum(&acc)
 }
 
+/// [`add_scaled_columns`] for two inputs and outputs in one pass over the columns, each output
+/// summed in the same order as there, so the values are the same.
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
+fn add_scaled_columns_two(columns: &[f32], rows: usize, x: [&[f32]; 2], out: [&mut [f32]; 2]) {
+    let [xa, xb] = x;
+    let [oa, ob] = out;
+    let mut blocks = columns.chunks_exact(4 * rows).zip(xa.chunks_exact(4).zip(xb.chunks_exact(4)));
+    for (block, (ka, kb)) in &mut blocks {
+        let (c0, rest) = block.split_at(rows);
+        let (c1, rest) = rest.split_at(rows);
+        let (c2, c3) = rest.split_at(rows);
+        for (((((p, q), a), b), c), d) in oa.iter_mut().zip(ob.iter_mut()).zip(c0).zip(c1).zip(c2).zip(c3) {
+            *p += ka[0] * a + ka[1] * b + ka[2] * c + ka[3] * d;
+            *q += kb[0] * a + kb[1] * b + kb[2] * c + kb[3] * d;
+        }
+    }
+    let done = xa.len() / 4 * 4;
+    for ((column, &ka), &kb) in columns[done * rows..].chunks_exact(rows).zip(&xa[done..]).zip(&xb[done..]) {
+        for ((p, q), &c) in oa.iter_mut().zip(ob.iter_mut()).zip(column) {
+            *p += ka * c;
+            *q += kb * c;
+        }
+    }
+}
+
 /// `out += Σ_k x[k] · column_k`, the columns stored one after another (`rows` values each).
 /// Four columns per pass, so `out` is loaded and stored a quarter as often.
 #[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
@@ -407,6 +448,21 @@ fn add_scaled_columns(columns: &[f32], rows: usize, x: &[f32], out: &mut [f32]) 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn two_samples_at_once_give_exactly_two_single_forwards_in_both_memory_orders() {
+        let mut rng = crate::net::rng_from_seed(5);
+        // 13 inputs: three blocks of four columns and a tail of one.
+        for (inputs, outputs) in [(13, 40), (40, 13)] {
+            let layer = Dense::random(inputs, outputs, Activation::Tanh, &mut rng);
+            let a: Vec<f32> = (0..inputs).map(|i| (i as f32 * 0.37).sin()).collect();
+            let b: Vec<f32> = (0..inputs).map(|i| (i as f32 * 0.11).cos()).collect();
+            let (fa, fb) = layer.forward_two(&a, &b);
+            assert_eq!(fa, layer.forward_vec(&a));
+            assert_eq!(fb, layer.forward_vec(&b));
+            assert_ne!(fa, fb);
+        }
+    }
 
     #[test]
     fn single_sample_forward_matches_the_batch_path_in_both_memory_orders() {

@@ -99,6 +99,14 @@ impl Network {
         layers.fold(first.forward_vec(x), |a, layer| layer.forward_vec(&a))
     }
 
+    /// Two samples at once: the same values as two [`Network::forward_vec`] calls, with each
+    /// weight loaded once for both where a layer allows (see [`Dense::forward_two`]).
+    pub fn forward_two(&self, a: &[f32], b: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let mut layers = self.layers.iter();
+        let Some(first) = layers.next() else { return (a.to_vec(), b.to_vec()) };
+        layers.fold(first.forward_two(a, b), |(a, b), layer| layer.forward_two(&a, &b))
+    }
+
     pub fn forward_batch(&self, x: ArrayView2<f32>) -> Array2<f32> {
         let mut a = x.to_owned();
         for layer in &self.layers {

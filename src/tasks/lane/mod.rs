@@ -100,6 +100,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
             "test_distractors": scene_json(&road::Scene::test()),
             "hidden_units": train::HIDDEN,
             "gain": train::GAIN,
+            "surprise": format!("{:?}", train::SURPRISE),
             "frames": {"train": Size::FULL.train_sequences * Size::FULL.frames, "validation": Size::FULL.valid_sequences * Size::FULL.frames, "test_per_scene": Size::FULL.test_sequences * Size::FULL.frames},
         }));
     } else {

@@ -5,7 +5,7 @@ use super::data::{shape, LaneSequence};
 use super::road::COLS;
 use crate::filter::{
     step, Axis, Calibration, Expectation, FrameError, InputRange, Model, ModelError, ModelKind, Readout, Role, StreamState,
-    TaskNet, TaskOutput,
+    Surprise, TaskNet, TaskOutput,
 };
 use crate::net::{Activation, Network};
 
@@ -31,7 +31,13 @@ pub fn task_net(hidden: usize, seed: u64) -> TaskNet {
 
 /// The servable model. Background 0 on the [−1, 1] scale: road is mid-grey, so a de-emphasised
 /// pixel becomes road.
-pub fn assemble(task: TaskNet, head: Network, gain: f32, calibration: Option<Calibration>) -> Result<Model, ModelError> {
+pub fn assemble(
+    task: TaskNet,
+    head: Network,
+    gain: f32,
+    surprise: Surprise,
+    calibration: Option<Calibration>,
+) -> Result<Model, ModelError> {
     let shape = shape()?;
     let model = Model {
         name: "lane".into(),
@@ -40,7 +46,7 @@ pub fn assemble(task: TaskNet, head: Network, gain: f32, calibration: Option<Cal
         range: InputRange::SIGNED,
         task: Some(task),
         expectation: Expectation::TaskHidden { head },
-        role: Role::Deemphasize { gain },
+        role: Role::Deemphasize { gain, surprise },
         background: vec![0.0; shape.len()],
         calibration,
     };

@@ -9,7 +9,7 @@ use super::data::LaneSequence;
 use super::model::{assemble, mean_abs_error, run, task_net};
 use super::road::COLS;
 use crate::filter::readout::gaussian_target;
-use crate::filter::{fit_expectation_head, Calibration, Model};
+use crate::filter::{fit_expectation_head, Calibration, Model, Surprise};
 use crate::net::{fit, Loss, Optimizer, Progress, Samples, TrainConfig};
 use crate::Error;
 
@@ -33,11 +33,26 @@ pub const HIDDEN: usize = 12;
 /// against 1.0's 0.40).
 pub const GAIN: f32 = 1.0;
 
+/// How the filter measures surprise: against the expectations of the last two frames (a pixel
+/// is dimmed only if neither expected it), darker-than-expected counting double. With the last
+/// frame alone, a tracker that jumps onto a road edge's bright lip for one frame makes the next
+/// expectation draw the marking there; the real marking is then the surprise and is dimmed, and
+/// the tracker stays on the lip. The second-last frame's expectation still has the marking in
+/// its place, so it is not dimmed and the tracker can come back, while an extra marking or a
+/// car, filtered from its first frame on, is in neither expectation. Counting darker surprises
+/// double pulls the dark far side of a road edge fully to grey. Chosen on development seeds
+/// (improvement; last frame / last two / last two with darker ×2): 90–99 0.409 / 0.463 / 0.477,
+/// 80–89 0.337 / 0.385 / 0.426, 70–79 0.391 / 0.445 / 0.480; then confirmed on 60–69 0.356 /
+/// 0.405 / 0.431 and 50–59 0.409 / 0.463 / 0.450. The second expectation costs one more head
+/// pass per step.
+pub const SURPRISE: Surprise = Surprise::LastTwo { darker: 2.0 };
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct Recipe {
     pub hidden: usize,
     /// 0 gives the baseline: the same recipe, but the filter passes every frame unchanged.
     pub gain: f32,
+    pub surprise: Surprise,
     /// Round 1 trains on the raw frames; each later one on the frames the previous round's
     /// model filtered.
     pub max_rounds: usize,
@@ -49,7 +64,7 @@ pub struct Recipe {
 
 impl Recipe {
     pub fn attention() -> Self {
-        Recipe { hidden: HIDDEN, gain: GAIN, max_rounds: 8, round_patience: 3, epochs: 60, patience: 8 }
+        Recipe { hidden: HIDDEN, gain: GAIN, surprise: SURPRISE, max_rounds: 8, round_patience: 3, epochs: 60, patience: 8 }
     }
 
     /// The same architecture and budget, without filtering.
@@ -140,7 +155,7 @@ pub fn train(train: &[LaneSequence], valid: &[LaneSequence], recipe: &Recipe, se
             hy.view(),
             &config(Loss::MeanSquared, recipe.epochs, recipe.patience, round_seed + 1),
         )?;
-        let model = assemble(task.clone(), head, recipe.gain, None)?;
+        let model = assemble(task.clone(), head, recipe.gain, recipe.surprise, None)?;
         let (mae, valid_runs) = mean_abs_error(&model, valid)?;
         validation_mae.push(mae);
         train_inputs = train.iter().map(|s| run(&model, s).map(|r| r.filtered)).collect::<Result<_, _>>()?;
