@@ -8,8 +8,8 @@
 //! - A stream keeps the state *before* its last frame and the last frame itself: the reply to a
 //!   retried seq and the maps of `view.png` are that step run again (it is pure), and the state
 //!   after the last frame is cached while the stream is active and dropped when it idles. A state
-//!   holds the expectation's basis (for the lane model, 12 hidden units), so an idle stream holds
-//!   about one frame's worth of floats.
+//!   holds the expectation's basis (for the lane model, the last two frames' 12 hidden units
+//!   each), so an idle stream holds about one frame's worth of floats.
 //! - Lock order: a shard, then a stream; never the reverse.
 
 mod catalog;
