@@ -2,12 +2,12 @@
 
 use std::path::{Path, PathBuf};
 
-use expectd::filter::{step, StreamState};
+use expectd::filter::{step, Role, StreamState};
 use expectd::tasks::filter_frames::filter_folder;
 use expectd::tasks::lane::data::{self, LaneSequence};
 use expectd::tasks::lane::eval::{run_seed, run_user, Size};
 use expectd::tasks::lane::road::{self, Scene, COLS, ROWS};
-use expectd::tasks::lane::train::{train, Recipe};
+use expectd::tasks::lane::train::{train, Recipe, GAIN, HIDDEN, SURPRISE};
 
 /// Small enough for the test suite, large enough for the tracker to learn.
 const SHORT: Size = Size { train_sequences: 16, valid_sequences: 5, test_sequences: 10, frames: 30 };
@@ -60,6 +60,22 @@ fn attention_beats_the_unfiltered_baseline_on_short_seeds() {
         "mean attention MAE {attention} is not below {MARGIN} × mean baseline MAE {baseline} (per seed: {:?})",
         reports.iter().map(|r| (r.all.baseline, r.all.attention)).collect::<Vec<_>>()
     );
+}
+
+/// The shipped model filters with the recipe's rule, and its stream state carries what that
+/// rule needs: the last two frames' hidden units.
+#[test]
+fn the_built_in_lane_model_measures_surprise_against_the_last_two_frames() {
+    let models = expectd::builtin::builtin_models().expect("built-in models");
+    let lane = models.iter().find(|m| m.name == "lane").expect("a built-in lane model");
+    assert_eq!(lane.role, Role::Deemphasize { gain: GAIN, surprise: SURPRISE });
+    let frames = road::generate(&Scene::test(), 1, 3, 7).remove(0).frames;
+    let mut state = StreamState::default();
+    for frame in &frames {
+        let next = step(lane, &state, frame).expect("valid frame");
+        assert_eq!(next.state.basis.as_ref().map(|b| b.len()), Some(2 * HIDDEN));
+        state = next.state;
+    }
 }
 
 #[test]
