@@ -253,8 +253,13 @@ impl Model {
             Role::Deemphasize { gain, .. } if !(gain.is_finite() && *gain >= 0.0) => {
                 return Err(ModelError::Inconsistent("de-emphasis gain must be finite and non-negative"))
             }
-            Role::Deemphasize { surprise: Surprise::LastTwo { darker }, .. } if !(darker.is_finite() && *darker >= 0.0) => {
-                return Err(ModelError::Inconsistent("the weight of darker surprises must be finite and non-negative"))
+            Role::Deemphasize { surprise: Surprise::LastTwo { darker }, .. } => {
+                if !(darker.is_finite() && *darker >= 0.0) {
+                    return Err(ModelError::Inconsistent("the weight of darker surprises must be finite and non-negative"));
+                }
+                if !matches!(self.expectation, Expectation::TaskHidden { .. }) {
+                    return Err(ModelError::Inconsistent("the two-frame surprise needs a task-hidden expectation"));
+                }
             }
             Role::Emphasize { detector, residual_spread } => {
                 if let Some(spread) = residual_spread {

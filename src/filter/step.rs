@@ -128,7 +128,7 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
             let judge = super::emphasize::Judge { detector: detector.as_ref(), residual_spread: residual_spread.as_deref() };
             Ok(super::emphasize::step(model, state, frame, expected, difference, judge))
         }
-        // The two-frame surprise returned above.
+        // `Surprise::Last`: the two-frame rule returned above.
         Role::Deemphasize { gain, .. } => {
             let filtered = difference.as_ref().map(|d| deemphasized(frame, d, &model.background, *gain));
             Ok(learned(model, state, frame, expected, difference, filtered))
@@ -360,6 +360,16 @@ mod tests {
         let step = step(&two, &narrow, &FRAME).unwrap();
         assert!(step.result.filtered.is_none());
         assert_eq!(step.state.basis.map(|b| b.len()), Some(6));
+    }
+
+    #[test]
+    fn the_two_frame_rule_needs_hidden_units_to_remember() {
+        let mut m = model(Surprise::LastTwo { darker: 1.0 });
+        assert!(m.validate().is_ok());
+        m.expectation = Expectation::Predictor { net: Network::random(6, &[(6, Activation::Linear)], 3) };
+        assert!(m.validate().is_err());
+        m = model(Surprise::LastTwo { darker: f32::NAN });
+        assert!(m.validate().is_err());
     }
 
     #[test]
