@@ -1,5 +1,5 @@
 use super::readout::fit_gaussian;
-use super::{Expectation, Model, Readout, Role, Surprise, Track};
+use super::{Avoid, Expectation, Model, Readout, Role, Surprise, Track};
 use crate::net::{softmax_in_place, Network};
 
 /// What a stream carries from one frame to the next.
@@ -101,6 +101,12 @@ pub enum FrameError {
 
 /// One frame through the model: a pure function of the model, the stream's state and the frame.
 pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, FrameError> {
+    step_avoiding(model, state, frame, None)
+}
+
+/// [`step`], with a saliency model's region giving up the side of another target's track
+/// (`avoid`; ignored by the other roles).
+pub fn step_avoiding(model: &Model, state: &StreamState, frame: &[f32], avoid: Option<&Avoid>) -> Result<Step, FrameError> {
     let n = model.shape.len();
     if frame.len() != n {
         return Err(FrameError::Length { model: model.name.clone(), expected: n, got: frame.len() });
@@ -134,7 +140,7 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
             Ok(learned(model, state, frame, expected, difference, filtered))
         }
         Role::Observe => Ok(learned(model, state, frame, expected, difference, None)),
-        Role::Saliency(saliency) => Ok(super::saliency::step(model, state, frame, saliency)),
+        Role::Saliency(saliency) => Ok(super::saliency::step(model, state, frame, saliency, avoid)),
     }
 }
 
