@@ -36,7 +36,9 @@ fn a_wafer_model_round_trips_and_types_faults_through_the_step() {
             .expect("model");
     // A generated wafer model carries its chamber's drift direction, and the file keeps it.
     assert!(matches!(&model.role, Role::Emphasize { drift: Some(d), .. } if d.len() == TRACE_LEN));
-    let decoded = modelfile::decode(&modelfile::encode(&model).expect("encode")).expect("decode");
+    let bytes = modelfile::encode(&model).expect("encode");
+    assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), 3, "a drift direction needs format version 3");
+    let decoded = modelfile::decode(&bytes).expect("decode");
     assert_eq!(decoded, model);
 
     // The first trace of a stream is scored against the background; later ones carry an expectation.

@@ -12,8 +12,8 @@ mod step;
 pub use calibration::Calibration;
 pub use emphasize::{difference_statistic, DRIFT_FEED_CLIP, FEED_BELOW, FEED_CLIP};
 pub use learn::{fit_expectation_head, hidden_activations, mean_background};
-pub use saliency::{Region, Saliency, Track};
-pub use step::{basis_fits, expectation, step, FrameError, Step, StepResult, StreamState, TaskOutput};
+pub use saliency::{Avoid, Region, Saliency, Track};
+pub use step::{basis_fits, expectation, step, step_avoiding, FrameError, Step, StepResult, StreamState, TaskOutput};
 
 use crate::net::{NetError, Network};
 
@@ -136,8 +136,8 @@ pub struct Detector {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Role {
     /// Unexpected inputs are pulled toward the background before the task network sees them:
-    /// `filtered = x + min(1, gain·d)·(background − x)`.
-    Deemphasize { gain: f32 },
+    /// `filtered = x + min(1, gain·d)·(background − x)`, with `d` measured as `surprise` says.
+    Deemphasize { gain: f32, surprise: Surprise },
     /// The difference is evidence of a fault. With a detector, the fault score is its
     /// probability of fault; without one, the calibrated mean difference, measured in units of
     /// `residual_spread` (per input, the spread of the prediction residual on normal data) when
@@ -161,6 +161,20 @@ impl Role {
             Role::Observe => "observe",
         }
     }
+}
+
+/// How a de-emphasising model measures an input's surprise `d`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Surprise {
+    /// `d = |x − e|`, `e` drawn from the last frame's hidden units.
+    Last,
+    /// `d = min(s(x − e₁), s(x − e₂))`, `e₁` and `e₂` drawn from the last and the second-last
+    /// frame's hidden units, `s(r) = r` above the expectation and `darker·|r|` below it: an input
+    /// is surprising only if neither frame expected it. A tracker that jumps onto a distractor for
+    /// one frame still has the real target expected by `e₂`, so the target is not dimmed on the
+    /// next frame; something new is in neither and stays filtered. The stream state holds both
+    /// hidden vectors.
+    LastTwo { darker: f32 },
 }
 
 /// Where image inputs are scaled to: pixel 0 maps to `low`, full white to `high`.
@@ -239,8 +253,16 @@ impl Model {
             }
         }
         match &self.role {
-            Role::Deemphasize { gain } if !(gain.is_finite() && *gain >= 0.0) => {
+            Role::Deemphasize { gain, .. } if !(gain.is_finite() && *gain >= 0.0) => {
                 return Err(ModelError::Inconsistent("de-emphasis gain must be finite and non-negative"))
+            }
+            Role::Deemphasize { surprise: Surprise::LastTwo { darker }, .. } => {
+                if !(darker.is_finite() && *darker >= 0.0) {
+                    return Err(ModelError::Inconsistent("the weight of darker surprises must be finite and non-negative"));
+                }
+                if !matches!(self.expectation, Expectation::TaskHidden { .. }) {
+                    return Err(ModelError::Inconsistent("the two-frame surprise needs a task-hidden expectation"));
+                }
             }
             Role::Emphasize { detector, residual_spread, drift } => {
                 if let Some(spread) = residual_spread {
