@@ -21,8 +21,7 @@ fn bench_steps(c: &mut Criterion) {
             continue;
         }
         let frame: Vec<f32> = (0..model.shape.len()).map(|i| ((i * 37 % 101) as f32 / 101.0) * 0.5).collect();
-        let warm = step(&model, &StreamState::default(), &frame).expect("valid frame");
-        let warm = step(&model, &warm.state, &frame).expect("valid frame").state;
+        let warm = warm_state(&model, &frame);
         c.bench_function(&format!("step/{}/{}", model.name, model.role.name()), |b| {
             b.iter(|| step(black_box(&model), black_box(&warm), black_box(&frame)))
         });
@@ -30,12 +29,20 @@ fn bench_steps(c: &mut Criterion) {
             let mut plain = model.clone();
             plain.role = Role::Observe;
             if plain.validate().is_ok() {
+                // Its own state: a role may keep a basis of another width (two frames' hidden units).
+                let warm = warm_state(&plain, &frame);
                 c.bench_function(&format!("step/{}/unfiltered", model.name), |b| {
                     b.iter(|| step(black_box(&plain), black_box(&warm), black_box(&frame)))
                 });
             }
         }
     }
+}
+
+/// The state after two steps of `frame`: a previous expectation, as a running stream has.
+fn warm_state(model: &Model, frame: &[f32]) -> StreamState {
+    let first = step(model, &StreamState::default(), frame).expect("valid frame");
+    step(model, &first.state, frame).expect("valid frame").state
 }
 
 /// A wafer model steps real traces: a generated run is fed in order up to a good wafer and up to
