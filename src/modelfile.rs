@@ -395,24 +395,7 @@ impl ModelV1 {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn model(surprise: Surprise) -> Model {
-        Model {
-            name: "small".into(),
-            kind: ModelKind::Lane,
-            shape: Shape::new(2, 3).unwrap(),
-            range: InputRange::SIGNED,
-            task: Some(TaskNet {
-                net: Network::random(6, &[(3, Activation::Tanh), (6, Activation::Linear)], 1),
-                hidden_layers: 1,
-                readout: Readout::Gaussian { axes: vec![Axis { name: "x".into(), units: 6, pixels: 3 }] },
-            }),
-            expectation: Expectation::TaskHidden { head: Network::random(3, &[(6, Activation::Linear)], 2) },
-            role: Role::Deemphasize { gain: 1.0, surprise },
-            background: vec![0.0; 6],
-            calibration: None,
-        }
-    }
+    use crate::filter::small_deemphasis_model as model;
 
     fn version(bytes: &[u8]) -> u16 {
         u16::from_le_bytes([bytes[8], bytes[9]])

@@ -13,6 +13,9 @@ pub use calibration::Calibration;
 pub use emphasize::{difference_statistic, DRIFT_FEED_CLIP, FEED_BELOW, FEED_CLIP};
 pub use learn::{fit_expectation_head, hidden_activations, mean_background};
 pub use saliency::{Avoid, Region, Saliency, Track};
+/// A small de-emphasising model for unit tests outside this module.
+#[cfg(test)]
+pub(crate) use step::tests::model as small_deemphasis_model;
 pub use step::{basis_fits, expectation, step, step_avoiding, FrameError, Step, StepResult, StreamState, TaskOutput};
 
 use crate::net::{NetError, Network};

@@ -290,13 +290,14 @@ fn hidden_basis(model: &Model, state: &StreamState, hidden: Vec<f32>) -> Box<[f3
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::filter::{Axis, Calibration, InputRange, ModelKind, Shape, TaskNet};
     use crate::net::{Activation, Network};
 
-    /// A 2×3 → 3 tanh → 6 de-emphasising model with random weights.
-    fn model(surprise: Surprise) -> Model {
+    /// A 2×3 → 3 tanh → 6 de-emphasising model with random weights (shared with the model
+    /// file's tests).
+    pub(crate) fn model(surprise: Surprise) -> Model {
         Model {
             name: "small".into(),
             kind: ModelKind::Lane,
