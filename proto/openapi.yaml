@@ -226,6 +226,11 @@ components:
         difference:
           type: array
           nullable: true
+          description: >-
+            Per input, |frame - expectation|. For a de-emphasising model with the two-frame surprise
+            (the built-in lane model) it is the surprise the frame was filtered by: the smaller of its
+            differences from the expectations of the last two frames, darker-than-expected inputs
+            counting double. For the saliency role (hand), what the salient region removed.
           items: { type: number }
         fault_score: { type: number, minimum: 0, maximum: 1 }
     StreamSummary:
