@@ -2,12 +2,13 @@
 
 use std::path::{Path, PathBuf};
 
-use expectd::filter::{step, Role, StreamState};
+use expectd::filter::{step, Role, StreamState, Surprise};
 use expectd::tasks::filter_frames::filter_folder;
 use expectd::tasks::lane::data::{self, LaneSequence};
 use expectd::tasks::lane::eval::{run_seed, run_user, Size};
 use expectd::tasks::lane::road::{self, Scene, COLS, ROWS};
 use expectd::tasks::lane::train::{train, Recipe, GAIN, HIDDEN, SURPRISE};
+use expectd::tasks::lane::SurpriseRule;
 
 /// Small enough for the test suite, large enough for the tracker to learn.
 const SHORT: Size = Size { train_sequences: 16, valid_sequences: 5, test_sequences: 10, frames: 30 };
@@ -46,7 +47,8 @@ fn write_folder(dir: &Path, sequences: &[LaneSequence]) {
 fn attention_beats_the_unfiltered_baseline_on_short_seeds() {
     // The seeds are independent: train them side by side.
     let reports: Vec<_> = std::thread::scope(|s| {
-        let runs: Vec<_> = (1..=3).map(|seed| s.spawn(move || run_seed(seed, SHORT).expect("seed runs"))).collect();
+        let runs: Vec<_> =
+            (1..=3).map(|seed| s.spawn(move || run_seed(seed, SHORT, &Recipe::attention()).expect("seed runs"))).collect();
         runs.into_iter().map(|r| r.join().expect("seed thread")).collect()
     });
     for r in &reports {
@@ -90,6 +92,31 @@ fn the_same_seed_trains_the_same_model() {
 }
 
 #[test]
+fn the_papers_one_frame_rule_can_still_be_trained_and_keeps_the_first_file_version() {
+    let train_set = road::generate(&Scene::training(), 4, 20, 5);
+    let valid = road::generate(&Scene::training(), 2, 20, 6);
+    let short = |rule: SurpriseRule| Recipe { max_rounds: 2, epochs: 5, ..rule.recipe() };
+    let one = train(&train_set, &valid, &short(SurpriseRule::OneFrame), 3).expect("train").model;
+    assert!(matches!(one.role, Role::Deemphasize { surprise: Surprise::Last, .. }));
+    let two = train(&train_set, &valid, &short(SurpriseRule::TwoFrames), 3).expect("train").model;
+    assert!(matches!(two.role, Role::Deemphasize { surprise: Surprise::LastTwo { .. }, .. }));
+    // A one-frame model is written as format version 1 (readable by older expectd), the two-frame
+    // one needs version 2; both read back as they were.
+    for (model, version) in [(&one, 1u16), (&two, 2)] {
+        let bytes = expectd::modelfile::encode(model).expect("encode");
+        assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), version);
+        assert_eq!(&expectd::modelfile::decode(&bytes).expect("decode"), model);
+    }
+    // One frame through each: the one-frame state holds one frame's hidden units, the other two.
+    let frame = &train_set[0].frames[0];
+    let widths = [&one, &two].map(|m| {
+        let first = step(m, &StreamState::default(), frame).expect("step").state;
+        step(m, &first, frame).expect("step").state.basis.map(|b| b.len())
+    });
+    assert_eq!(widths, [Some(HIDDEN), Some(2 * HIDDEN)]);
+}
+
+#[test]
 fn user_folders_train_and_test_with_labels_as_fractions_of_width() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (train_dir, test_dir) = (dir.path().join("train"), dir.path().join("test"));
@@ -110,7 +137,7 @@ fn user_folders_train_and_test_with_labels_as_fractions_of_width() {
         assert!(err <= 1.0 / 127.0 + 1e-4, "pixel error {err}");
     }
 
-    let (comparison, labelled) = run_user(&train_dir, &test_dir, 1).expect("user data runs");
+    let (comparison, labelled) = run_user(&train_dir, &test_dir, 1, &Recipe::attention()).expect("user data runs");
     assert_eq!(labelled, 4 * 25);
     assert!(comparison.baseline.is_finite() && comparison.attention.is_finite());
     assert!(comparison.attention < 3.0, "attention MAE {} px: the tracker did not learn", comparison.attention);

@@ -56,11 +56,12 @@ pub struct Pair {
     pub attention_seconds: f64,
 }
 
-/// Trains both models on the same data and seed.
-pub fn train_pair(train_set: &[LaneSequence], valid: &[LaneSequence], seed: u64) -> Result<Pair, Error> {
-    let baseline = train(train_set, valid, &Recipe::baseline(), seed)?;
+/// Trains both models on the same data and seed: `attention`, and the same recipe without
+/// filtering as the baseline.
+pub fn train_pair(train_set: &[LaneSequence], valid: &[LaneSequence], attention: &Recipe, seed: u64) -> Result<Pair, Error> {
+    let baseline = train(train_set, valid, &Recipe { gain: 0.0, ..attention.clone() }, seed)?;
     let start = Instant::now();
-    let attention = train(train_set, valid, &Recipe::attention(), seed)?;
+    let attention = train(train_set, valid, attention, seed)?;
     Ok(Pair { baseline, attention, attention_seconds: start.elapsed().as_secs_f64() })
 }
 
@@ -96,9 +97,9 @@ pub fn generated_training(seed: u64, size: Size) -> (Vec<LaneSequence>, Vec<Lane
     )
 }
 
-pub fn run_seed(seed: u64, size: Size) -> Result<SeedReport, Error> {
+pub fn run_seed(seed: u64, size: Size, recipe: &Recipe) -> Result<SeedReport, Error> {
     let (train_set, valid) = generated_training(seed, size);
-    let pair = train_pair(&train_set, &valid, seed)?;
+    let pair = train_pair(&train_set, &valid, recipe, seed)?;
     let test = |scene: &Scene| generate(scene, size.test_sequences, size.frames, data_seed(seed, 3));
     let all = compare(&pair, &test(&Scene::test()))?;
     let mut per_distractor = Vec::new();
@@ -118,9 +119,9 @@ pub fn run_seed(seed: u64, size: Size) -> Result<SeedReport, Error> {
 
 /// User data: both models trained on `train_dir` (its last fifth of every sequence validates),
 /// scored on `test_dir`. Also returns the number of labelled test frames.
-pub fn run_user(train_dir: &Path, test_dir: &Path, seed: u64) -> Result<(Comparison, usize), Error> {
+pub fn run_user(train_dir: &Path, test_dir: &Path, seed: u64, recipe: &Recipe) -> Result<(Comparison, usize), Error> {
     let (train_set, valid) = data::split_for_validation(data::load(train_dir)?);
     let test = data::load(test_dir)?;
-    let pair = train_pair(&train_set, &valid, seed)?;
+    let pair = train_pair(&train_set, &valid, recipe, seed)?;
     Ok((compare(&pair, &test)?, test.iter().map(LaneSequence::labelled).sum()))
 }

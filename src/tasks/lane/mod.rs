@@ -17,6 +17,7 @@ use std::path::PathBuf;
 use serde_json::json;
 
 use super::SeedRange;
+use crate::filter::Surprise;
 use crate::report::print_json;
 use crate::Error;
 use eval::{generated_training, run_seed, run_user, Comparison, Size};
@@ -37,6 +38,28 @@ pub struct EvalArgs {
     /// One JSON object on stdout instead of a table.
     #[arg(long)]
     pub json: bool,
+    #[arg(long, value_enum, default_value_t = SurpriseRule::TwoFrames)]
+    pub surprise: SurpriseRule,
+}
+
+/// How the de-emphasis filter measures a pixel's surprise.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum SurpriseRule {
+    /// Against the last two frames' expectations, darker-than-expected counting double (the recipe).
+    TwoFrames,
+    /// `|x − expected|` against the last frame's expectation only (the paper's rule).
+    OneFrame,
+}
+
+impl SurpriseRule {
+    /// The attention recipe with this rule.
+    pub fn recipe(self) -> train::Recipe {
+        let surprise = match self {
+            SurpriseRule::TwoFrames => train::SURPRISE,
+            SurpriseRule::OneFrame => Surprise::Last,
+        };
+        train::Recipe { surprise, ..train::Recipe::attention() }
+    }
 }
 
 #[derive(Debug, clap::Args)]
@@ -48,6 +71,8 @@ pub struct TrainArgs {
     pub data: Option<PathBuf>,
     #[arg(long, default_value = "models/lane.model")]
     pub out: PathBuf,
+    #[arg(long, value_enum, default_value_t = SurpriseRule::TwoFrames)]
+    pub surprise: SurpriseRule,
 }
 
 fn comparison_json(c: &Comparison) -> serde_json::Value {
@@ -63,7 +88,8 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
         return eval_user(train_dir, test_dir, args);
     }
     let seeds = args.range.list()?;
-    let reports = seeds.iter().map(|&s| run_seed(s, Size::FULL)).collect::<Result<Vec<_>, _>>()?;
+    let recipe = args.surprise.recipe();
+    let reports = seeds.iter().map(|&s| run_seed(s, Size::FULL, &recipe)).collect::<Result<Vec<_>, _>>()?;
     let all = Comparison::mean(reports.iter().map(|r| r.all));
     let per_type: Vec<(String, Comparison)> = reports[0]
         .per_distractor
@@ -100,7 +126,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
             "test_distractors": scene_json(&road::Scene::test()),
             "hidden_units": train::HIDDEN,
             "gain": train::GAIN,
-            "surprise": format!("{:?}", train::SURPRISE),
+            "surprise": format!("{:?}", recipe.surprise),
             "frames": {"train": Size::FULL.train_sequences * Size::FULL.frames, "validation": Size::FULL.valid_sequences * Size::FULL.frames, "test_per_scene": Size::FULL.test_sequences * Size::FULL.frames},
         }));
     } else {
@@ -136,7 +162,7 @@ fn mean(values: &[f64]) -> f64 {
 }
 
 fn eval_user(train_dir: &std::path::Path, test_dir: &std::path::Path, args: &EvalArgs) -> Result<(), Error> {
-    let (c, labelled) = run_user(train_dir, test_dir, args.seed)?;
+    let (c, labelled) = run_user(train_dir, test_dir, args.seed, &args.surprise.recipe())?;
     if args.json {
         print_json(&json!({
             "task": "lane",
@@ -165,7 +191,7 @@ pub fn train(args: &TrainArgs) -> Result<(), Error> {
         Some(dir) => data::split_for_validation(data::load(dir)?),
         None => generated_training(args.seed, Size::FULL),
     };
-    let trained = train::train(&train_set, &valid, &train::Recipe::attention(), args.seed)?;
+    let trained = train::train(&train_set, &valid, &args.surprise.recipe(), args.seed)?;
     crate::modelfile::save(&trained.model, &args.out)?;
     eprintln!("wrote {} (validation MAE by round {:?})", args.out.display(), trained.validation_mae);
     Ok(())

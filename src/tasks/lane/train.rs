@@ -66,11 +66,6 @@ impl Recipe {
     pub fn attention() -> Self {
         Recipe { hidden: HIDDEN, gain: GAIN, surprise: SURPRISE, max_rounds: 8, round_patience: 3, epochs: 60, patience: 8 }
     }
-
-    /// The same architecture and budget, without filtering.
-    pub fn baseline() -> Self {
-        Recipe { gain: 0.0, ..Recipe::attention() }
-    }
 }
 
 pub struct Trained {
