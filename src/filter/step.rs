@@ -115,19 +115,7 @@ pub fn step_avoiding(model: &Model, state: &StreamState, frame: &[f32], avoid: O
         let index = frame.iter().position(|v| !v.is_finite()).unwrap_or(0);
         return Err(FrameError::NotFinite { index });
     }
-    if let Role::Deemphasize { gain, surprise: Surprise::LastTwo { darker } } = model.role {
-        let (expected, difference) = match two_expectations(model, state) {
-            Some((last, older)) => {
-                let d = narrowed(weighted_difference(frame, &last, darker), frame, &older, darker);
-                (Some(last), Some(d))
-            }
-            None => (None, None),
-        };
-        let filtered = difference.as_ref().map(|d| deemphasized(frame, d, &model.background, gain));
-        return Ok(learned(model, state, frame, expected, difference, filtered));
-    }
-    let expected = expectation(model, state);
-    let difference = expected.as_deref().map(|e| abs_difference(frame, e));
+    let (expected, difference) = expected_and_difference(model, state, frame);
 
     match &model.role {
         Role::Emphasize { detector, residual_spread, drift } => {
@@ -138,7 +126,6 @@ pub fn step_avoiding(model: &Model, state: &StreamState, frame: &[f32], avoid: O
             };
             Ok(super::emphasize::step(model, state, frame, expected, difference, judge))
         }
-        // `Surprise::Last`: the two-frame rule returned above.
         Role::Deemphasize { gain, .. } => {
             let filtered = difference.as_ref().map(|d| deemphasized(frame, d, &model.background, *gain));
             Ok(learned(model, state, frame, expected, difference, filtered))
@@ -146,6 +133,24 @@ pub fn step_avoiding(model: &Model, state: &StreamState, frame: &[f32], avoid: O
         Role::Observe => Ok(learned(model, state, frame, expected, difference, None)),
         Role::Saliency(saliency) => Ok(super::saliency::step(model, state, frame, saliency, avoid)),
     }
+}
+
+/// The expectation this frame is judged against and the per-input difference from it: `|x − e|`,
+/// or with the two-frame surprise the smaller of the weighted differences from the last two
+/// frames' expectations (the expectation reported is the last frame's).
+fn expected_and_difference(model: &Model, state: &StreamState, frame: &[f32]) -> (Option<Vec<f32>>, Option<Vec<f32>>) {
+    if let Role::Deemphasize { surprise: Surprise::LastTwo { darker }, .. } = model.role {
+        return match two_expectations(model, state) {
+            Some((last, older)) => {
+                let d = narrowed(weighted_difference(frame, &last, darker), frame, &older, darker);
+                (Some(last), Some(d))
+            }
+            None => (None, None),
+        };
+    }
+    let expected = expectation(model, state);
+    let difference = expected.as_deref().map(|e| abs_difference(frame, e));
+    (expected, difference)
 }
 
 // The per-input passes of a step, compiled for the same CPU levels as the layer kernels (one

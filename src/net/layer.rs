@@ -445,6 +445,7 @@ fn add_scaled_columns(columns: &[f32], rows: usize, x: &[f32], out: &mut [f32]) 
         }
     }
 }
+
 #[cfg(test)]
 mod tests {
     use super::*;

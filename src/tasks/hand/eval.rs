@@ -293,7 +293,7 @@ pub fn run(seeds: &[u64], size: EvalSize) -> Result<HandReport, Error> {
                 let estimates = row.track([&models[0], &models[1]], seq)?;
                 // Re-acquisition is measured on the served expectation row, against the same
                 // without widening.
-                let main = row == Row::TABLE[2];
+                let main = row == Row { method: Method::Expectation, joint: false };
                 let fixed_estimates = if main { Some(row.track([&fixed[0], &fixed[1]], seq)?) } else { None };
                 for (k, hand) in Hand::BOTH.into_iter().enumerate() {
                     let data = Scored::synthetic(seq, hand);
