@@ -1,4 +1,4 @@
-//! The on-disk model format, versions 1 to 3.
+//! The on-disk model format, versions 1 to 4.
 //!
 //! Layout: an 8-byte magic `EXPECTD\0`, then a little-endian header — format version (u16),
 //! model kind (u8 length + UTF-8 name), input rows and columns (u32 each), body length (u64),
@@ -9,7 +9,9 @@
 //! file is written in the oldest version that holds its model, so every other model's file is
 //! byte for byte what version 1 wrote, and a version-1 reader refuses a two-frame model by its
 //! version instead of misreading it. Version 3 adds emphasis with a drift direction (the wafer
-//! feed policy), in the same way.
+//! feed policy), in the same way. Version 4 holds nothing new, but a detector of 3n + 1 inputs
+//! there reads the difference across the drift (`filter::detector_input`): the version tells a
+//! version-3 reader to refuse it rather than report a width error.
 
 use std::path::Path;
 
@@ -17,14 +19,14 @@ use ndarray::{Array1, Array2};
 use serde::{Deserialize, Serialize};
 
 use crate::filter::{
-    Axis, Calibration, Detector, Expectation, InputRange, Model, ModelError, ModelKind, Readout, Role, Saliency, Shape, Surprise,
-    TaskNet,
+    reads_across_drift, Axis, Calibration, Detector, Expectation, InputRange, Model, ModelError, ModelKind, Readout, Role,
+    Saliency, Shape, Surprise, TaskNet,
 };
 use crate::net::{Activation, Dense, Network};
 
 pub const MAGIC: &[u8; 8] = b"EXPECTD\0";
 /// The newest format version, read and written.
-pub const FORMAT_VERSION: u16 = 3;
+pub const FORMAT_VERSION: u16 = 4;
 /// The oldest format version read.
 pub const OLDEST_VERSION: u16 = 1;
 
@@ -83,8 +85,9 @@ pub fn encode(model: &Model) -> Result<Vec<u8>, ModelFileError> {
 
 /// The oldest format version that can hold `model`.
 fn version_needed(model: &Model) -> u16 {
-    match model.role {
+    match &model.role {
         Role::Deemphasize { surprise: Surprise::LastTwo { .. }, .. } => 2,
+        Role::Emphasize { drift: Some(_), detector: Some(d), .. } if reads_across_drift(d, model.shape.len()) => 4,
         Role::Emphasize { drift: Some(_), .. } => 3,
         _ => 1,
     }

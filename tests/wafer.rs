@@ -2,10 +2,12 @@
 
 use expectd::filter::{step, Role, StreamState, TaskOutput};
 use expectd::modelfile;
+use expectd::net::{softmax_in_place, Activation, Network};
 use expectd::tasks::wafer::eval::{generated, run_stream};
 use expectd::tasks::wafer::generator::{generate, FAULT_TYPES, TRACE_LEN};
 use expectd::tasks::wafer::operating_point::set_for_stream;
-use expectd::tasks::wafer::train::{fit_predictor, supervised_model, Budget};
+use expectd::tasks::wafer::train::{detector_input, fit_predictor, supervised_model, Budget};
+use ndarray::ArrayView1;
 
 fn small_budget(seed: u64) -> Budget {
     Budget { max_epochs: 60, ..Budget::new(seed) }
@@ -34,12 +36,18 @@ fn a_wafer_model_round_trips_and_types_faults_through_the_step() {
     let model =
         supervised_model("wafer", expectd::filter::ModelKind::Wafer, predictor, run.traces.view(), &run.labels, types, &budget)
             .expect("model");
-    // A generated wafer model carries its chamber's drift direction, and the file keeps it.
-    assert!(matches!(&model.role, Role::Emphasize { drift: Some(d), .. } if d.len() == TRACE_LEN));
+    // A generated wafer model carries its chamber's drift direction, its detector reads the
+    // difference across it (one input more), and the file keeps both.
+    let Role::Emphasize { drift: Some(drift), detector: Some(detector), .. } = &model.role else { panic!("no drift") };
+    assert_eq!(drift.len(), TRACE_LEN);
+    assert_eq!(detector.net.input_len(), 3 * TRACE_LEN + 1);
     let bytes = modelfile::encode(&model).expect("encode");
-    assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), 3, "a drift direction needs format version 3");
+    assert_eq!(version(&bytes), 4, "an across-drift detector needs format version 4");
     let decoded = modelfile::decode(&bytes).expect("decode");
     assert_eq!(decoded, model);
+    let mut old_header = bytes.clone();
+    old_header[8..10].copy_from_slice(&3u16.to_le_bytes());
+    assert!(modelfile::decode(&old_header).is_err(), "a version-3 header cannot hold an across-drift detector");
 
     // The first trace of a stream is scored against the background; later ones carry an expectation.
     let first = step(&model, &StreamState::default(), run.traces.row(0).as_slice().expect("row")).expect("step");
@@ -48,6 +56,20 @@ fn a_wafer_model_round_trips_and_types_faults_through_the_step() {
     let second = step(&model, &first.state, run.traces.row(1).as_slice().expect("row")).expect("step");
     assert!(second.result.expectation.is_some());
     assert!(matches!(second.result.output, TaskOutput::Fault { ref probabilities, .. } if probabilities.len() == 5));
+    // The step's detector reads what training built, and the reported difference stays |x − e|.
+    let expected = second.result.expectation.clone().expect("expectation");
+    let mut logits = detector
+        .net
+        .forward_vec(detector_input(ArrayView1::from(&expected[..]), run.traces.row(1), Some(drift)).as_slice().expect("row"));
+    softmax_in_place(&mut logits);
+    let TaskOutput::Fault { probabilities, .. } = &second.result.output else { panic!("no fault output") };
+    for (a, b) in logits.iter().zip(probabilities) {
+        assert!((a - b).abs() < 1e-6, "{logits:?} vs {probabilities:?}");
+    }
+    let difference = second.result.difference.clone().expect("difference");
+    for ((d, x), e) in difference.iter().zip(run.traces.row(1)).zip(&expected) {
+        assert!((d - (x - e).abs()).abs() < 1e-6);
+    }
 
     // Bad frames are errors, not panics, and leave the caller's state as it was.
     assert!(step(&model, &first.state, &[0.0; 3]).is_err());
@@ -70,4 +92,25 @@ fn a_wafer_model_round_trips_and_types_faults_through_the_step() {
         verdicts.iter().zip(&validation.labels).filter(|(_, l)| l.is_none()).map(|(v, _)| v.flagged).collect();
     let share = normal.iter().filter(|&&f| f).count() as f32 / normal.len() as f32;
     assert!((0.03..=0.07).contains(&share), "flags {share} of the good validation wafers");
+
+    // A version-3 wafer model (a detector of 3n inputs beside its drift direction) still loads
+    // and reads the plain [expected, actual, |difference|].
+    let mut older = model.clone();
+    if let Role::Emphasize { detector: Some(d), .. } = &mut older.role {
+        d.net = Network::random(3 * TRACE_LEN, &[(8, Activation::Tanh), (5, Activation::Linear)], 7);
+    }
+    let bytes = modelfile::encode(&older).expect("encode");
+    assert_eq!(version(&bytes), 3);
+    let older = modelfile::decode(&bytes).expect("decode");
+    let s = step(&older, &first.state, run.traces.row(1).as_slice().expect("row")).expect("step");
+    let Role::Emphasize { detector: Some(d), .. } = &older.role else { panic!("no detector") };
+    let plain: Vec<f32> = [expected.clone(), run.traces.row(1).to_vec(), difference].concat();
+    let mut logits = d.net.forward_vec(&plain);
+    softmax_in_place(&mut logits);
+    assert!(matches!(&s.result.output, TaskOutput::Fault { probabilities, .. }
+        if probabilities.iter().zip(&logits).all(|(a, b)| (a - b).abs() < 1e-6)));
+}
+
+fn version(bytes: &[u8]) -> u16 {
+    u16::from_le_bytes([bytes[8], bytes[9]])
 }

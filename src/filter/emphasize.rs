@@ -60,12 +60,13 @@ pub(super) fn step(
             &against_reference
         }
     };
+    // How far the frame moved from its reference along the drift: read by a detector of the
+    // across-drift layout, and what a faulty frame feeds along the drift.
+    let along = judge.drift.map_or(0.0, |d| along_drift(frame, reference, d));
+    let across = judge.drift.filter(|_| judge.detector.is_some_and(|d| reads_across_drift(d, frame.len())));
     let (output, fault_score) = match judge.detector {
         Some(d) => {
-            let mut input = Vec::with_capacity(3 * frame.len());
-            for part in [reference, frame, judged_difference] {
-                input.extend_from_slice(part);
-            }
+            let input = detector_input(reference, frame, judged_difference, across.map(|a| (a, along)));
             let mut probabilities = d.net.forward_vec(&input);
             softmax_in_place(&mut probabilities);
             let class = argmax(&probabilities);
@@ -82,7 +83,8 @@ pub(super) fn step(
         Expectation::Predictor { .. } => match (expected.as_deref(), judge.residual_spread) {
             (Some(e), Some(spread)) if !judged_normal => Some(
                 match judge.drift {
-                    Some(drift) => along_drift(frame, e, drift, spread),
+                    // `e` is the reference here, so `along` is measured from it.
+                    Some(drift) => moved_and_clipped(frame, e, drift, spread, along),
                     None => winsorised(frame, e, spread, FEED_CLIP),
                 }
                 .into_boxed_slice(),
@@ -103,19 +105,54 @@ fn winsorised(frame: &[f32], expected: &[f32], spread: &[f32], clip: f32) -> Vec
     frame.iter().zip(expected).zip(spread).map(|((&x, &e), &s)| x.clamp(e - clip * s, e + clip * s)).collect()
 }
 
-/// What a faulty frame feeds when the model knows its drift direction `d` (unit length): the
-/// expectation moved by the whole of the change along `d`, plus the rest of the change clipped to
-/// [`DRIFT_FEED_CLIP`] spreads. A maintenance resets the chamber mostly along `d`, so the stream
-/// follows it at once; a fault's shape (an endpoint shift, a pressure step, a sag, an arc) lies
-/// mostly off `d`, so little of it leaks into the next expectation.
-fn along_drift(frame: &[f32], expected: &[f32], d: &[f32], spread: &[f32]) -> Vec<f32> {
-    let along: f32 = frame.iter().zip(expected).zip(d).map(|((x, e), d)| (x - e) * d).sum();
-    moved_and_clipped(frame, expected, d, spread, along)
+/// The change from `reference` to `frame` along the unit drift direction `d`: `(x − e)·d`,
+/// summed in sequence.
+pub fn along_drift(frame: &[f32], reference: &[f32], d: &[f32]) -> f32 {
+    frame.iter().zip(reference).zip(d).map(|((x, e), d)| (x - e) * d).sum()
 }
 
-/// `e + along·d` plus the rest of the change clipped to [`DRIFT_FEED_CLIP`] spreads, per input
-/// (compiled for the CPU levels of the layer kernels; min/max instead of `clamp`, whose check
-/// kept the loop from vectorising).
+/// Whether `detector` reads the across-drift layout of [`detector_input`] (3n + 1 inputs for
+/// frames of n values); one of 3n inputs reads the plain layout.
+pub fn reads_across_drift(detector: &Detector, frame_len: usize) -> bool {
+    detector.net.input_len() == 3 * frame_len + 1
+}
+
+/// The detector's input for `frame` against `reference` (its expectation, or the background on
+/// a stream's first frame). Plain layout: `[reference, frame, difference]`, with `difference` =
+/// `|frame − reference|`. With `across = (d, a)`, the drift direction and the change along it
+/// ([`along_drift`]): `[reference + a·d, frame, |frame − reference − a·d|, a]`, the reference moved
+/// along the drift to the frame, and how far. A maintenance moves the trace mostly along `d`, and
+/// a stale expectation right after one made a fault on that wafer look like a pressure step
+/// (the change along `d` was 80–95% of the difference); across `d` the fault's shape stands out,
+/// and `a` still tells the detector how far the chamber moved.
+pub fn detector_input(reference: &[f32], frame: &[f32], difference: &[f32], across: Option<(&[f32], f32)>) -> Vec<f32> {
+    let mut input = Vec::with_capacity(3 * frame.len() + 1);
+    match across {
+        Some((d, along)) => {
+            input.extend(reference.iter().zip(d).map(|(e, d)| e + along * d));
+            input.extend_from_slice(frame);
+            for (i, x) in frame.iter().enumerate() {
+                let left = (x - input[i]).abs();
+                input.push(left);
+            }
+            input.push(along);
+        }
+        None => {
+            for part in [reference, frame, difference] {
+                input.extend_from_slice(part);
+            }
+        }
+    }
+    input
+}
+
+/// What a faulty frame feeds when the model knows its drift direction `d` (unit length): the
+/// expectation `e` moved by the whole of the change along `d` (`along`, [`along_drift`] from
+/// `e`), plus the rest of the change clipped to [`DRIFT_FEED_CLIP`] spreads, per input. A
+/// maintenance resets the chamber mostly along `d`, so the stream follows it at once; a fault's
+/// shape (an endpoint shift, a pressure step, a sag, an arc) lies mostly off `d`, so little of it
+/// leaks into the next expectation. Compiled for the CPU levels of the layer kernels; min/max
+/// instead of `clamp`, whose check kept the loop from vectorising.
 #[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
 fn moved_and_clipped(frame: &[f32], expected: &[f32], d: &[f32], spread: &[f32], along: f32) -> Vec<f32> {
     frame
@@ -142,19 +179,20 @@ mod tests {
         let d = [0.5f32, 0.5, 0.5, 0.5];
         // Along the drift (a whole-trace step of 0.8): fed as it is.
         let along = [1.4f32, 1.4, 1.4, 1.4];
-        for (fed, x) in along_drift(&along, &expected, &d, &spread).iter().zip(&along) {
+        let fed_of = |x: &[f32]| moved_and_clipped(x, &expected, &d, &spread, along_drift(x, &expected, &d));
+        for (fed, x) in fed_of(&along).iter().zip(&along) {
             assert!((fed - x).abs() < 1e-6, "{fed} vs {x}");
         }
         // Across it (a local step of ±0.5): only DRIFT_FEED_CLIP spreads of it are fed.
         let across = [1.5f32, 0.5, 1.0, 1.0];
-        let fed = along_drift(&across, &expected, &d, &spread);
+        let fed = fed_of(&across);
         let clip = DRIFT_FEED_CLIP * 0.1;
         for (f, want) in fed.iter().zip([1.0 + clip, 1.0 - clip, 1.0, 1.0]) {
             assert!((f - want).abs() < 1e-6, "{fed:?}");
         }
         // Both at once: the part along is whole, the rest clipped.
         let both: Vec<f32> = along.iter().zip(&across).map(|(a, c)| a + c - 1.0).collect();
-        for (f, (a, c)) in along_drift(&both, &expected, &d, &spread).iter().zip(along.iter().zip(&fed)) {
+        for (f, (a, c)) in fed_of(&both).iter().zip(along.iter().zip(&fed)) {
             assert!((f - (a + c - 1.0)).abs() < 1e-6);
         }
         // Without a drift direction the same frame is winsorised at FEED_CLIP.

@@ -10,7 +10,9 @@ mod saliency;
 mod step;
 
 pub use calibration::Calibration;
-pub use emphasize::{difference_statistic, DRIFT_FEED_CLIP, FEED_BELOW, FEED_CLIP};
+pub use emphasize::{
+    along_drift, detector_input, difference_statistic, reads_across_drift, DRIFT_FEED_CLIP, FEED_BELOW, FEED_CLIP,
+};
 pub use learn::{fit_expectation_head, hidden_activations, mean_background};
 pub use saliency::{Avoid, Region, Saliency, Track};
 /// A small de-emphasising model for unit tests outside this module.
@@ -128,7 +130,8 @@ pub enum Expectation {
 }
 
 /// The detector of an `Emphasize` model: `[expected, actual, |difference|] → classes`, class 0
-/// meaning normal and the others named fault types.
+/// meaning normal and the others named fault types. With a drift direction, a detector of
+/// 3n + 1 inputs reads the difference across the drift instead (`emphasize::detector_input`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Detector {
     pub net: Network,
@@ -285,7 +288,7 @@ impl Model {
                     }
                 }
                 if let Some(d) = detector {
-                    if d.net.input_len() != 3 * n {
+                    if d.net.input_len() != 3 * n && !(drift.is_some() && reads_across_drift(d, n)) {
                         return Err(ModelError::Width { what: "detector input / 3", expected: n, got: d.net.input_len() / 3 });
                     }
                     if d.net.output_len() != d.fault_types.len() + 1 {

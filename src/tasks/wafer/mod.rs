@@ -2,8 +2,11 @@
 //!
 //! A prediction net maps wafer T−1's trace to the expected trace of wafer T, so the slow drift
 //! of the chamber is absorbed and what is left, the difference, is evidence of a fault. A
-//! detector net reads `[expected, actual, |difference|]` and names the fault type. The same
-//! model kind serves any stream of fixed-length numeric vectors (`expectd train trace`).
+//! detector net reads `[expected, actual, |difference|]` and names the fault type; on generated
+//! wafers it reads the expectation moved along the drift direction (below) to the trace, what is
+//! left of the difference across it, and how far it moved, so that a maintenance the expectation
+//! has not followed yet does not hide a fault's shape. The same model kind serves any stream of
+//! fixed-length numeric vectors (`expectd train trace`), with the plain input.
 //!
 //! Feed policy (see `filter::emphasize`): a trace judged normal feeds the next expectation; one
 //! judged faulty feeds it whole along the chamber's drift direction (the first principal
@@ -12,7 +15,7 @@
 //! normal and a maintenance does not lock the stream into alarms. Models of a user's trace files
 //! have no drift direction and feed a faulty row winsorised to within three spreads.
 //!
-//! Training: the detector learns on `[expected, actual, |difference|]` where `expected` is the
+//! Training: the detector learns on its input (as above) where `expected` is the
 //! prediction from the last truly normal trace (or the background), with the fault classes
 //! repeated to weigh together as much as the normal class, and then a second round on the
 //! expectations a stream of the first-round model really held. The baselines train on the same

@@ -8,7 +8,9 @@
 
 use ndarray::{concatenate, Array1, Array2, ArrayView1, ArrayView2, Axis};
 
-use crate::filter::{difference_statistic, mean_background, Calibration, Detector, Expectation, Model, ModelKind, Role, Shape};
+use crate::filter::{
+    along_drift, difference_statistic, mean_background, Calibration, Detector, Expectation, Model, ModelKind, Role, Shape,
+};
 use crate::filter::{step, InputRange, StreamState};
 use crate::net::{fit, Activation, Dense, Loss, NetError, Network, Optimizer, Progress, Samples, TrainConfig};
 use crate::Error;
@@ -187,20 +189,31 @@ pub fn identity(n: usize) -> Result<Network, NetError> {
     Network::from_layers(vec![Dense::from_parts(Array2::eye(n), Array1::zeros(n), Activation::Linear)?])
 }
 
-/// `[expected, actual, |actual − expected|]` for one row.
-pub fn detector_input(expected: ArrayView1<f32>, actual: ArrayView1<f32>) -> Array1<f32> {
-    let difference = (&actual - &expected).mapv(f32::abs);
-    concatenate![Axis(0), expected, actual, difference]
+/// `[expected, actual, |actual − expected|]` for one row, or with a drift direction its
+/// across-drift layout (`filter::detector_input`, the step's own code).
+pub fn detector_input(expected: ArrayView1<f32>, actual: ArrayView1<f32>, drift: Option<&[f32]>) -> Array1<f32> {
+    let (expected, actual) = (expected.to_vec(), actual.to_vec());
+    let difference: Vec<f32> = actual.iter().zip(&expected).map(|(x, e)| (x - e).abs()).collect();
+    let across = drift.map(|d| (d, along_drift(&actual, &expected, d)));
+    Array1::from(crate::filter::detector_input(&expected, &actual, &difference, across))
+}
+
+/// Inputs of a detector of rows of `n` values: one more (the change along the drift) with a
+/// drift direction.
+fn detector_width(n: usize, drift: Option<&[f32]>) -> usize {
+    3 * n + usize::from(drift.is_some())
 }
 
 /// Detector inputs as a stream sees them when only normal traces feed the expectation (the
 /// first rows, with no normal row before, are compared with the background), plus every
 /// `background_every`-th row once more against the background, as on a stream's first frame.
+/// With `drift`, in the across-drift layout.
 pub fn detector_inputs(
     predictor: &Network,
     rows: ArrayView2<f32>,
     labels: &[Option<usize>],
     background: ArrayView1<f32>,
+    drift: Option<&[f32]>,
 ) -> (Array2<f32>, Vec<usize>) {
     const BACKGROUND_EVERY: usize = 10;
     let predictions = predictor.forward_batch(rows);
@@ -209,14 +222,14 @@ pub fn detector_inputs(
     let mut classes = Vec::new();
     for (t, p) in previous.iter().enumerate() {
         let expected = p.map_or(background, |p| predictions.row(p));
-        inputs.push(detector_input(expected, rows.row(t)));
+        inputs.push(detector_input(expected, rows.row(t), drift));
         classes.push(labels[t].map_or(0, |k| k + 1));
         if t % BACKGROUND_EVERY == 0 && p.is_some() {
-            inputs.push(detector_input(background, rows.row(t)));
+            inputs.push(detector_input(background, rows.row(t), drift));
             classes.push(labels[t].map_or(0, |k| k + 1));
         }
     }
-    (stack_rows(&inputs, 3 * rows.ncols()), classes)
+    (stack_rows(&inputs, detector_width(rows.ncols(), drift)), classes)
 }
 
 fn stack_rows(rows: &[Array1<f32>], width: usize) -> Array2<f32> {
@@ -279,9 +292,10 @@ pub fn supervised_model(
 ) -> Result<Model, Error> {
     let normal_rows: Vec<usize> = (0..rows.nrows()).filter(|&t| labels[t].is_none()).collect();
     let background = mean_background(rows.select(Axis(0), &normal_rows).view());
-    let (mut inputs, mut classes) = detector_inputs(&predictor, rows, labels, ArrayView1::from(&background[..]));
     let spread = residual_spread(&predictor, rows, Some(labels));
     let drift = budget.follow_drift.then(|| drift_direction(rows.select(Axis(0), &normal_rows).view())).flatten();
+    let (mut inputs, mut classes) =
+        detector_inputs(&predictor, rows, labels, ArrayView1::from(&background[..]), drift.as_deref());
     let class_count = fault_types.len() + 1;
     let fit_detector = |inputs: &Array2<f32>, classes: &[usize], seed_offset| {
         let scale = Standardizer::fit(inputs.view());
@@ -332,8 +346,12 @@ fn trace_model(
 /// The detector inputs of `rows` as a stream of `model` sees them, where its expectation differs
 /// from the ideal one (the prediction from the last truly normal row).
 fn stream_inputs(model: &Model, rows: ArrayView2<f32>, labels: &[Option<usize>]) -> Result<(Array2<f32>, Vec<usize>), Error> {
+    let drift = match &model.role {
+        Role::Emphasize { drift, .. } => drift.as_deref(),
+        _ => None,
+    };
     let Expectation::Predictor { net } = &model.expectation else {
-        return Ok((Array2::zeros((0, 3 * rows.ncols())), Vec::new()));
+        return Ok((Array2::zeros((0, detector_width(rows.ncols(), drift))), Vec::new()));
     };
     let ideal = net.forward_batch(rows);
     let previous = last_normal_before(rows.nrows(), Some(labels));
@@ -345,13 +363,13 @@ fn stream_inputs(model: &Model, rows: ArrayView2<f32>, labels: &[Option<usize>])
         if let (Some(e), Some(p)) = (&s.result.expectation, previous[t]) {
             let gap = e.iter().zip(ideal.row(p)).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
             if gap > 1e-4 {
-                inputs.push(detector_input(ArrayView1::from(&e[..]), row));
+                inputs.push(detector_input(ArrayView1::from(&e[..]), row, drift));
                 classes.push(labels[t].map_or(0, |k| k + 1));
             }
         }
         state = s.state;
     }
-    Ok((stack_rows(&inputs, 3 * rows.ncols()), classes))
+    Ok((stack_rows(&inputs, detector_width(rows.ncols(), drift)), classes))
 }
 
 /// Share of the rows held out (at the end of the stream) to calibrate an unlabelled model.
