@@ -126,24 +126,36 @@ pub fn reads_across_drift(detector: &Detector, frame_len: usize) -> bool {
 /// (the change along `d` was 80–95% of the difference); across `d` the fault's shape stands out,
 /// and `a` still tells the detector how far the chamber moved.
 pub fn detector_input(reference: &[f32], frame: &[f32], difference: &[f32], across: Option<(&[f32], f32)>) -> Vec<f32> {
-    let mut input = Vec::with_capacity(3 * frame.len() + 1);
+    let n = frame.len();
     match across {
         Some((d, along)) => {
-            input.extend(reference.iter().zip(d).map(|(e, d)| e + along * d));
-            input.extend_from_slice(frame);
-            for (i, x) in frame.iter().enumerate() {
-                let left = (x - input[i]).abs();
-                input.push(left);
-            }
-            input.push(along);
+            let mut input = vec![0.0; 3 * n + 1];
+            let (moved, rest) = input.split_at_mut(n);
+            let (actual, rest) = rest.split_at_mut(n);
+            let (left, last) = rest.split_at_mut(n);
+            actual.copy_from_slice(frame);
+            moved_and_left(reference, frame, d, along, moved, left);
+            last[0] = along;
+            input
         }
         None => {
+            let mut input = Vec::with_capacity(3 * n);
             for part in [reference, frame, difference] {
                 input.extend_from_slice(part);
             }
+            input
         }
     }
-    input
+}
+
+/// `moved = e + along·d` and `left = |x − moved|`, per input (compiled for the CPU levels of
+/// the layer kernels; one value at a time, so every version gives the same result).
+#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
+fn moved_and_left(reference: &[f32], frame: &[f32], d: &[f32], along: f32, moved: &mut [f32], left: &mut [f32]) {
+    for ((((m, l), &e), &x), &d) in moved.iter_mut().zip(left.iter_mut()).zip(reference).zip(frame).zip(d) {
+        *m = e + along * d;
+        *l = (x - *m).abs();
+    }
 }
 
 /// What a faulty frame feeds when the model knows its drift direction `d` (unit length): the
