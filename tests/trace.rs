@@ -97,6 +97,11 @@ fn ucr_wafer_labelled_eval_prints_every_method() {
         assert!((0.0..=1.0).contains(&d), "{m}");
     }
     assert!(v["methods"]["expectation"]["detection"].as_f64().unwrap_or(0.0) > 0.8);
+    // The development split: the first 700 rows, their last 30% as the test.
+    let out = expectd().args(["eval", "wafer", "--json", "--first-rows", "700", "--train"]).arg(&path).output().expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!((v["train_rows"].as_u64(), v["test_rows"].as_u64()), (Some(490), Some(210)));
 }
 
 #[test]

@@ -65,6 +65,10 @@ pub struct EvalArgs {
     pub test: Option<PathBuf>,
     #[arg(long, default_value_t = 0.3)]
     pub holdout: f32,
+    /// Only the first N rows of `--train` (and its `--holdout` share of them as the test): a
+    /// development split that leaves the rest of the file held out (UCR Wafer: `--first-rows 700`).
+    #[arg(long, requires = "train", conflicts_with = "test")]
+    pub first_rows: Option<usize>,
     /// Share of the training rows of a labelled file held out (the last ones) to set the
     /// operating points; generated runs use an independent validation run instead.
     #[arg(long, default_value_t = VALIDATION_SHARE)]

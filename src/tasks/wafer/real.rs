@@ -27,8 +27,15 @@ pub fn labelled(train_path: &Path, test_path: Option<&Path>, args: &EvalArgs) ->
     }
     let layout = TableLayout { label_first: true, ..Default::default() };
     let train_table = read_table(train_path, &layout)?;
-    let train_rows = rows_array(&train_table)?;
-    let train_labels = train_table.labels.clone().unwrap_or_default();
+    let mut train_rows = rows_array(&train_table)?;
+    let mut train_labels = train_table.labels.clone().unwrap_or_default();
+    if let Some(n) = args.first_rows {
+        if !(10..=train_rows.nrows()).contains(&n) {
+            return Err(Error::Usage(format!("--first-rows must be in [10, {}]", train_rows.nrows())));
+        }
+        train_rows = train_rows.slice(s![..n, ..]).to_owned();
+        train_labels.truncate(n);
+    }
     let (rows, labels, test_rows, test_labels) = match test_path {
         Some(p) => {
             let t = read_table(p, &layout)?;
@@ -68,7 +75,13 @@ pub fn labelled(train_path: &Path, test_path: Option<&Path>, args: &EvalArgs) ->
         print_json(&json!({
             "task": "wafer",
             "data": train_path.display().to_string(),
-            "test": test_path.map_or_else(|| format!("last {:.0}% of the training file", 100.0 * args.holdout), |p| p.display().to_string()),
+            "test": test_path.map_or_else(
+                || {
+                    let rows = args.first_rows.map_or_else(String::new, |n| format!(" of its first {n} rows"));
+                    format!("last {:.0}%{rows} of the training file", 100.0 * args.holdout)
+                },
+                |p| p.display().to_string()
+            ),
             "train_rows": rows.nrows(),
             "test_rows": test_rows.nrows(),
             "normal_label": args.normal_label,
