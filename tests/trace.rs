@@ -6,7 +6,7 @@ use std::process::Command;
 use expectd::filter::ModelKind;
 use expectd::tasks::wafer::eval::run_stream;
 use expectd::tasks::wafer::generator::generate;
-use expectd::tasks::wafer::train::{unsupervised_model, Budget};
+use expectd::tasks::wafer::train::{fit_predictor, unsupervised_model, Budget};
 
 fn normal_traces(wafers: usize, seed: u64) -> ndarray::Array2<f32> {
     let run = generate(wafers, seed);
@@ -43,6 +43,30 @@ fn unlabelled_fault_score_alarms_on_about_a_fraction_a_of_normal_rows() {
         let share = verdicts.iter().filter(|v| v.flagged).count() as f32 / verdicts.len() as f32;
         assert!((share - a).abs() < 0.5 * a + 0.01, "a = {a}: {share} of normal rows alarmed");
     }
+}
+
+#[test]
+fn rows_in_no_order_expect_their_medoid_and_a_time_series_keeps_its_prediction_net() {
+    use rand::Rng;
+    let budget = Budget { max_epochs: 60, medoid_if_unpredictable: true, ..Budget::new(5) };
+    // Independent draws around one shape: the previous row says nothing about the next.
+    let mut rng = expectd::net::rng_from_seed(5);
+    let unordered = ndarray::Array2::from_shape_fn((400, 16), |(_, j)| (j as f32 * 0.3).sin() + rng.random::<f32>() - 0.5);
+    let net = fit_predictor(unordered.view(), None, &budget).expect("predictor");
+    let (a, b) = (net.forward(unordered.row(0)), net.forward(unordered.row(1)));
+    assert!((&a - &b).mapv(f32::abs).sum() < 1e-5, "the expectation depends on the previous row");
+    // It is one of the rows, the one with the smallest summed distance to the others.
+    let total =
+        |r: ndarray::ArrayView1<f32>| -> f32 { unordered.outer_iter().map(|o| (&o - &r).mapv(|d| d * d).sum().sqrt()).sum() };
+    let nearest = unordered.outer_iter().min_by(|x, y| (x - &a).mapv(f32::abs).sum().total_cmp(&(y - &a).mapv(f32::abs).sum()));
+    let nearest = nearest.expect("rows");
+    assert!((&nearest - &a).mapv(f32::abs).sum() < 1e-4, "not a row of the data");
+    assert!(unordered.outer_iter().all(|r| total(r) >= total(nearest) - 1e-2), "not the medoid");
+    // Slow latent factors: the previous row predicts the next better than the mean does.
+    let series = stationary_stream(400, 5);
+    let net = fit_predictor(series.view(), None, &budget).expect("predictor");
+    let gap = (&net.forward(series.row(0)) - &net.forward(series.row(200))).mapv(f32::abs).sum();
+    assert!(gap > 0.1, "the expectation does not depend on the previous row ({gap})");
 }
 
 fn expectd() -> Command {

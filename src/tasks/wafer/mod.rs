@@ -121,9 +121,11 @@ impl NetArgs {
     }
 
     /// The budget for a user's trace file: no drift direction (the feed stays winsorised), since a
-    /// user's rows need not drift along one direction as a worn chamber does.
+    /// user's rows need not drift along one direction as a worn chamber does, and a prediction
+    /// net only where it predicts better than the mean normal row (a user's rows need not be a
+    /// time series; otherwise the expectation is their medoid).
     pub fn trace_budget(&self, seed: u64) -> Budget {
-        Budget { follow_drift: false, ..self.budget_or(seed, 0) }
+        Budget { follow_drift: false, medoid_if_unpredictable: true, ..self.budget_or(seed, 0) }
     }
 
     fn budget_or(&self, seed: u64, predictor_hidden: usize) -> Budget {

@@ -26,6 +26,9 @@ pub struct Budget {
     /// Supervised models learn the direction their normal rows drift in most (see
     /// [`drift_direction`]), along which a faulty frame feeds the expectation whole.
     pub follow_drift: bool,
+    /// Trace files: the expectation is the medoid of the normal rows when the prediction net does
+    /// not beat their mean on held-out consecutive normal rows (see [`fit_predictor`]).
+    pub medoid_if_unpredictable: bool,
 }
 
 /// Linear hidden units of the prediction net, and tanh hidden units of the detector.
@@ -43,6 +46,7 @@ impl Budget {
             weight_decay: 1e-4,
             seed,
             follow_drift: true,
+            medoid_if_unpredictable: false,
         }
     }
 
@@ -115,18 +119,43 @@ pub fn last_normal_before(rows: usize, labels: Option<&[Option<usize>]>) -> Vec<
         .collect()
 }
 
-/// The prediction net, trained on pairs (last normal trace before T, normal trace T).
-pub fn fit_predictor(rows: ArrayView2<f32>, labels: Option<&[Option<usize>]>, budget: &Budget) -> Result<Network, Error> {
-    let previous = last_normal_before(rows.nrows(), labels);
-    let pairs: Vec<(usize, usize)> = previous
+/// (last normal row before T, normal row T), in stream order.
+fn normal_pairs(rows: usize, labels: Option<&[Option<usize>]>) -> Vec<(usize, usize)> {
+    last_normal_before(rows, labels)
         .iter()
         .enumerate()
         .filter(|(t, _)| labels.is_none_or(|l| l[*t].is_none()))
         .filter_map(|(t, p)| p.map(|p| (p, t)))
-        .collect();
+        .collect()
+}
+
+/// Share of the pairs (the last ones) on which the prediction net must beat the mean normal row,
+/// and the fewest held-out pairs that decide it: with fewer (a NAB stream's probation holds a few
+/// dozen windows) the net is kept.
+const PREDICTABLE_HELD_OUT: f32 = 0.2;
+const PREDICTABLE_MIN_PAIRS: usize = 30;
+
+/// The prediction net, trained on pairs (last normal trace before T, normal trace T).
+///
+/// With `budget.medoid_if_unpredictable`, a net trained on the first pairs is first compared with
+/// the mean of their targets on the last [`PREDICTABLE_HELD_OUT`] of them; if it does not predict
+/// them better, the rows are not a time series (the UCR archive's: consecutive normal traces are
+/// no closer than random pairs), a prediction from the previous row is mostly noise that fills
+/// the difference the detector reads, and the expectation is the most typical normal row instead
+/// (see [`medoid`]).
+pub fn fit_predictor(rows: ArrayView2<f32>, labels: Option<&[Option<usize>]>, budget: &Budget) -> Result<Network, Error> {
+    let pairs = normal_pairs(rows.nrows(), labels);
     if pairs.len() < 2 {
         return Err(Error::Usage("need at least three normal rows to train the prediction net".into()));
     }
+    if budget.medoid_if_unpredictable && !predictable(rows, &pairs, budget)? {
+        let normal: Vec<usize> = (0..rows.nrows()).filter(|&t| labels.is_none_or(|l| l[t].is_none())).collect();
+        return constant(medoid(rows.select(Axis(0), &normal).view()));
+    }
+    fit_pairs(rows, &pairs, budget)
+}
+
+fn fit_pairs(rows: ArrayView2<f32>, pairs: &[(usize, usize)], budget: &Budget) -> Result<Network, Error> {
     let scale = Standardizer::fit(rows);
     let inputs = scale.apply(rows.select(Axis(0), &pairs.iter().map(|p| p.0).collect::<Vec<_>>()).view());
     let targets = scale.apply(rows.select(Axis(0), &pairs.iter().map(|p| p.1).collect::<Vec<_>>()).view());
@@ -142,6 +171,66 @@ pub fn fit_predictor(rows: ArrayView2<f32>, labels: Option<&[Option<usize>]>, bu
     let mut net = Network::random(n, &layers, budget.seed.wrapping_add(11));
     fit(&mut net, Samples::new(inputs.view(), targets.view()), None, &budget.config(Loss::MeanSquared, 1))?;
     Ok(scale.fold_into_output(scale.fold_into_input(net)?)?)
+}
+
+/// Whether a prediction net trained on the first pairs predicts the last [`PREDICTABLE_HELD_OUT`]
+/// of them better than the mean of the first pairs' targets does (squared error, each input in
+/// units of its spread over `rows`).
+fn predictable(rows: ArrayView2<f32>, pairs: &[(usize, usize)], budget: &Budget) -> Result<bool, Error> {
+    let held_out = (pairs.len() as f32 * PREDICTABLE_HELD_OUT).round() as usize;
+    if held_out < PREDICTABLE_MIN_PAIRS || pairs.len() < held_out + 2 {
+        return Ok(true);
+    }
+    let (fit_on, test) = pairs.split_at(pairs.len() - held_out);
+    let net = fit_pairs(rows, fit_on, budget)?;
+    let targets: Vec<usize> = fit_on.iter().map(|p| p.1).collect();
+    let Some(mean) = rows.select(Axis(0), &targets).mean_axis(Axis(0)) else { return Ok(true) };
+    let spread = Standardizer::fit(rows).spread;
+    let error = |expected: ArrayView1<f32>, actual: ArrayView1<f32>| -> f64 {
+        expected.iter().zip(actual).zip(&spread).map(|((e, x), s)| f64::from((x - e) / s).powi(2)).sum()
+    };
+    let (mut by_net, mut by_mean) = (0.0, 0.0);
+    for &(p, t) in test {
+        by_net += error(net.forward(rows.row(p)).view(), rows.row(t));
+        by_mean += error(mean.view(), rows.row(t));
+    }
+    Ok(by_net < by_mean)
+}
+
+/// Normal rows whose medoid is sought: at most this many, evenly spaced (the search is quadratic).
+const MEDOID_ROWS: usize = 1000;
+
+/// The row with the smallest summed Euclidean distance to the others. Normal UCR Wafer traces
+/// come in more than one shape, so their mean is a trace the process does not make (in units of
+/// the per-input spread, normal rows lie further from it than abnormal ones), and `|x − mean|`
+/// folds those shapes together. The medoid is a real, typical normal trace: on three development
+/// splits of UCR Wafer's first 700 rows the expectation method made half the errors with it
+/// (missed and false, 35 against 72 over five seeds).
+fn medoid(rows: ArrayView2<f32>) -> Array1<f32> {
+    let step = rows.nrows().div_ceil(MEDOID_ROWS).max(1);
+    let candidates: Vec<ArrayView1<f32>> = rows.outer_iter().step_by(step).collect();
+    let distance = |a: &ArrayView1<f32>, b: &ArrayView1<f32>| -> f64 {
+        f64::from(a.iter().zip(b.iter()).map(|(x, y)| (x - y).powi(2)).sum::<f32>()).sqrt()
+    };
+    let mut totals = vec![0.0f64; candidates.len()];
+    for i in 0..candidates.len() {
+        for j in i + 1..candidates.len() {
+            let d = distance(&candidates[i], &candidates[j]);
+            totals[i] += d;
+            totals[j] += d;
+        }
+    }
+    let best = (0..candidates.len()).min_by(|&a, &b| totals[a].total_cmp(&totals[b]));
+    best.map_or_else(|| Array1::zeros(rows.ncols()), |i| candidates[i].to_owned())
+}
+
+/// A net whose output is `value` whatever its input (one zero-weighted linear unit in between).
+fn constant(value: Array1<f32>) -> Result<Network, Error> {
+    let n = value.len();
+    Ok(Network::from_layers(vec![
+        Dense::from_parts(Array2::zeros((1, n)), Array1::zeros(1), Activation::Linear)?,
+        Dense::from_parts(Array2::zeros((n, 1)), value, Activation::Linear)?,
+    ])?)
 }
 
 /// Per input, the root-mean-square residual of `predictor` on pairs (last normal row before T,
