@@ -1,11 +1,13 @@
 //! Hand tracking (paper §3.3, Table 1) on small sizes: the expectation beats the bare network,
 //! user frames load and score, the served model survives its file format.
 
-use expectd::filter::{step, Role, StreamState, TaskOutput, Track};
+use expectd::filter::{step, Axis, Model, Readout, Role, StreamState, TaskOutput, Track};
 use expectd::report::write_grey_png;
 use expectd::tasks::hand::eval::{classify, judge, score, test_sequences, EvalSize, Found, Scored};
-use expectd::tasks::hand::scene::{generate, Hand, Motion, SIDE};
-use expectd::tasks::hand::track::{avoidances, track_both, Method, SAME_BLOB};
+use expectd::tasks::hand::scene::{generate, Hand, Motion, Sequence, SIDE};
+use expectd::tasks::hand::track::{
+    avoidances, exclusion_search, track_both, tracks_crossed, Method, CROSSED_BY, CROSSED_FRAMES, SAME_BLOB,
+};
 use expectd::tasks::hand::train::{synthetic_model, TrainSize};
 use expectd::tasks::hand::user;
 
@@ -39,6 +41,68 @@ fn expectation_beats_the_bare_network_for_both_hands() {
         assert!(expectation[k] > bare[k], "{name} hand: expectation {} vs none {} of 1200 frames", expectation[k], bare[k]);
         assert!(joint[k] > bare[k], "{name} hand: both hands at once {} vs none {} of 1200 frames", joint[k], bare[k]);
     }
+    exclusion_finds_the_target_once_the_other_hand_is_gone(&models, &tests[0]);
+    swapped_tracks_are_exchanged(&models, &tests[0]);
+}
+
+/// Both tracks started on the wrong hands (crossed, while the hands are not) follow those hands
+/// until they have been crossed for CROSSED_FRAMES frames, then are exchanged.
+fn swapped_tracks_are_exchanged(models: &[Model; 2], seq: &Sequence) {
+    assert!(seq.right[0].0 - seq.left[0].0 > CROSSED_BY + 6.0, "the test needs the hands well apart at the start");
+    let both =
+        track_both([&models[0], &models[1]], Method::Expectation, &seq.frames, [seq.right[0], seq.left[0]]).expect("tracks");
+    for (k, hand) in Hand::BOTH.into_iter().enumerate() {
+        let data = Scored::synthetic(seq, hand);
+        let on = |frames: std::ops::Range<usize>| {
+            let n = frames.len();
+            let hits = frames
+                .filter(|&t| classify((both[k][t].x, both[k][t].y), data.target[t], data.other[t]) == Found::Target)
+                .count();
+            (hits, n)
+        };
+        let (before, after) = (on(0..CROSSED_FRAMES - 1), on(CROSSED_FRAMES + 5..CROSSED_FRAMES + 45));
+        eprintln!("{}: on target {before:?} before the exchange, {after:?} after", hand.name());
+        assert!(before.0 < before.1 / 4, "{} hand: the tracks start swapped ({before:?})", hand.name());
+        assert!(after.0 * 10 >= after.1 * 9, "{} hand: exchanged back ({after:?})", hand.name());
+    }
+}
+
+/// The search behind re-acquisition: with the other hand's circle moved to the background the
+/// whole-frame network finds its own hand far more often than it does in the whole frame (where
+/// it picks either hand), on the frames with the hands at least 16 px apart.
+fn exclusion_finds_the_target_once_the_other_hand_is_gone(models: &[Model; 2], seq: &Sequence) {
+    for (k, hand) in Hand::BOTH.into_iter().enumerate() {
+        let model = &models[k];
+        let (Role::Saliency(saliency), Some(Readout::Gaussian { axes })) = (&model.role, model.task.as_ref().map(|t| &t.readout))
+        else {
+            panic!("a hand model has the saliency role and a Gaussian readout")
+        };
+        let axes: &[Axis] = axes;
+        let data = Scored::synthetic(seq, hand);
+        let (mut apart, mut excluded, mut whole) = (0, 0, 0);
+        for (t, frame) in seq.frames.iter().enumerate() {
+            let (target, other) = (data.target[t], data.other[t].expect("synthetic"));
+            if (target.0 - other.0).hypot(target.1 - other.1) < 16.0 {
+                continue;
+            }
+            apart += 1;
+            let on_target = |search: Option<&Track>| {
+                let nowhere = Track { x: -100.0, y: -100.0, radius: saliency.radius };
+                let found = exclusion_search(model, saliency, axes, frame, search.unwrap_or(&nowhere)).expect("searches");
+                let found = found.expect("a position readout");
+                usize::from(classify((found.x, found.y), target, Some(other)) == Found::Target)
+            };
+            excluded += on_target(Some(&Track { x: other.0, y: other.1, radius: saliency.radius }));
+            whole += on_target(None);
+        }
+        let name = hand.name();
+        eprintln!("{name}: exclusion {excluded}, whole frame {whole} of {apart}");
+        assert!(apart > 100, "{name}: {apart} frames with the hands apart");
+        assert!(
+            excluded as f32 > 0.7 * apart as f32 && excluded > whole + apart / 5,
+            "{name} hand: the other hand excluded {excluded}, the whole frame {whole} of {apart} frames on the target"
+        );
+    }
 }
 
 #[test]
@@ -48,6 +112,11 @@ fn tracking_both_hands_gives_the_other_hand_up_only_when_apart() {
     assert_eq!((a.map(|a| (a.x, a.y)), b.map(|b| (b.x, b.y))), (Some((24.0, 20.0)), Some((10.0, 20.0))));
     assert_eq!(avoidances(t(10.0, 20.0), t(10.0 + 0.9 * SAME_BLOB, 20.0)), [None, None], "one blob: plain circles");
     assert_eq!(avoidances(t(10.0, 20.0), None), [None, None]);
+    // Crossed tracks: the left hand's track right of the right hand's by more than CROSSED_BY.
+    assert!(tracks_crossed(t(30.0 + CROSSED_BY + 0.5, 20.0), t(30.0, 40.0)));
+    assert!(!tracks_crossed(t(30.0 + CROSSED_BY - 0.5, 20.0), t(30.0, 20.0)), "a shallow crossing is a real one");
+    assert!(!tracks_crossed(t(10.0, 20.0), t(40.0, 20.0)), "uncrossed");
+    assert!(!tracks_crossed(t(40.0, 20.0), None));
 }
 
 #[test]

@@ -4,7 +4,10 @@
 //! salient circle around the last estimate is what keeps it on the right one. Alone it does so
 //! far from always: when the other hand comes within a circle's width the track can swap to it.
 //! Tracking both hands at once, each circle giving up the side of the frame nearer the other
-//! hand's track, removes most of those swaps (measured in BENCHMARKS.md, `## Hand`).
+//! hand's track, removes most of those swaps; knowing the other track also brings a lost one
+//! back: the whole frame with the other hand's circle moved to the background shows the network
+//! only its own hand among the clutter, and two tracks that stay crossed are exchanged
+//! (measured in BENCHMARKS.md, `## Hand`).
 //!
 //! - [`scene`]: the seeded person generator.
 //! - [`train`]: the network and the served model (`expectd train hand`, the right hand).
