@@ -1,4 +1,4 @@
-//! The on-disk model format, versions 1 to 3.
+//! The on-disk model format, versions 1 to 4.
 //!
 //! Layout: an 8-byte magic `EXPECTD\0`, then a little-endian header — format version (u16),
 //! model kind (u8 length + UTF-8 name), input rows and columns (u32 each), body length (u64),
@@ -9,7 +9,8 @@
 //! file is written in the oldest version that holds its model, so every other model's file is
 //! byte for byte what version 1 wrote, and a version-1 reader refuses a two-frame model by its
 //! version instead of misreading it. Version 3 adds emphasis with a drift direction (the wafer
-//! feed policy), in the same way.
+//! feed policy), in the same way, and version 4 two targets tracked at once (the saliency pair:
+//! the second target's whole model nested in the role).
 
 use std::path::Path;
 
@@ -17,14 +18,14 @@ use ndarray::{Array1, Array2};
 use serde::{Deserialize, Serialize};
 
 use crate::filter::{
-    Axis, Calibration, Detector, Expectation, InputRange, Model, ModelError, ModelKind, Readout, Role, Saliency, Shape, Surprise,
-    TaskNet,
+    Axis, Calibration, Detector, Expectation, InputRange, Model, ModelError, ModelKind, Pair, PairRule, Readout, Role, Saliency,
+    Shape, Surprise, TaskNet,
 };
 use crate::net::{Activation, Dense, Network};
 
 pub const MAGIC: &[u8; 8] = b"EXPECTD\0";
 /// The newest format version, read and written.
-pub const FORMAT_VERSION: u16 = 3;
+pub const FORMAT_VERSION: u16 = 4;
 /// The oldest format version read.
 pub const OLDEST_VERSION: u16 = 1;
 
@@ -86,6 +87,7 @@ fn version_needed(model: &Model) -> u16 {
     match model.role {
         Role::Deemphasize { surprise: Surprise::LastTwo { .. }, .. } => 2,
         Role::Emphasize { drift: Some(_), .. } => 3,
+        Role::SaliencyPair(_) => 4,
         _ => 1,
     }
 }
@@ -146,7 +148,7 @@ pub fn decode(bytes: &[u8]) -> Result<Model, ModelFileError> {
     Ok(model)
 }
 
-// ---- file types (version 1; versions 2 and 3 each add a role variant at the end) ----
+// ---- file types (version 1; versions 2, 3 and 4 each add a role variant at the end) ----
 
 #[derive(Serialize, Deserialize)]
 struct ModelV1 {
@@ -211,6 +213,44 @@ enum RoleV1 {
         residual_spread: Option<Vec<f32>>,
         drift: Vec<f32>,
     },
+    /// Version 4: two targets tracked at once. Appended, as the others were.
+    SaliencyPair {
+        first: SaliencyV1,
+        partner: Box<ModelV1>,
+        rule: PairRuleV4,
+    },
+}
+
+#[derive(Serialize, Deserialize)]
+struct SaliencyV1 {
+    radius: f32,
+    core: f32,
+    max_radius: f32,
+    growth: f32,
+    lost_peak: f32,
+}
+
+#[derive(Serialize, Deserialize)]
+struct PairRuleV4 {
+    edge: f32,
+    same_blob: f32,
+    exclusion_fit: f32,
+    apart: f32,
+    exclusion_frames: u32,
+    crossed_by: f32,
+    crossed_frames: u32,
+}
+
+impl From<&Saliency> for SaliencyV1 {
+    fn from(s: &Saliency) -> Self {
+        SaliencyV1 { radius: s.radius, core: s.core, max_radius: s.max_radius, growth: s.growth, lost_peak: s.lost_peak }
+    }
+}
+
+impl From<SaliencyV1> for Saliency {
+    fn from(s: SaliencyV1) -> Self {
+        Saliency { radius: s.radius, core: s.core, max_radius: s.max_radius, growth: s.growth, lost_peak: s.lost_peak }
+    }
 }
 
 #[derive(Serialize, Deserialize)]
@@ -322,6 +362,19 @@ impl From<&Model> for ModelV1 {
                     lost_peak: s.lost_peak,
                 },
                 Role::Observe => RoleV1::Observe,
+                Role::SaliencyPair(pair) => RoleV1::SaliencyPair {
+                    first: (&pair.first).into(),
+                    partner: Box::new((&pair.partner).into()),
+                    rule: PairRuleV4 {
+                        edge: pair.rule.edge,
+                        same_blob: pair.rule.same_blob,
+                        exclusion_fit: pair.rule.exclusion_fit,
+                        apart: pair.rule.apart,
+                        exclusion_frames: pair.rule.exclusion_frames,
+                        crossed_by: pair.rule.crossed_by,
+                        crossed_frames: pair.rule.crossed_frames,
+                    },
+                },
             },
             background: m.background.clone(),
             calibration: m.calibration.as_ref().map(|c| c.values().to_vec()),
@@ -370,6 +423,19 @@ impl ModelV1 {
                 Role::Saliency(Saliency { radius, core, max_radius, growth, lost_peak })
             }
             RoleV1::Observe => Role::Observe,
+            RoleV1::SaliencyPair { first, partner, rule } => Role::SaliencyPair(Box::new(Pair {
+                first: first.into(),
+                partner: partner.into_model()?,
+                rule: PairRule {
+                    edge: rule.edge,
+                    same_blob: rule.same_blob,
+                    exclusion_fit: rule.exclusion_fit,
+                    apart: rule.apart,
+                    exclusion_frames: rule.exclusion_frames,
+                    crossed_by: rule.crossed_by,
+                    crossed_frames: rule.crossed_frames,
+                },
+            })),
         };
         let (low, high) = self.range;
         if !(low.is_finite() && high.is_finite() && low < high) {

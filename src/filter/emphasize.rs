@@ -93,8 +93,8 @@ pub(super) fn step(
         _ => None,
     };
     Step {
-        result: StepResult { output, expectation: expected, difference, filtered: None, fault_score },
-        state: StreamState { basis, track: None },
+        result: StepResult { output, expectation: expected, difference, filtered: None, fault_score, track: None, partner: None },
+        state: StreamState { basis, ..StreamState::default() },
     }
 }
 

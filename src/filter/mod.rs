@@ -5,6 +5,7 @@
 mod calibration;
 mod emphasize;
 mod learn;
+mod pair;
 pub mod readout;
 mod saliency;
 mod step;
@@ -12,11 +13,12 @@ mod step;
 pub use calibration::Calibration;
 pub use emphasize::{difference_statistic, DRIFT_FEED_CLIP, FEED_BELOW, FEED_CLIP};
 pub use learn::{fit_expectation_head, hidden_activations, mean_background};
+pub use pair::{exclusion_search, Candidate, Pair, PairRule, PairState, PartnerResult, Sighting};
 pub use saliency::{Avoid, Region, Saliency, Track};
 /// A small de-emphasising model for unit tests outside this module.
 #[cfg(test)]
 pub(crate) use step::tests::model as small_deemphasis_model;
-pub use step::{basis_fits, expectation, step, step_avoiding, FrameError, Step, StepResult, StreamState, TaskOutput};
+pub use step::{basis_fits, expectation, step, FrameError, Step, StepResult, StreamState, TaskOutput};
 
 use crate::net::{NetError, Network};
 
@@ -151,6 +153,9 @@ pub enum Role {
     Emphasize { detector: Option<Detector>, residual_spread: Option<Vec<f32>>, drift: Option<Vec<f32>> },
     /// Inputs outside a circle around the last position are moved to the background.
     Saliency(Saliency),
+    /// Two targets tracked at once, the model's own network and region finding the first and
+    /// the pair's partner model the second (see `pair`).
+    SaliencyPair(Box<Pair>),
     /// The expectation and difference are reported; the input is used as it is.
     Observe,
 }
@@ -161,6 +166,7 @@ impl Role {
             Role::Deemphasize { .. } => "deemphasize",
             Role::Emphasize { .. } => "emphasize",
             Role::Saliency(_) => "saliency",
+            Role::SaliencyPair(_) => "saliency_pair",
             Role::Observe => "observe",
         }
     }
@@ -250,8 +256,8 @@ impl Model {
                 width("predictor output", net.output_len())?;
             }
             Expectation::APriori => {
-                if !matches!(self.role, Role::Saliency(_)) {
-                    return Err(ModelError::Inconsistent("an a-priori expectation needs the saliency role"));
+                if !matches!(self.role, Role::Saliency(_) | Role::SaliencyPair(_)) {
+                    return Err(ModelError::Inconsistent("an a-priori expectation needs a saliency role"));
                 }
             }
         }
@@ -293,10 +299,14 @@ impl Model {
                     }
                 }
             }
-            Role::Saliency(s) => {
-                s.validate()?;
+            Role::Saliency(_) | Role::SaliencyPair(_) => {
+                match &self.role {
+                    Role::SaliencyPair(pair) => pair.validate(self)?,
+                    Role::Saliency(s) => s.validate()?,
+                    _ => {}
+                }
                 if !matches!(self.task.as_ref().map(|t| &t.readout), Some(Readout::Gaussian { axes }) if axes.len() == 2) {
-                    return Err(ModelError::Inconsistent("the saliency role needs a task network with x and y axes"));
+                    return Err(ModelError::Inconsistent("the saliency roles need a task network with x and y axes"));
                 }
             }
             _ => {}

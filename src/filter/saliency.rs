@@ -229,6 +229,7 @@ pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: 
     let output = read(model, units);
     let (fit_error, estimate) = position(model, &output);
     let difference: Vec<f32> = frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect();
+    let next = estimate.map(|(x, y, peak)| saliency.next_track(Some(track), x, y, peak)).or(state.track);
     Step {
         result: StepResult {
             output,
@@ -236,17 +237,16 @@ pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: 
             difference: Some(difference),
             filtered: Some(filtered),
             fault_score: calibrated(model, fit_error),
+            track: next,
+            partner: None,
         },
-        state: StreamState {
-            basis: None,
-            track: estimate.map(|(x, y, peak)| saliency.next_track(Some(track), x, y, peak)).or(state.track),
-        },
+        state: StreamState { track: next, ..StreamState::default() },
     }
 }
 
 /// The fit error (worse axis) and the estimate with its weaker axis's output peak, for a
 /// two-axis position readout.
-fn position(model: &Model, output: &TaskOutput) -> (Option<f32>, Option<(f32, f32, f32)>) {
+pub(super) fn position(model: &Model, output: &TaskOutput) -> (Option<f32>, Option<(f32, f32, f32)>) {
     match (output, model.task.as_ref().map(|t| &t.readout)) {
         (TaskOutput::Position { values, fit_errors, units }, Some(Readout::Gaussian { axes })) if values.len() == 2 => {
             let error = fit_errors.iter().copied().fold(0.0, f32::max);
@@ -285,6 +285,7 @@ fn whole_frame(model: &Model, frame: &[f32], saliency: &Saliency) -> Step {
     let (units, _) = run_task(model, &filtered);
     let output = read(model, units);
     let (fit_error, estimate) = position(model, &output);
+    let next = estimate.map(|(x, y, peak)| saliency.next_track(None, x, y, peak));
     Step {
         result: StepResult {
             output,
@@ -292,8 +293,10 @@ fn whole_frame(model: &Model, frame: &[f32], saliency: &Saliency) -> Step {
             difference: Some(difference),
             filtered: Some(filtered),
             fault_score: calibrated(model, fit_error),
+            track: next,
+            partner: None,
         },
-        state: StreamState { basis: None, track: estimate.map(|(x, y, peak)| saliency.next_track(None, x, y, peak)) },
+        state: StreamState { track: next, ..StreamState::default() },
     }
 }
 
@@ -435,9 +438,10 @@ mod tests {
                 blob(20.0, 20.0) + blob(28.0, 20.0)
             })
             .collect();
-        let state = StreamState { basis: None, track: Some(Track { x: 20.0, y: 20.0, radius: 9.0 }) };
+        let state = StreamState { track: Some(Track { x: 20.0, y: 20.0, radius: 9.0 }), ..StreamState::default() };
         let seen = |avoid: Option<&Avoid>| {
-            let stepped = super::super::step::step_avoiding(&model, &state, &frame, avoid).expect("steps");
+            let Role::Saliency(s) = &model.role else { panic!("saliency role") };
+            let stepped = step(&model, &state, &frame, s, avoid);
             stepped.result.filtered.expect("saliency filters")
         };
         let (plain, avoiding) = (seen(None), seen(Some(&Avoid { x: 28.0, y: 20.0, edge: 1.0 })));

@@ -1,5 +1,5 @@
 use super::readout::fit_gaussian;
-use super::{Avoid, Expectation, Model, Readout, Role, Surprise, Track};
+use super::{Expectation, Model, PairState, PartnerResult, Readout, Role, Surprise, Track};
 use crate::net::{softmax_in_place, Network};
 
 /// What a stream carries from one frame to the next.
@@ -11,8 +11,10 @@ pub struct StreamState {
     /// stream this holds hidden units instead of a 960-pixel picture, and costs the same head pass.
     /// With `Surprise::LastTwo` it holds the last frame's hidden units, then the second-last's.
     pub basis: Option<Box<[f32]>>,
-    /// Last known position, for the saliency role.
+    /// Last known position, for the saliency roles.
     pub track: Option<Track>,
+    /// A pair model's second target (its track and the rules' counters).
+    pub pair: Option<Box<PairState>>,
 }
 
 /// The expectation a stream in `state` holds for its next frame: the model's head or predictor
@@ -82,6 +84,11 @@ pub struct StepResult {
     /// In [0, 1]: the detector's probability of fault, or the calibrated tail probability of
     /// the frame's statistic on fault-free data (0 without a calibration or an expectation).
     pub fault_score: f32,
+    /// Saliency roles: where the track is after this frame (what the next frame's region is
+    /// centred on; the output's position is the network's fit through this frame's region).
+    pub track: Option<Track>,
+    /// A pair model's second target.
+    pub partner: Option<Box<PartnerResult>>,
 }
 
 /// A step's result and the stream's state for the next frame.
@@ -101,12 +108,6 @@ pub enum FrameError {
 
 /// One frame through the model: a pure function of the model, the stream's state and the frame.
 pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, FrameError> {
-    step_avoiding(model, state, frame, None)
-}
-
-/// [`step`], with a saliency model's region giving up the side of another target's track
-/// (`avoid`; ignored by the other roles).
-pub fn step_avoiding(model: &Model, state: &StreamState, frame: &[f32], avoid: Option<&Avoid>) -> Result<Step, FrameError> {
     let n = model.shape.len();
     if frame.len() != n {
         return Err(FrameError::Length { model: model.name.clone(), expected: n, got: frame.len() });
@@ -131,7 +132,8 @@ pub fn step_avoiding(model: &Model, state: &StreamState, frame: &[f32], avoid: O
             Ok(learned(model, state, frame, expected, difference, filtered))
         }
         Role::Observe => Ok(learned(model, state, frame, expected, difference, None)),
-        Role::Saliency(saliency) => Ok(super::saliency::step(model, state, frame, saliency, avoid)),
+        Role::Saliency(saliency) => Ok(super::saliency::step(model, state, frame, saliency, None)),
+        Role::SaliencyPair(pair) => Ok(super::pair::step(model, pair, state, frame)),
     }
 }
 
@@ -275,8 +277,16 @@ fn learned(
     };
     let fault_score = calibrated(model, difference.as_deref().map(mean));
     Step {
-        result: StepResult { output: read(model, units), expectation: expected, difference, filtered, fault_score },
-        state: StreamState { basis, track: None },
+        result: StepResult {
+            output: read(model, units),
+            expectation: expected,
+            difference,
+            filtered,
+            fault_score,
+            track: None,
+            partner: None,
+        },
+        state: StreamState { basis, ..StreamState::default() },
     }
 }
 
@@ -333,7 +343,7 @@ pub(crate) mod tests {
     fn two_frame_surprise_is_the_smaller_of_the_two_expectations_misses() {
         let model = model(Surprise::LastTwo { darker: 2.0 });
         let (last, older) = ([0.5, -0.2, 0.9], [-0.7, 0.4, -0.1]);
-        let state = StreamState { basis: Some([last, older].concat().into_boxed_slice()), track: None };
+        let state = StreamState { basis: Some([last, older].concat().into_boxed_slice()), ..StreamState::default() };
         let step = step(&model, &state, &FRAME).unwrap();
         let (e1, e2) = (head(&model).forward_vec(&last), head(&model).forward_vec(&older));
         assert_eq!(step.result.expectation.as_deref(), Some(&e1[..]));
@@ -371,7 +381,7 @@ pub(crate) mod tests {
         let (one, two) = (model(Surprise::Last), model(Surprise::LastTwo { darker: 1.0 }));
         assert!(basis_fits(&one, &[0.0; 3]) && !basis_fits(&one, &[0.0; 6]));
         assert!(basis_fits(&two, &[0.0; 6]) && !basis_fits(&two, &[0.0; 3]));
-        let narrow = StreamState { basis: Some(vec![0.1; 3].into_boxed_slice()), track: None };
+        let narrow = StreamState { basis: Some(vec![0.1; 3].into_boxed_slice()), ..StreamState::default() };
         assert!(expectation(&two, &narrow).is_none());
         let step = step(&two, &narrow, &FRAME).unwrap();
         assert!(step.result.filtered.is_none());
@@ -392,7 +402,7 @@ pub(crate) mod tests {
     fn the_one_frame_rule_is_unchanged() {
         let model = model(Surprise::Last);
         let last = [0.5, -0.2, 0.9];
-        let state = StreamState { basis: Some(last.into()), track: None };
+        let state = StreamState { basis: Some(last.into()), ..StreamState::default() };
         let step = step(&model, &state, &FRAME).unwrap();
         let e = head(&model).forward_vec(&last);
         let d = step.result.difference.unwrap();

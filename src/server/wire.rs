@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::error::ApiError;
 use super::{floats, frame_json};
-use crate::filter::{Expectation, Model, Readout, Role, TaskOutput};
+use crate::filter::{Expectation, Model, Readout, Role, StepResult, TaskOutput, Track};
 use crate::stream::{CatalogModel, Processed, StreamSummary};
 
 /// serde_json's own formatting, except floats: replies are mostly f32 arrays, and `ryu` writes
@@ -118,7 +118,7 @@ impl FrameReply<'_> {
         let arrays = result.expectation.as_ref().map_or(0, Vec::len) + result.difference.as_ref().map_or(0, Vec::len);
         let output = match &result.output {
             TaskOutput::Class { probabilities, .. } | TaskOutput::Fault { probabilities, .. } => probabilities.len(),
-            TaskOutput::Position { units, .. } => units.len(),
+            TaskOutput::Position { units, .. } => units.len() * if result.partner.is_some() { 2 } else { 1 },
             TaskOutput::None => 0,
         };
         256 + 12 * (output + if self.fields.expectation || self.fields.difference { arrays } else { 0 })
@@ -164,17 +164,40 @@ impl Serialize for ReplyHead<'_, '_> {
         map.serialize_entry("model", &reply.model.name)?;
         map.serialize_entry("gap", &reply.processed.gap)?;
         if reply.fields.output {
-            map.serialize_entry("output", &OutputWire { model: reply.model, output: &reply.processed.result.output })?;
+            map.serialize_entry("output", &OutputWire::of(reply.model, &reply.processed.result))?;
         }
         map.end()
     }
 }
 
 /// The task output, named by the model's readout: `{"class","label","probabilities"}`,
-/// `{"<axis>":..,"fit_errors","units"}`, or `{"fault","fault_type","probabilities"}`.
+/// `{"<axis>":..,"fit_errors","units"}` (a saliency model adds its `track`, a pair model its
+/// `partner` in the same shape), or `{"fault","fault_type","probabilities"}`.
 struct OutputWire<'a> {
     model: &'a Model,
     output: &'a TaskOutput,
+    track: Option<Track>,
+    partner: Option<Box<OutputWire<'a>>>,
+}
+
+impl<'a> OutputWire<'a> {
+    fn of(model: &'a Model, result: &'a StepResult) -> Self {
+        let partner = match (&model.role, result.partner.as_deref()) {
+            (Role::SaliencyPair(pair), Some(p)) => {
+                Some(Box::new(OutputWire { model: &pair.partner, output: &p.output, track: p.track, partner: None }))
+            }
+            _ => None,
+        };
+        OutputWire { model, output: &result.output, track: result.track, partner }
+    }
+}
+
+/// Where a saliency model's track is after the frame: `{"x","y","radius"}`.
+#[derive(Serialize)]
+struct TrackWire {
+    x: f32,
+    y: f32,
+    radius: f32,
 }
 
 impl Serialize for OutputWire<'_> {
@@ -199,6 +222,12 @@ impl Serialize for OutputWire<'_> {
                 }
                 map.serialize_entry("fit_errors", fit_errors)?;
                 map.serialize_entry("units", units)?;
+                if let Some(t) = self.track {
+                    map.serialize_entry("track", &TrackWire { x: t.x, y: t.y, radius: t.radius })?;
+                }
+                if let Some(partner) = &self.partner {
+                    map.serialize_entry("partner", partner)?;
+                }
             }
             TaskOutput::Fault { fault_type, probabilities } => {
                 let name = match (&self.model.role, fault_type) {
@@ -353,6 +382,8 @@ mod tests {
             expectation: Some(expectation),
             filtered: None,
             fault_score: 0.25,
+            track: None,
+            partner: None,
         };
         let processed = Processed { seq: 3, gap: false, replayed: false, result };
         let text = FrameReply { stream: "a \"quoted\" name", model, processed: &processed, fields }.to_json().expect("encodes");

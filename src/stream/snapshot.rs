@@ -15,17 +15,19 @@ use std::time::{Duration, UNIX_EPOCH};
 use serde::{Deserialize, Serialize};
 
 use super::{lock, Catalog, Entry, Slot, SlotState, Store, Stream, StreamId};
-use crate::filter::{self, StreamState, Track};
+use crate::filter::{self, Candidate, PairState, StreamState, Track};
 
 const MAGIC: &[u8; 8] = b"EXPSNAP\0";
 /// 2: a stream keeps its expectation's basis (hidden units or fed frame), not the expectation.
-const VERSION: u16 = 2;
+/// 3: and a pair model's second track with its counters (version 2 files still load).
+const VERSION: u16 = 3;
+const OLDEST_VERSION: u16 = 2;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SnapshotError {
     #[error("snapshot {path}: {source}")]
     Io { path: String, source: std::io::Error },
-    #[error("snapshot {path} is not an expectd snapshot of version {VERSION}")]
+    #[error("snapshot {path} is not an expectd snapshot of version {OLDEST_VERSION} to {VERSION}")]
     Format { path: String },
     #[error("snapshot {path} is corrupt: {what}")]
     Corrupt { path: String, what: String },
@@ -50,8 +52,44 @@ struct StreamV2<'a> {
     last_fault_score: f32,
     gap: bool,
     prev_basis: Option<Cow<'a, [f32]>>,
-    prev_track: Option<(f32, f32, f32)>,
+    prev_track: Option<TrackV2>,
     last_frame: Cow<'a, [f32]>,
+}
+
+/// Version 3: a version-2 record followed by the pair state (postcard writes a struct's fields
+/// one after another, so the first part is a version-2 record byte for byte).
+#[derive(Serialize, Deserialize)]
+struct StreamV3<'a> {
+    #[serde(borrow)]
+    base: StreamV2<'a>,
+    prev_pair: Option<PairV3>,
+}
+
+type TrackV2 = (f32, f32, f32);
+
+#[derive(Serialize, Deserialize)]
+struct PairV3 {
+    partner: Option<TrackV2>,
+    candidates: [Option<(f32, f32, u32)>; 2],
+    crossed: u32,
+}
+
+impl PairV3 {
+    fn of(p: &PairState) -> Self {
+        PairV3 {
+            partner: p.partner.map(|t| (t.x, t.y, t.radius)),
+            candidates: p.candidates.map(|c| c.map(|c| (c.x, c.y, c.frames))),
+            crossed: p.crossed,
+        }
+    }
+
+    fn into_state(self) -> PairState {
+        PairState {
+            partner: self.partner.map(|(x, y, radius)| Track { x, y, radius }),
+            candidates: self.candidates.map(|c| c.map(|(x, y, frames)| Candidate { x, y, frames })),
+            crossed: self.crossed,
+        }
+    }
 }
 
 impl<'a> StreamV2<'a> {
@@ -88,7 +126,8 @@ impl Store {
                 {
                     let state = lock(&slot.state);
                     let SlotState::Live(stream) = &*state else { continue };
-                    body = postcard::to_extend(&StreamV2::of(&id, stream), std::mem::take(&mut body))
+                    let record = StreamV3 { base: StreamV2::of(&id, stream), prev_pair: stream.prev.pair.as_deref().map(PairV3::of) };
+                    body = postcard::to_extend(&record, std::mem::take(&mut body))
                         .map_err(|e| SnapshotError::Corrupt { path: path.display().to_string(), what: e.to_string() })?;
                 }
                 out.write_all(&(body.len() as u32).to_le_bytes())
@@ -116,7 +155,8 @@ impl Store {
         let mut input = BufReader::new(std::fs::File::open(path).map_err(io)?);
         let mut head = [0u8; 10];
         input.read_exact(&mut head).map_err(|_| SnapshotError::Format { path: p() })?;
-        if &head[..8] != MAGIC || u16::from_le_bytes([head[8], head[9]]) != VERSION {
+        let version = u16::from_le_bytes([head[8], head[9]]);
+        if &head[..8] != MAGIC || !(OLDEST_VERSION..=VERSION).contains(&version) {
             return Err(SnapshotError::Format { path: p() });
         }
         let mut load = SnapshotLoad::default();
@@ -136,7 +176,12 @@ impl Store {
             if crc32fast::hash(&body) != u32::from_le_bytes(crc) {
                 return Err(corrupt("checksum mismatch"));
             }
-            let record: StreamV2 = postcard::from_bytes(&body).map_err(|e| corrupt(&e.to_string()))?;
+            let record = if version == 2 {
+                postcard::from_bytes(&body).map(|base| StreamV3 { base, prev_pair: None })
+            } else {
+                postcard::from_bytes(&body)
+            }
+            .map_err(|e| corrupt(&e.to_string()))?;
             match restore(record, catalog) {
                 Some(stream) => streams.push(stream),
                 None => load.dropped += 1,
@@ -167,13 +212,15 @@ impl Store {
 
 /// A stream from its record, if its model is still served at the same version and the record
 /// fits the model.
-fn restore(record: StreamV2, catalog: &Catalog) -> Option<(StreamId, Stream)> {
+fn restore(record: StreamV3, catalog: &Catalog) -> Option<(StreamId, Stream)> {
+    let StreamV3 { base: record, prev_pair } = record;
     let id = StreamId::parse(&record.id).ok()?;
     let model = catalog.get(&record.model).filter(|m| m.version == record.model_version)?.clone();
     let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
     let prev = StreamState {
         basis: record.prev_basis.map(|e| e.into_owned().into_boxed_slice()),
         track: record.prev_track.map(|(x, y, radius)| Track { x, y, radius }),
+        pair: prev_pair.map(|p| Box::new(p.into_state())),
     };
     let basis_fits = prev.basis.as_deref().is_none_or(|b| finite(b) && filter::basis_fits(&model.model, b));
     if record.last_frame.len() != model.model.shape.len() || !finite(&record.last_frame) || !basis_fits {

@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use serde_json::{json, Value};
 
 use super::scene::{self, Hand, Motion, Sequence, HAND_RADIUS};
-use super::track::{track, track_both, Estimate, Method};
+use super::track::{pair_model, track, track_both, Estimate, Method};
 use super::train::{synthetic_model, TrainSize};
 use crate::filter::{Model, Role};
 use crate::Error;
@@ -236,8 +236,8 @@ pub fn test_sequences(seed: u64, size: EvalSize) -> Vec<Sequence> {
         .collect()
 }
 
-/// A row of Table 1: a method, run one hand at a time or (an expectation method) on both hands
-/// at once ([`track_both`]).
+/// A row of Table 1: a method, run one hand at a time, or the expectation tracking both hands at
+/// once through the served pair model ([`track_both`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Row {
     pub method: Method,
@@ -245,30 +245,29 @@ pub struct Row {
 }
 
 impl Row {
-    /// The four methods, one hand at a time (the expectation rows are the served step),
-    /// then the expectation methods tracking both hands at once (evaluated, not yet served).
-    pub const TABLE: [Row; 6] = [
+    /// The four methods, one hand at a time, then the expectation tracking both hands at
+    /// once (the served step).
+    pub const TABLE: [Row; 5] = [
         Row { method: Method::None, joint: false },
         Row { method: Method::Heuristics, joint: false },
         Row { method: Method::Expectation, joint: false },
         Row { method: Method::ExpectationHeuristics, joint: false },
         Row { method: Method::Expectation, joint: true },
-        Row { method: Method::ExpectationHeuristics, joint: true },
     ];
 
     pub fn name(self) -> &'static str {
         match (self.method, self.joint) {
             (Method::Expectation, true) => "expectation_both_hands",
-            (Method::ExpectationHeuristics, true) => "expectation_heuristics_both_hands",
             (method, _) => method.name(),
         }
     }
 
-    /// Both hands' estimates over `seq`, `models` the left and right hands'.
-    fn track(self, models: [&Model; 2], seq: &Sequence) -> Result<[Vec<Estimate>; 2], Error> {
+    /// Both hands' estimates over `seq`: `models` the left and right hands', `pair` the two
+    /// joined ([`pair_model`]).
+    fn track(self, models: [&Model; 2], pair: &Model, seq: &Sequence) -> Result<[Vec<Estimate>; 2], Error> {
         let starts = [seq.left.first().copied().unwrap_or_default(), seq.right.first().copied().unwrap_or_default()];
         if self.joint {
-            return Ok(track_both(models, self.method, &seq.frames, starts)?);
+            return Ok(track_both(pair, &seq.frames, starts)?);
         }
         Ok([track(models[0], self.method, &seq.frames, starts[0])?, track(models[1], self.method, &seq.frames, starts[1])?])
     }
@@ -286,15 +285,16 @@ pub fn run(seeds: &[u64], size: EvalSize) -> Result<HandReport, Error> {
                 report.lost_peaks.push((seed, hand.name(), s.lost_peak));
             }
         }
+        let pair = pair_model(&models[1], &models[0])?;
         let fixed = [without_widening(&models[0]), without_widening(&models[1])];
         let mut seed_counts: BTreeMap<(&'static str, &'static str), Counts> = BTreeMap::new();
         for seq in &tests {
             for row in Row::TABLE {
-                let estimates = row.track([&models[0], &models[1]], seq)?;
+                let estimates = row.track([&models[0], &models[1]], &pair, seq)?;
                 // Re-acquisition is measured on the served expectation row, against the same
                 // without widening.
                 let main = row == Row { method: Method::Expectation, joint: false };
-                let fixed_estimates = if main { Some(row.track([&fixed[0], &fixed[1]], seq)?) } else { None };
+                let fixed_estimates = if main { Some(row.track([&fixed[0], &fixed[1]], &pair, seq)?) } else { None };
                 for (k, hand) in Hand::BOTH.into_iter().enumerate() {
                     let data = Scored::synthetic(seq, hand);
                     let (counts, reacq) = judge(&models[k], &estimates[k], &data, hand);

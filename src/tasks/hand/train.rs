@@ -183,6 +183,14 @@ pub fn synthetic_model(hand: Hand, size: TrainSize, seed: u64) -> Result<Model, 
     build_model(&format!("hand-{}", hand.name()), task, clean.inputs.outer_iter().map(|r| r.to_vec()).collect::<Vec<_>>())
 }
 
+/// Both hands' models for `seed`, joined as the served pair (`track::pair_model`, the right
+/// hand first).
+pub fn synthetic_pair(size: TrainSize, seed: u64) -> Result<Model, Error> {
+    let right = synthetic_model(Hand::Right, size, seed)?;
+    let left = synthetic_model(Hand::Left, size, seed)?;
+    Ok(super::track::pair_model(&right, &left)?)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,0 +1,226 @@
+//! Two targets tracked at once, each by its own network: the joint a-priori expectation "each
+//! target is near where *it* was". Three rules on top of each target's salient circle:
+//!
+//! - each circle gives up the side of the frame nearer the other target's track (`Avoid`),
+//!   unless the two tracks are on one blob (then one of them is wrong, and splitting the blob
+//!   would push the right one off);
+//! - re-acquisition by exclusion: each target also searches the whole frame with the other
+//!   target's circle moved to the background (the other target is gone, so its network sees only
+//!   its own target besides clutter), and its track jumps to a well-fitted find that is stronger
+//!   than what its circle showed and stays in one place for a few frames;
+//! - two tracks that stay crossed (the partner, normally the one at smaller x, lying well to the
+//!   first target's right) for long have swapped targets, and are exchanged.
+//!
+//! Both regions and both searches are drawn from the tracks before the frame, so neither target
+//! goes first. Measured in BENCHMARKS.md, `## Hand`.
+
+use super::saliency::{self, position};
+use super::step::{read, run_task};
+use super::{Avoid, Model, ModelError, Role, Saliency, Step, StepResult, StreamState, Track};
+
+/// A pair model's second target and the rules that join the two.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Pair {
+    /// The model's own (first) target's salient region; its network is the model's task network.
+    pub first: Saliency,
+    /// The second target: a one-target saliency model of the same input shape.
+    pub partner: Model,
+    pub rule: PairRule,
+}
+
+/// The rules that join two tracks (pixels and frames).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PairRule {
+    /// Width of the ramp across the bisector between the two tracks (0: a hard split).
+    pub edge: f32,
+    /// Tracks closer than this are on one blob: both see their plain circles. Also how near two
+    /// exclusion finds must be to count as the same place.
+    pub same_blob: f32,
+    /// An exclusion find counts only below this fit error (worse axis)...
+    pub exclusion_fit: f32,
+    /// ...more than this far from the track's own output and from the other track...
+    pub apart: f32,
+    /// ...found at the same place on this many frames in a row.
+    pub exclusion_frames: u32,
+    /// The partner's track more than this right of the first target's counts as crossed...
+    pub crossed_by: f32,
+    /// ...and after this many crossed frames in a row the tracks are exchanged (0: never).
+    pub crossed_frames: u32,
+}
+
+/// What a pair stream carries besides the first target's track.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PairState {
+    pub partner: Option<Track>,
+    /// Each target's pending exclusion find: first, partner.
+    pub candidates: [Option<Candidate>; 2],
+    /// Frames in a row the two tracks have been crossed.
+    pub crossed: u32,
+}
+
+/// Where an exclusion search found a blob, and on how many frames in a row.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Candidate {
+    pub x: f32,
+    pub y: f32,
+    pub frames: u32,
+}
+
+/// The partner's answer for one frame, beside the first target's in [`StepResult`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct PartnerResult {
+    pub output: super::TaskOutput,
+    /// Where the partner's track is after the frame.
+    pub track: Option<Track>,
+}
+
+/// A network's estimate over a whole frame: position, weaker axis's output peak, worse axis's
+/// fit error.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sighting {
+    pub x: f32,
+    pub y: f32,
+    pub peak: f32,
+    pub fit_error: f32,
+}
+
+impl PairRule {
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let lengths = [self.edge, self.same_blob, self.exclusion_fit, self.apart, self.crossed_by];
+        if lengths.iter().all(|v| v.is_finite() && *v >= 0.0) && self.exclusion_frames > 0 {
+            Ok(())
+        } else {
+            Err(ModelError::Inconsistent("pair rule lengths must be finite and non-negative, and exclusion frames positive"))
+        }
+    }
+
+    /// Whether the partner's track lies more than `crossed_by` right of the first target's.
+    pub fn crossed(&self, first: Option<Track>, partner: Option<Track>) -> bool {
+        matches!((first, partner), (Some(f), Some(p)) if p.x - f.x > self.crossed_by)
+    }
+
+    /// What each of two tracks' regions gives up: the other's side, unless they are on one blob.
+    fn avoidances(&self, tracks: [Option<Track>; 2]) -> [Option<Avoid>; 2] {
+        match tracks {
+            [Some(a), Some(b)] if (a.x - b.x).hypot(a.y - b.y) >= self.same_blob => {
+                let avoid = |t: Track| Some(Avoid { x: t.x, y: t.y, edge: self.edge });
+                [avoid(b), avoid(a)]
+            }
+            _ => [None, None],
+        }
+    }
+}
+
+impl Pair {
+    /// The partner's salient region (`None` only for a pair that does not validate).
+    pub fn partner_saliency(&self) -> Option<&Saliency> {
+        match &self.partner.role {
+            Role::Saliency(s) => Some(s),
+            _ => None,
+        }
+    }
+
+    pub(super) fn validate(&self, model: &Model) -> Result<(), ModelError> {
+        self.first.validate()?;
+        self.rule.validate()?;
+        if self.partner_saliency().is_none() {
+            return Err(ModelError::Inconsistent("a pair's partner must be a one-target saliency model"));
+        }
+        if self.partner.shape != model.shape {
+            return Err(ModelError::Inconsistent("a pair's two targets must read the same input shape"));
+        }
+        self.partner.validate()
+    }
+}
+
+/// What `model` finds in the whole `frame` once `other`'s plain circle (at `saliency`'s base
+/// radius) is moved to the background. `None` without a two-axis position readout.
+pub fn exclusion_search(model: &Model, saliency: &Saliency, frame: &[f32], other: &Track) -> Option<Sighting> {
+    let circle = saliency.mask(model.shape, Some(&Track { radius: saliency.radius, ..*other }));
+    let excluded: Vec<f32> = frame.iter().zip(&model.background).zip(&circle).map(|((&x, &b), &m)| x + m * (b - x)).collect();
+    let output = read(model, run_task(model, &excluded).0);
+    match position(model, &output) {
+        (Some(fit_error), Some((x, y, peak))) => Some(Sighting { x, y, peak, fit_error }),
+        _ => None,
+    }
+}
+
+/// One frame of a pair model: both targets stepped through their regions, then each track's
+/// exclusion search. The result is the first target's, with the partner's beside it; the
+/// reported mask is the larger of the two regions' weights per input, the fault score the
+/// larger of the two.
+pub(super) fn step(model: &Model, pair: &Pair, state: &StreamState, frame: &[f32]) -> Step {
+    let Some(partner_saliency) = pair.partner_saliency() else {
+        return saliency::step(model, state, frame, &pair.first, None);
+    };
+    let rule = &pair.rule;
+    let previous = state.pair.as_deref().cloned().unwrap_or_default();
+    let mut before = [state.track, previous.partner];
+    let mut candidates = previous.candidates;
+    let mut crossed = if rule.crossed(before[0], before[1]) { previous.crossed + 1 } else { 0 };
+    if rule.crossed_frames > 0 && crossed >= rule.crossed_frames {
+        before.swap(0, 1);
+        candidates = [None, None];
+        crossed = 0;
+    }
+    let avoid = rule.avoidances(before);
+    let targets: [(&Model, &Saliency); 2] = [(model, &pair.first), (&pair.partner, partner_saliency)];
+    let mut tracks = [None; 2];
+    let mut steps = Vec::with_capacity(2);
+    for (k, &(target, region)) in targets.iter().enumerate() {
+        let own = StreamState { track: before[k], ..StreamState::default() };
+        let stepped = saliency::step(target, &own, frame, region, avoid[k].as_ref());
+        tracks[k] = stepped.state.track;
+        if before[k].is_none() {
+            // A new stream: the target with no track yet starts where its network finds it
+            // with the other target's circle moved to the background, so the two do not start
+            // on one blob.
+            if let Some(other) = before[1 - k].or(tracks[1 - k]) {
+                if let Some(f) = exclusion_search(target, region, frame, &other) {
+                    tracks[k] = Some(Track { x: f.x, y: f.y, radius: region.radius });
+                }
+            }
+        } else if let (Some(other), Some(local)) = (before[1 - k], position(target, &stepped.result.output).1) {
+            let found = exclusion_search(target, region, frame, &other).filter(|f| {
+                let apart = |x: f32, y: f32| (f.x - x).hypot(f.y - y) > rule.apart;
+                f.fit_error < rule.exclusion_fit && f.peak > local.2 && apart(local.0, local.1) && apart(other.x, other.y)
+            });
+            candidates[k] = found.map(|f| match candidates[k] {
+                Some(c) if (f.x - c.x).hypot(f.y - c.y) < rule.same_blob => Candidate { x: f.x, y: f.y, frames: c.frames + 1 },
+                _ => Candidate { x: f.x, y: f.y, frames: 1 },
+            });
+            if let Some(c) = candidates[k].filter(|c| c.frames >= rule.exclusion_frames) {
+                candidates[k] = None;
+                tracks[k] = Some(Track { x: c.x, y: c.y, radius: region.radius });
+            }
+        }
+        steps.push(stepped.result);
+    }
+    let partner = steps.pop();
+    let first = steps.pop();
+    let (Some(mut first), Some(partner)) = (first, partner) else {
+        return saliency::step(model, state, frame, &pair.first, None);
+    };
+    merge_regions(&mut first, &partner, frame, &model.background);
+    first.fault_score = first.fault_score.max(partner.fault_score);
+    first.track = tracks[0];
+    first.partner = Some(Box::new(PartnerResult { output: partner.output, track: tracks[1] }));
+    Step {
+        result: first,
+        state: StreamState {
+            basis: None,
+            track: tracks[0],
+            pair: Some(Box::new(PairState { partner: tracks[1], candidates, crossed })),
+        },
+    }
+}
+
+/// The first target's reported mask, filtered frame and difference, widened to what either
+/// region kept: the mask the larger weight per input.
+fn merge_regions(first: &mut StepResult, partner: &StepResult, frame: &[f32], background: &[f32]) {
+    let (Some(mask), Some(other)) = (first.expectation.as_mut(), partner.expectation.as_ref()) else { return };
+    mask.iter_mut().zip(other).for_each(|(m, &o)| *m = m.max(o));
+    let filtered: Vec<f32> = frame.iter().zip(background).zip(mask.iter()).map(|((&x, &b), &m)| b + m * (x - b)).collect();
+    first.difference = Some(frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect());
+    first.filtered = Some(filtered);
+}
