@@ -1,14 +1,12 @@
 //! Hand tracking (paper §3.3, Table 1) on small sizes: the expectation beats the bare network,
 //! user frames load and score, the served model survives its file format.
 
-use expectd::filter::{step, Axis, Model, Readout, Role, StreamState, TaskOutput, Track};
+use expectd::filter::{exclusion_search, step, Model, PairState, Role, StreamState, TaskOutput, Track};
 use expectd::report::write_grey_png;
 use expectd::tasks::hand::eval::{classify, judge, score, test_sequences, EvalSize, Found, Scored};
 use expectd::tasks::hand::scene::{generate, Hand, Motion, Sequence, SIDE};
-use expectd::tasks::hand::track::{
-    avoidances, exclusion_search, track_both, tracks_crossed, Method, CROSSED_BY, CROSSED_FRAMES, SAME_BLOB,
-};
-use expectd::tasks::hand::train::{synthetic_model, TrainSize};
+use expectd::tasks::hand::track::{pair_model, track_both, Method, PAIR_RULE};
+use expectd::tasks::hand::train::{synthetic_model, synthetic_pair, TrainSize};
 use expectd::tasks::hand::user;
 
 /// One short seed: small training set, four hard test sequences of 300 frames.
@@ -20,37 +18,40 @@ fn expectation_beats_the_bare_network_for_both_hands() {
     let size = EvalSize { train: SMALL, test_sets: 4, test_frames: 300 };
     let tests = test_sequences(SEED, size);
     let models = Hand::BOTH.map(|hand| synthetic_model(hand, SMALL, SEED).expect("trains"));
-    // Frames on the target, per hand, one hand at a time and both hands at once.
-    let correct = |method| {
-        let mut single = [0usize; 2];
-        let mut joint = [0usize; 2];
+    let pair = pair_model(&models[1], &models[0]).expect("joins");
+    // Frames on the target, per hand: one hand at a time, and both hands at once (the served pair).
+    let single = |method| {
+        let mut on = [0usize; 2];
         for seq in &tests {
-            let both = track_both([&models[0], &models[1]], method, &seq.frames, [seq.left[0], seq.right[0]]).expect("tracks");
             for (k, hand) in Hand::BOTH.into_iter().enumerate() {
-                let data = Scored::synthetic(seq, hand);
-                single[k] += score(&models[k], method, &data, hand).expect("scores").0.on(hand);
-                joint[k] += judge(&models[k], &both[k], &data, hand).0.on(hand);
+                on[k] += score(&models[k], method, &Scored::synthetic(seq, hand), hand).expect("scores").0.on(hand);
             }
         }
-        (single, joint)
+        on
     };
-    let (bare, _) = correct(Method::None);
-    let (expectation, joint) = correct(Method::Expectation);
+    let mut joint = [0usize; 2];
+    for seq in &tests {
+        let both = track_both(&pair, &seq.frames, [seq.left[0], seq.right[0]]).expect("tracks");
+        for (k, hand) in Hand::BOTH.into_iter().enumerate() {
+            joint[k] += judge(&models[k], &both[k], &Scored::synthetic(seq, hand), hand).0.on(hand);
+        }
+    }
+    let (bare, expectation) = (single(Method::None), single(Method::Expectation));
     for (k, hand) in Hand::BOTH.into_iter().enumerate() {
         let name = hand.name();
         assert!(expectation[k] > bare[k], "{name} hand: expectation {} vs none {} of 1200 frames", expectation[k], bare[k]);
         assert!(joint[k] > bare[k], "{name} hand: both hands at once {} vs none {} of 1200 frames", joint[k], bare[k]);
     }
     exclusion_finds_the_target_once_the_other_hand_is_gone(&models, &tests[0]);
-    swapped_tracks_are_exchanged(&models, &tests[0]);
+    swapped_tracks_are_exchanged(&pair, &tests[0]);
 }
 
 /// Both tracks started on the wrong hands (crossed, while the hands are not) follow those hands
-/// until they have been crossed for CROSSED_FRAMES frames, then are exchanged.
-fn swapped_tracks_are_exchanged(models: &[Model; 2], seq: &Sequence) {
-    assert!(seq.right[0].0 - seq.left[0].0 > CROSSED_BY + 6.0, "the test needs the hands well apart at the start");
-    let both =
-        track_both([&models[0], &models[1]], Method::Expectation, &seq.frames, [seq.right[0], seq.left[0]]).expect("tracks");
+/// until they have been crossed for `crossed_frames` frames, then are exchanged.
+fn swapped_tracks_are_exchanged(pair: &Model, seq: &Sequence) {
+    assert!(seq.right[0].0 - seq.left[0].0 > PAIR_RULE.crossed_by + 6.0, "the test needs the hands well apart at the start");
+    let crossed_frames = PAIR_RULE.crossed_frames as usize;
+    let both = track_both(pair, &seq.frames, [seq.right[0], seq.left[0]]).expect("tracks");
     for (k, hand) in Hand::BOTH.into_iter().enumerate() {
         let data = Scored::synthetic(seq, hand);
         let on = |frames: std::ops::Range<usize>| {
@@ -60,7 +61,7 @@ fn swapped_tracks_are_exchanged(models: &[Model; 2], seq: &Sequence) {
                 .count();
             (hits, n)
         };
-        let (before, after) = (on(0..CROSSED_FRAMES - 1), on(CROSSED_FRAMES + 5..CROSSED_FRAMES + 45));
+        let (before, after) = (on(0..crossed_frames - 1), on(crossed_frames + 5..crossed_frames + 45));
         eprintln!("{}: on target {before:?} before the exchange, {after:?} after", hand.name());
         assert!(before.0 < before.1 / 4, "{} hand: the tracks start swapped ({before:?})", hand.name());
         assert!(after.0 * 10 >= after.1 * 9, "{} hand: exchanged back ({after:?})", hand.name());
@@ -73,11 +74,7 @@ fn swapped_tracks_are_exchanged(models: &[Model; 2], seq: &Sequence) {
 fn exclusion_finds_the_target_once_the_other_hand_is_gone(models: &[Model; 2], seq: &Sequence) {
     for (k, hand) in Hand::BOTH.into_iter().enumerate() {
         let model = &models[k];
-        let (Role::Saliency(saliency), Some(Readout::Gaussian { axes })) = (&model.role, model.task.as_ref().map(|t| &t.readout))
-        else {
-            panic!("a hand model has the saliency role and a Gaussian readout")
-        };
-        let axes: &[Axis] = axes;
+        let Role::Saliency(saliency) = &model.role else { panic!("a hand model has the saliency role") };
         let data = Scored::synthetic(seq, hand);
         let (mut apart, mut excluded, mut whole) = (0, 0, 0);
         for (t, frame) in seq.frames.iter().enumerate() {
@@ -88,8 +85,7 @@ fn exclusion_finds_the_target_once_the_other_hand_is_gone(models: &[Model; 2], s
             apart += 1;
             let on_target = |search: Option<&Track>| {
                 let nowhere = Track { x: -100.0, y: -100.0, radius: saliency.radius };
-                let found = exclusion_search(model, saliency, axes, frame, search.unwrap_or(&nowhere)).expect("searches");
-                let found = found.expect("a position readout");
+                let found = exclusion_search(model, saliency, frame, search.unwrap_or(&nowhere)).expect("a position readout");
                 usize::from(classify((found.x, found.y), target, Some(other)) == Found::Target)
             };
             excluded += on_target(Some(&Track { x: other.0, y: other.1, radius: saliency.radius }));
@@ -106,17 +102,14 @@ fn exclusion_finds_the_target_once_the_other_hand_is_gone(models: &[Model; 2], s
 }
 
 #[test]
-fn tracking_both_hands_gives_the_other_hand_up_only_when_apart() {
+fn tracks_count_as_crossed_only_when_the_left_hand_is_well_right_of_the_right() {
     let t = |x, y| Some(Track { x, y, radius: 9.0 });
-    let [a, b] = avoidances(t(10.0, 20.0), t(24.0, 20.0));
-    assert_eq!((a.map(|a| (a.x, a.y)), b.map(|b| (b.x, b.y))), (Some((24.0, 20.0)), Some((10.0, 20.0))));
-    assert_eq!(avoidances(t(10.0, 20.0), t(10.0 + 0.9 * SAME_BLOB, 20.0)), [None, None], "one blob: plain circles");
-    assert_eq!(avoidances(t(10.0, 20.0), None), [None, None]);
-    // Crossed tracks: the left hand's track right of the right hand's by more than CROSSED_BY.
-    assert!(tracks_crossed(t(30.0 + CROSSED_BY + 0.5, 20.0), t(30.0, 40.0)));
-    assert!(!tracks_crossed(t(30.0 + CROSSED_BY - 0.5, 20.0), t(30.0, 20.0)), "a shallow crossing is a real one");
-    assert!(!tracks_crossed(t(10.0, 20.0), t(40.0, 20.0)), "uncrossed");
-    assert!(!tracks_crossed(t(40.0, 20.0), None));
+    // The pair's first target is the right hand, its partner the left.
+    let by = PAIR_RULE.crossed_by;
+    assert!(PAIR_RULE.crossed(t(30.0, 40.0), t(30.0 + by + 0.5, 20.0)));
+    assert!(!PAIR_RULE.crossed(t(30.0, 20.0), t(30.0 + by - 0.5, 20.0)), "a shallow crossing is a real one");
+    assert!(!PAIR_RULE.crossed(t(40.0, 20.0), t(10.0, 20.0)), "uncrossed");
+    assert!(!PAIR_RULE.crossed(None, t(40.0, 20.0)));
 }
 
 #[test]
@@ -134,7 +127,7 @@ fn served_model_fades_the_circle_to_the_background_and_survives_its_file() {
     assert_eq!(expectd::modelfile::decode(&bytes).expect("decodes"), model);
     let Role::Saliency(saliency) = model.role else { panic!("hand model has the saliency role") };
     let frame = vec![0.5f32; SIDE * SIDE];
-    let state = StreamState { basis: None, track: Some(Track { x: 10.0, y: 20.0, radius: saliency.radius }) };
+    let state = StreamState { track: Some(Track { x: 10.0, y: 20.0, radius: saliency.radius }), ..StreamState::default() };
     let stepped = step(&model, &state, &frame).expect("steps");
     let filtered = stepped.result.filtered.expect("saliency filters");
     assert_eq!(filtered[20 * SIDE + 10], 0.5, "the circle's centre is untouched");
@@ -143,6 +136,46 @@ fn served_model_fades_the_circle_to_the_background_and_survives_its_file() {
     assert_eq!(filtered[40 * SIDE + 40], 0.0, "outside goes to the background");
     assert!(matches!(stepped.result.output, TaskOutput::Position { ref values, .. } if values.len() == 2));
     assert!(stepped.state.track.is_some());
+}
+
+#[test]
+fn the_served_pair_tracks_both_hands_and_survives_its_file() {
+    let tiny = TrainSize { sequences: 2, frames: 60, max_epochs: 3 };
+    let pair = synthetic_pair(tiny, 2).expect("trains");
+    let bytes = expectd::modelfile::encode(&pair).expect("encodes");
+    assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), 4, "a pair needs format version 4");
+    assert_eq!(expectd::modelfile::decode(&bytes).expect("decodes"), pair);
+    let Role::SaliencyPair(p) = &pair.role else { panic!("the served hand model is a pair") };
+    assert_eq!(p.partner, synthetic_model(Hand::Left, tiny, 2).expect("trains"), "the partner is the left hand's model");
+    // Two blobs far apart, the tracks on them: each region keeps its own blob, the reply's mask
+    // keeps both, and the state carries both tracks.
+    let blob = |x: f32, y: f32, col: f32, row: f32| if (col - x).hypot(row - y) <= 3.0 { 0.8 } else { 0.0 };
+    let frame: Vec<f32> = (0..SIDE * SIDE)
+        .map(|i| {
+            let (col, row) = ((i % SIDE) as f32, (i / SIDE) as f32);
+            blob(34.0, 30.0, col, row) + blob(12.0, 30.0, col, row)
+        })
+        .collect();
+    let track = |x, y| Some(Track { x, y, radius: p.first.radius });
+    let state = StreamState {
+        track: track(34.0, 30.0),
+        pair: Some(Box::new(PairState { partner: track(12.0, 30.0), ..PairState::default() })),
+        ..StreamState::default()
+    };
+    let stepped = step(&pair, &state, &frame).expect("steps");
+    let mask = stepped.result.expectation.as_deref().expect("the regions");
+    assert_eq!((mask[30 * SIDE + 34], mask[30 * SIDE + 12], mask[5 * SIDE + 24]), (1.0, 1.0, 0.0));
+    let partner = stepped.result.partner.as_deref().expect("the partner's answer");
+    assert!(matches!(partner.output, TaskOutput::Position { ref values, .. } if values.len() == 2));
+    let after = stepped.state.pair.as_deref().expect("the pair state");
+    assert_eq!(after.partner, partner.track);
+    assert_eq!(stepped.state.track, stepped.result.track);
+    let (right, left) = (stepped.state.track.expect("a track"), after.partner.expect("a track"));
+    assert!(right.x > 24.0 && left.x < 24.0, "each track stays on its side: right {right:?}, left {left:?}");
+    // A new stream: the two tracks start on different blobs.
+    let fresh = step(&pair, &StreamState::default(), &frame).expect("steps");
+    let (a, b) = (fresh.state.track.expect("a track"), fresh.state.pair.and_then(|p| p.partner).expect("a track"));
+    assert!((a.x - b.x).hypot(a.y - b.y) > 6.0, "the partner starts away from the first track: {a:?} {b:?}");
 }
 
 /// Writes `frames` as PNGs under `dir/frames/` and a labels file with the target's (and the

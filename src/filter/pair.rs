@@ -224,3 +224,35 @@ fn merge_regions(first: &mut StepResult, partner: &StepResult, frame: &[f32], ba
     first.difference = Some(frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect());
     first.filtered = Some(filtered);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const RULE: PairRule = PairRule {
+        edge: 1.0,
+        same_blob: 4.0,
+        exclusion_fit: 0.1,
+        apart: 6.0,
+        exclusion_frames: 2,
+        crossed_by: 12.0,
+        crossed_frames: 20,
+    };
+
+    #[test]
+    fn each_region_gives_up_the_other_side_only_when_the_tracks_are_apart() {
+        let t = |x, y| Some(Track { x, y, radius: 9.0 });
+        let [a, b] = RULE.avoidances([t(10.0, 20.0), t(24.0, 20.0)]);
+        assert_eq!((a.map(|a| (a.x, a.y)), b.map(|b| (b.x, b.y))), (Some((24.0, 20.0)), Some((10.0, 20.0))));
+        assert_eq!(RULE.avoidances([t(10.0, 20.0), t(10.0 + 0.9 * RULE.same_blob, 20.0)]), [None, None], "one blob");
+        assert_eq!(RULE.avoidances([t(10.0, 20.0), None]), [None, None]);
+    }
+
+    #[test]
+    fn a_rule_with_a_negative_length_or_no_exclusion_frames_is_refused() {
+        assert!(RULE.validate().is_ok());
+        assert!(PairRule { apart: -1.0, ..RULE }.validate().is_err());
+        assert!(PairRule { same_blob: f32::NAN, ..RULE }.validate().is_err());
+        assert!(PairRule { exclusion_frames: 0, ..RULE }.validate().is_err());
+    }
+}
