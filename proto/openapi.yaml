@@ -216,7 +216,12 @@ components:
           description: |
             By the model's readout: classes `{"class","label","probabilities"}`; positions
             `{"<axis>": pixels, .., "fit_errors", "units"}` (e.g. `x` for lane, `x`,`y` for hand);
-            detectors `{"fault","fault_type","probabilities"}`.
+            detectors `{"fault","fault_type","probabilities"}`. The saliency roles add
+            `"track": {"x","y","radius"}`: where the tracker holds the target after this frame (the
+            next frame's region is centred there; the axis values are the network's fit through this
+            frame's region, and the two differ when the track was kept on a lost frame, re-acquired
+            or exchanged). The saliency pair (the built-in hand model: both hands at once, the right
+            hand first) adds `"partner"` in the same shape for the second target (the left hand).
           additionalProperties: true
         expectation:
           type: array
@@ -230,7 +235,8 @@ components:
             Per input, |frame - expectation|. For a de-emphasising model with the two-frame surprise
             (the built-in lane model) it is the surprise the frame was filtered by: the smaller of its
             differences from the expectations of the last two frames, darker-than-expected inputs
-            counting double. For the saliency role (hand), what the salient region removed.
+            counting double. For the saliency roles (hand), what the salient regions removed (for a
+            pair, the expectation is the larger of the two regions' weights per input).
           items: { type: number }
         fault_score: { type: number, minimum: 0, maximum: 1 }
     StreamSummary:
@@ -256,7 +262,7 @@ components:
             cols: { type: integer }
             len: { type: integer }
             range: { type: array, items: { type: number }, minItems: 2, maxItems: 2 }
-        role: { type: string, enum: [deemphasize, emphasize, saliency, observe] }
+        role: { type: string, enum: [deemphasize, emphasize, saliency, saliency_pair, observe] }
         expectation: { type: string, enum: [task_hidden, predictor, a_priori] }
         version: { type: string, description: "CRC-32 of the model file." }
         output:

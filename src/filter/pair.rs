@@ -136,8 +136,17 @@ impl Pair {
 /// What `model` finds in the whole `frame` once `other`'s plain circle (at `saliency`'s base
 /// radius) is moved to the background. `None` without a two-axis position readout.
 pub fn exclusion_search(model: &Model, saliency: &Saliency, frame: &[f32], other: &Track) -> Option<Sighting> {
-    let circle = saliency.mask(model.shape, Some(&Track { radius: saliency.radius, ..*other }));
-    let excluded: Vec<f32> = frame.iter().zip(&model.background).zip(&circle).map(|((&x, &b), &m)| x + m * (b - x)).collect();
+    // Only the circle's bounding box changes.
+    let circle = saliency.region(model.shape, &Track { radius: saliency.radius, ..*other }, None);
+    let (window, width) = (&circle.window, circle.window.cols.len());
+    let mut excluded = frame.to_vec();
+    if width > 0 {
+        for (row, weights) in window.rows.clone().zip(circle.weights.chunks_exact(width)) {
+            let first = row * window.width + window.cols.start;
+            let (xs, bs) = (&mut excluded[first..first + width], &model.background[first..first + width]);
+            xs.iter_mut().zip(bs).zip(weights).for_each(|((x, &b), &m)| *x += m * (b - *x));
+        }
+    }
     let output = read(model, run_task(model, &excluded).0);
     match position(model, &output) {
         (Some(fit_error), Some((x, y, peak))) => Some(Sighting { x, y, peak, fit_error }),
