@@ -1,24 +1,33 @@
 //! The models that ship inside the binary, and extra or replacement ones from a folder.
 //!
-//! Each built-in model is a `models/<name>.model` file written by `expectd train <name>` with a
-//! fixed seed and embedded at compile time. To add one, train it and add a line to [`BUILTIN`].
+//! Each built-in model is a `models/<name>.model` file written by `expectd train` with a fixed
+//! seed and embedded at compile time. To add one, train it and add a line to [`BUILTIN`].
 
 use std::path::Path;
 
 use crate::filter::Model;
 use crate::modelfile::{self, ModelFileError};
 
-/// (file name, encoded model file) for every built-in model.
-pub const BUILTIN: &[(&str, &[u8])] = &[
-    ("cross.model", include_bytes!("../models/cross.model")),
-    ("hand.model", include_bytes!("../models/hand.model")),
-    ("lane.model", include_bytes!("../models/lane.model")),
-    ("wafer.model", include_bytes!("../models/wafer.model")),
+/// A model that ships inside the binary.
+pub struct Builtin {
+    pub file: &'static str,
+    /// The `expectd train` arguments (before `--seed 1 --out FILE`) that make it.
+    pub train: &'static [&'static str],
+    /// The encoded model file.
+    pub bytes: &'static [u8],
+}
+
+pub const BUILTIN: &[Builtin] = &[
+    Builtin { file: "cross.model", train: &["cross"], bytes: include_bytes!("../models/cross.model") },
+    Builtin { file: "hand.model", train: &["hand"], bytes: include_bytes!("../models/hand.model") },
+    Builtin { file: "hands.model", train: &["hand", "--hand", "both"], bytes: include_bytes!("../models/hands.model") },
+    Builtin { file: "lane.model", train: &["lane"], bytes: include_bytes!("../models/lane.model") },
+    Builtin { file: "wafer.model", train: &["wafer"], bytes: include_bytes!("../models/wafer.model") },
 ];
 
 /// The built-in models, decoded and validated.
 pub fn builtin_models() -> Result<Vec<Model>, ModelFileError> {
-    BUILTIN.iter().map(|(_, bytes)| modelfile::decode(bytes)).collect()
+    BUILTIN.iter().map(|b| modelfile::decode(b.bytes)).collect()
 }
 
 /// Every `*.model` file in `dir`, in file-name order.
@@ -56,8 +65,8 @@ mod tests {
     #[test]
     fn every_builtin_model_decodes_and_is_named_for_its_file() {
         let models = builtin_models().expect("built-in models decode");
-        for ((file, _), model) in BUILTIN.iter().zip(&models) {
-            assert_eq!(format!("{}.model", model.name), *file);
+        for (builtin, model) in BUILTIN.iter().zip(&models) {
+            assert_eq!(format!("{}.model", model.name), builtin.file);
         }
     }
 

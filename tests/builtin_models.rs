@@ -1,4 +1,4 @@
-//! Each built-in model in `models/` is exactly what `expectd train <kind> --seed 1` makes today,
+//! Each built-in model in `models/` is exactly what its `expectd train ... --seed 1` makes today,
 //! so what the server embeds is reproducible from the code and the seed.
 
 use clap::Parser;
@@ -7,17 +7,20 @@ use clap::Parser;
 fn every_built_in_model_is_what_train_seed_1_makes() {
     let dir = tempfile::tempdir().expect("temp dir");
     let mut stale = Vec::new();
-    for (file, shipped) in expectd::builtin::BUILTIN {
-        let kind = file.trim_end_matches(".model");
-        let out = dir.path().join(file);
+    for builtin in expectd::builtin::BUILTIN {
+        let out = dir.path().join(builtin.file);
         let out_arg = out.to_string_lossy().into_owned();
-        let cli = expectd::cli::Cli::try_parse_from(["expectd", "train", kind, "--seed", "1", "--out", &out_arg])
-            .expect("valid command");
+        let tail = ["--seed", "1", "--out", &out_arg];
+        let args = ["expectd", "train"].iter().chain(builtin.train).chain(&tail);
+        let cli = expectd::cli::Cli::try_parse_from(args).expect("valid command");
         expectd::cli::run(cli).expect("trains");
         let built = std::fs::read(&out).expect("written");
-        if built != *shipped {
-            stale.push(kind.to_string());
+        if built != builtin.bytes {
+            stale.push(builtin.file);
         }
     }
-    assert!(stale.is_empty(), "stale built-in models {stale:?}: run `expectd train <kind> --seed 1 --out models/<kind>.model`");
+    assert!(
+        stale.is_empty(),
+        "stale built-in models {stale:?}: run `expectd train <recipe> --seed 1 --out models/<file>` (builtin::BUILTIN)"
+    );
 }

@@ -107,7 +107,7 @@ async fn seq_retries_replay_older_seqs_conflict_and_gaps_drop_the_expectation() 
         .flatten()
         .filter_map(|m| m["name"].as_str().map(String::from))
         .collect();
-    let builtin: Vec<&str> = expectd::builtin::BUILTIN.iter().map(|(file, _)| file.trim_end_matches(".model")).collect();
+    let builtin: Vec<&str> = expectd::builtin::BUILTIN.iter().map(|b| b.file.trim_end_matches(".model")).collect();
     assert!(names.iter().any(|n| n == "cross2"), "{names:?}");
     assert!(builtin.iter().all(|b| names.iter().any(|n| n == b)), "{names:?} misses a built-in");
     assert_eq!(server.frame("t", "cross", None, &frame(0)).await.status, StatusCode::OK);

@@ -66,6 +66,11 @@ async fn a_restarted_server_continues_every_stream_as_if_it_had_not_stopped() {
             reference.frame(stream, "cross", seq, &frame(i)).await;
         }
     }
+    // A stream of the two-hand pair model: its second track and counters are state too.
+    for i in 0..4 {
+        assert_eq!(first.frame("hands", "hands", None, &hands_frame(i)).await.status, StatusCode::OK);
+        reference.frame("hands", "hands", None, &hands_frame(i)).await;
+    }
     let last_reply = first.frame("one", "cross", Some(103), &frame(3)).await.body;
     let summary = first.get("/v1/streams/two").await.json();
     first.stop().await.expect("clean stop");
@@ -82,6 +87,16 @@ async fn a_restarted_server_continues_every_stream_as_if_it_had_not_stopped() {
             assert_eq!(got.status, StatusCode::OK);
             assert_eq!(got.body, want.body, "{stream} frame {i}");
         }
+    }
+    for i in 4..8 {
+        let (got, want) = (
+            restarted.frame("hands", "hands", None, &hands_frame(i)).await,
+            reference.frame("hands", "hands", None, &hands_frame(i)).await,
+        );
+        assert_eq!(got.status, StatusCode::OK);
+        assert_eq!(got.body, want.body, "hands frame {i}");
+        let output = &got.json()["output"];
+        assert!(output["track"]["x"].is_number() && output["partner"]["track"]["x"].is_number(), "{output}");
     }
     restarted.stop().await.expect("stop");
 

@@ -126,7 +126,8 @@ impl Store {
                 {
                     let state = lock(&slot.state);
                     let SlotState::Live(stream) = &*state else { continue };
-                    let record = StreamV3 { base: StreamV2::of(&id, stream), prev_pair: stream.prev.pair.as_deref().map(PairV3::of) };
+                    let record =
+                        StreamV3 { base: StreamV2::of(&id, stream), prev_pair: stream.prev.pair.as_deref().map(PairV3::of) };
                     body = postcard::to_extend(&record, std::mem::take(&mut body))
                         .map_err(|e| SnapshotError::Corrupt { path: path.display().to_string(), what: e.to_string() })?;
                 }

@@ -131,6 +131,18 @@ pub fn frame(i: usize) -> Vec<f32> {
     (0..100).map(|j| ((i * 37 + j * 11 + (i * j) % 7) % 101) as f32 / 100.0).collect()
 }
 
+/// A 48×48 difference image with two hand-sized blobs, moving with `i` (for the hand models).
+pub fn hands_frame(i: usize) -> Vec<f32> {
+    let (a, b) = (30.0 + (i % 5) as f32, 14.0 - (i % 3) as f32);
+    (0..48 * 48)
+        .map(|k| {
+            let (col, row) = ((k % 48) as f32, (k / 48) as f32);
+            let blob = |x: f32, y: f32| if (col - x).hypot(row - y) <= 3.0 { 0.8 } else { 0.0 };
+            blob(a, 28.0) + blob(b, 30.0)
+        })
+        .collect()
+}
+
 /// The pure step run over `frames` in order: what a stream must reply.
 pub fn expected_results(model: &Model, frames: &[Vec<f32>]) -> Vec<StepResult> {
     let mut state = StreamState::default();

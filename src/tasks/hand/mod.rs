@@ -10,7 +10,8 @@
 //! (measured in BENCHMARKS.md, `## Hand`).
 //!
 //! - [`scene`]: the seeded person generator.
-//! - [`train`]: the networks and the served model (`expectd train hand`: both hands at once).
+//! - [`train`]: the networks and the served models (`expectd train hand`: the right hand;
+//!   `--hand both`: both hands at once, the built-in `hands`).
 //! - [`track`]: the four methods of Table 1, one hand at a time or both hands at once.
 //! - [`eval`]: the distance rule, counts and reports (`expectd eval hand`).
 //! - [`user`]: the same on users' labelled frames.
@@ -74,10 +75,10 @@ pub struct TrainArgs {
     pub seed: u64,
     #[arg(long, default_value = "models/hand.model")]
     pub out: PathBuf,
-    /// A one-hand model following this hand (left or right); without it, both hands at once
-    /// (the pair: the right hand's network first, so `x` and `y` are the right hand's).
-    #[arg(long)]
-    pub hand: Option<String>,
+    /// Which hand the model follows: left, right, or both at once (the pair, named `hands`: the
+    /// right hand's network first, so `x` and `y` are the right hand's and `partner` the left's).
+    #[arg(long, default_value = "right")]
+    pub hand: String,
 }
 
 fn parse_hand(name: &str) -> Result<Hand, Error> {
@@ -128,14 +129,16 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
 }
 
 pub fn train(args: &TrainArgs) -> Result<(), Error> {
-    let (mut model, tracks) = match &args.hand {
-        Some(name) => {
-            let hand = parse_hand(name)?;
-            (train::synthetic_model(hand, TrainSize::FULL, args.seed)?, format!("the {} hand", hand.name()))
-        }
-        None => (train::synthetic_pair(TrainSize::FULL, args.seed)?, "both hands, the right one first".to_string()),
+    let (model, tracks) = if args.hand == "both" {
+        let mut pair = train::synthetic_pair(TrainSize::FULL, args.seed)?;
+        pair.name = "hands".into();
+        (pair, "both hands, the right one first".to_string())
+    } else {
+        let hand = parse_hand(&args.hand)?;
+        let mut model = train::synthetic_model(hand, TrainSize::FULL, args.seed)?;
+        model.name = "hand".into();
+        (model, format!("the {} hand", hand.name()))
     };
-    model.name = "hand".into();
     crate::modelfile::save(&model, &args.out)?;
     eprintln!("wrote {} (tracks {tracks})", args.out.display());
     Ok(())

@@ -25,8 +25,7 @@
 use super::scene::{HAND_RADIUS, SIDE};
 use crate::filter::readout::fit_gaussian;
 use crate::filter::{
-    step, Axis, FrameError, Model, ModelError, Pair, PairRule, PairState, Readout, Role, Saliency, StreamState, TaskOutput,
-    Track,
+    step, Axis, FrameError, Model, ModelError, Pair, PairRule, PairState, Readout, Role, Saliency, StreamState, TaskOutput, Track,
 };
 
 pub const HEURISTIC_SPREAD: f32 = 12.0;
@@ -100,14 +99,7 @@ impl<'a> Tracker<'a> {
             _ => &[],
         };
         let track = saliency.filter(|_| method.salient()).map(|s| Track { x: start.0, y: start.1, radius: s.radius });
-        Tracker {
-            model,
-            saliency,
-            axes,
-            method,
-            state: StreamState { track, ..StreamState::default() },
-            last: start,
-        }
+        Tracker { model, saliency, axes, method, state: StreamState { track, ..StreamState::default() }, last: start }
     }
 
     fn step(&mut self, frame: &[f32]) -> Result<Estimate, FrameError> {
@@ -199,7 +191,10 @@ pub fn track_both(pair: &Model, frames: &[Vec<f32>], starts: [(f32, f32); 2]) ->
     let partner_radius = p.partner_saliency().map_or(p.first.radius, |s| s.radius);
     let mut state = StreamState {
         track: track(starts[1], &p.first),
-        pair: Some(Box::new(PairState { partner: Some(Track { x: starts[0].0, y: starts[0].1, radius: partner_radius }), ..PairState::default() })),
+        pair: Some(Box::new(PairState {
+            partner: Some(Track { x: starts[0].0, y: starts[0].1, radius: partner_radius }),
+            ..PairState::default()
+        })),
         ..StreamState::default()
     };
     let mut out = [Vec::with_capacity(frames.len()), Vec::with_capacity(frames.len())];
@@ -212,7 +207,9 @@ pub fn track_both(pair: &Model, frames: &[Vec<f32>], starts: [(f32, f32); 2]) ->
         for (((estimates, radius), seen), start) in out.iter_mut().zip(radii).zip(seen).zip(starts) {
             let last = estimates.last().map_or(start, |e: &Estimate| (e.x, e.y));
             let (fit_error, at) = match seen {
-                Some((TaskOutput::Position { fit_errors, .. }, Some(t))) => (fit_errors.iter().copied().fold(0.0, f32::max), (t.x, t.y)),
+                Some((TaskOutput::Position { fit_errors, .. }, Some(t))) => {
+                    (fit_errors.iter().copied().fold(0.0, f32::max), (t.x, t.y))
+                }
                 _ => (f32::INFINITY, last),
             };
             estimates.push(Estimate { x: at.0, y: at.1, fit_error, radius });
