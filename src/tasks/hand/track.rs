@@ -201,8 +201,17 @@ pub fn exclusion_search(
     frame: &[f32],
     other: &Track,
 ) -> Result<Option<Sighting>, FrameError> {
-    let circle = saliency.mask(model.shape, Some(&Track { radius: saliency.radius, ..*other }));
-    let excluded: Vec<f32> = frame.iter().zip(&model.background).zip(&circle).map(|((&x, &b), &m)| x + m * (b - x)).collect();
+    // Only the circle's bounding box changes.
+    let circle = saliency.region(model.shape, &Track { radius: saliency.radius, ..*other }, None);
+    let (window, width) = (&circle.window, circle.window.cols.len());
+    let mut excluded = frame.to_vec();
+    if width > 0 {
+        for (row, weights) in window.rows.clone().zip(circle.weights.chunks_exact(width)) {
+            let first = row * window.width + window.cols.start;
+            let (xs, bs) = (&mut excluded[first..first + width], &model.background[first..first + width]);
+            xs.iter_mut().zip(bs).zip(weights).for_each(|((x, &b), &m)| *x += m * (b - *x));
+        }
+    }
     let stepped = step(model, &StreamState::default(), &excluded)?;
     Ok(match stepped.result.output {
         TaskOutput::Position { values, fit_errors, units } if values.len() == 2 => Some(Sighting {
