@@ -1,5 +1,6 @@
 //! Hand tracking (paper §3.3, Table 1) on small sizes: the expectation beats the bare network,
-//! user frames load and score, the served model survives its file format.
+//! tracking both hands re-acquires by exclusion and exchanges swapped tracks, user frames load and
+//! score, the served model survives its file format.
 
 use expectd::filter::{step, Axis, Model, Readout, Role, StreamState, TaskOutput, Track};
 use expectd::report::write_grey_png;

@@ -245,15 +245,18 @@ const HAND_WIDTH: f32 = 2.0 * HAND_RADIUS;
 /// with the circle on the target; a find on no hand mostly fits worse: median 0.19 against 0.07
 /// on development seeds 11..30). Chosen on development seeds 11..30 and 60..89 among 0.06–0.2.
 pub const EXCLUSION_FIT: f32 = 0.1;
-/// Frames in a row the exclusion search must find the same blob before the track jumps to it (one
-/// frame jumped too often onto passing clutter; 2 and 3 chosen among 1–6 on development seeds).
+/// Frames in a row the exclusion search must find the same blob before the track jumps to it (on
+/// one frame it jumped too often onto passing clutter; chosen among 1–6 on development seeds
+/// 11..30 and 60..89, 3 within a point).
 pub const EXCLUSION_FRAMES: u32 = 2;
 /// Two tracks crossed (the left hand's track right of the right hand's) by more than this many
 /// pixels for [`CROSSED_FRAMES`] frames in a row have swapped hands, and are exchanged: real
 /// crossings that deep never lasted 20 frames in the generator's test scenes (on development seeds
 /// 11..30 and 60..89, 8 of 45 000 frames lie beyond the 20th frame of such a crossing), while
-/// swapped tracks stay crossed for as long as the hands are uncrossed.
+/// swapped tracks stay crossed for as long as the hands are uncrossed. Other depth : duration
+/// pairs (8 : 30, 12 : 10, 16 : 5, 16 : 10, 20 : 5) were within half a point on those seeds.
 pub const CROSSED_BY: f32 = 12.0;
+/// See [`CROSSED_BY`].
 pub const CROSSED_FRAMES: usize = 20;
 
 /// Tracks both hands of one sequence at once with `method` (the joint a-priori expectation: each
