@@ -152,12 +152,16 @@ pub fn track(model: &Model, method: Method, frames: &[Vec<f32>], start: (f32, f3
 ///   against 0.07 on 11..30); among 0.06–0.2 on 11..30 and 60..89;
 /// - `apart`, a hand's width: a find nearer than this to the track's own output or to the other
 ///   track is not somewhere else;
-/// - `exclusion_frames` 2: one frame jumped too often onto passing clutter (among 1–6);
+/// - `exclusion_frames` 2: on one frame it jumped too often onto passing clutter (among 1–6 on
+///   11..30 and 60..89, 3 within a point);
 /// - `crossed_by` 12, `crossed_frames` 20: the left hand's track (the partner) right of the right
 ///   hand's by more than 12 px for 20 frames in a row means the two have swapped hands; real
 ///   crossings that deep never lasted 20 frames in the generator's test scenes (on 11..30 and
 ///   60..89, 8 of 45 000 frames lie beyond the 20th frame of such a crossing), while swapped
-///   tracks stay crossed for as long as the hands are uncrossed.
+///   tracks stay crossed for as long as the hands are uncrossed; other depth : duration pairs
+///   (8 : 30, 12 : 10, 16 : 5, 16 : 10, 20 : 5) were within half a point on those seeds. This is
+///   a body prior (hands are mostly on their own side): for other scenes, restate it or set
+///   `crossed_frames` to 0.
 pub const PAIR_RULE: PairRule = PairRule {
     edge: 1.0,
     same_blob: 4.0,
