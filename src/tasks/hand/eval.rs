@@ -329,8 +329,10 @@ fn without_widening(model: &Model) -> Model {
     fixed
 }
 
+/// Two decimals: one frame of 4 500 is 0.022 points, so one decimal could round a figure up onto
+/// the 95% target (94.96 to 95.0).
 fn round(v: f32) -> f32 {
-    (v * 10.0).round() / 10.0
+    (v * 100.0).round() / 100.0
 }
 
 pub fn methods_json(counts: &BTreeMap<(&'static str, &'static str), Counts>, hands: &[Hand]) -> Value {
@@ -422,7 +424,7 @@ pub fn print_counts(counts: &BTreeMap<(&'static str, &'static str), Counts>, han
         for &hand in hands {
             if let Some(c) = counts.get(&(name, hand.name())) {
                 println!(
-                    "{:<34} {:>6} {:>8.1}% {:>6} {:>6} {:>6}",
+                    "{:<34} {:>6} {:>8.2}% {:>6} {:>6} {:>6}",
                     name,
                     hand.name(),
                     c.percent(hand),
