@@ -4,10 +4,14 @@
 //! salient circle around the last estimate is what keeps it on the right one. Alone it does so
 //! far from always: when the other hand comes within a circle's width the track can swap to it.
 //! Tracking both hands at once, each circle giving up the side of the frame nearer the other
-//! hand's track, removes most of those swaps (measured in BENCHMARKS.md, `## Hand`).
+//! hand's track, removes most of those swaps; knowing the other track also brings a lost one
+//! back: the whole frame with the other hand's circle moved to the background shows the network
+//! only its own hand among the clutter, and two tracks that stay crossed are exchanged
+//! (measured in BENCHMARKS.md, `## Hand`).
 //!
 //! - [`scene`]: the seeded person generator.
-//! - [`train`]: the network and the served model (`expectd train hand`, the right hand).
+//! - [`train`]: the networks and the served models (`expectd train hand`: the right hand;
+//!   `--hand both`: both hands at once, the built-in `hands`).
 //! - [`track`]: the four methods of Table 1, one hand at a time or both hands at once.
 //! - [`eval`]: the distance rule, counts and reports (`expectd eval hand`).
 //! - [`user`]: the same on users' labelled frames.
@@ -71,7 +75,8 @@ pub struct TrainArgs {
     pub seed: u64,
     #[arg(long, default_value = "models/hand.model")]
     pub out: PathBuf,
-    /// Which hand the network follows.
+    /// Which hand the model follows: left, right, or both at once (the pair, named `hands`: the
+    /// right hand's network first, so `x` and `y` are the right hand's and `partner` the left's).
     #[arg(long, default_value = "right")]
     pub hand: String,
 }
@@ -124,11 +129,18 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
 }
 
 pub fn train(args: &TrainArgs) -> Result<(), Error> {
-    let hand = parse_hand(&args.hand)?;
-    let mut model = train::synthetic_model(hand, TrainSize::FULL, args.seed)?;
-    model.name = "hand".into();
+    let (model, tracks) = if args.hand == "both" {
+        let mut pair = train::synthetic_pair(TrainSize::FULL, args.seed)?;
+        pair.name = "hands".into();
+        (pair, "both hands, the right one first".to_string())
+    } else {
+        let hand = parse_hand(&args.hand)?;
+        let mut model = train::synthetic_model(hand, TrainSize::FULL, args.seed)?;
+        model.name = "hand".into();
+        (model, format!("the {} hand", hand.name()))
+    };
     crate::modelfile::save(&model, &args.out)?;
-    eprintln!("wrote {} (tracks the {} hand)", args.out.display(), hand.name());
+    eprintln!("wrote {} (tracks {tracks})", args.out.display());
     Ok(())
 }
 
