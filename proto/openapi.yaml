@@ -236,7 +236,9 @@ components:
             (the built-in lane model) it is the surprise the frame was filtered by: the smaller of its
             differences from the expectations of the last two frames, darker-than-expected inputs
             counting double. For the saliency roles (hand), what the salient regions removed (for a
-            pair, the expectation is the larger of the two regions' weights per input).
+            pair, the expectation is the larger of the two regions' weights per input). For the
+            wafer model the detector reads the difference across the chamber's drift direction;
+            `expectation` and `difference` here stay the plain prediction and |frame - expectation|.
           items: { type: number }
         fault_score: { type: number, minimum: 0, maximum: 1 }
     StreamSummary:
