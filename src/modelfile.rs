@@ -138,8 +138,10 @@ pub fn decode(bytes: &[u8]) -> Result<Model, ModelFileError> {
     }
     let file: ModelV1 = postcard::from_bytes(body).map_err(|e| ModelFileError::Decode(e.to_string()))?;
     let model = file.into_model()?;
-    if version_needed(&model) > version {
-        return Err(bad("the model's role needs a newer format version than its header says"));
+    // Every file is written in the oldest version that holds its model, so any other version in
+    // the header is damage (the checksum covers only the body).
+    if version_needed(&model) != version {
+        return Err(bad("the header's format version is not the one the model's role needs"));
     }
     if model.kind != kind || model.shape.rows() != rows || model.shape.cols() != cols {
         return Err(ModelFileError::HeaderMismatch {

@@ -103,6 +103,13 @@ fn damaged_model_files_give_clear_errors_not_panics() {
     newer[8..10].copy_from_slice(&(FORMAT_VERSION + 1).to_le_bytes());
     let err = modelfile::decode(&newer).expect_err("newer version");
     assert!(matches!(err, ModelFileError::Version { found } if found == FORMAT_VERSION + 1), "{err}");
+    // Any other supported version in the header is damage too: a file is always written in the
+    // oldest version that holds its model (version 1 here), and the checksum covers only the body.
+    for version in 2..=FORMAT_VERSION {
+        let mut relabelled = bytes.clone();
+        relabelled[8..10].copy_from_slice(&version.to_le_bytes());
+        assert!(modelfile::decode(&relabelled).is_err(), "a version-1 body under a version-{version} header");
+    }
 
     let mut flipped = bytes.clone();
     let last = flipped.len() - 1;
