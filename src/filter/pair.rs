@@ -16,7 +16,7 @@
 
 use super::saliency::{self, position};
 use super::step::{read, run_task};
-use super::{Avoid, Model, ModelError, Role, Saliency, Step, StepResult, StreamState, Track};
+use super::{Avoid, Model, ModelError, Region, Role, Saliency, Step, StepResult, StreamState, Track};
 
 /// A pair model's second target and the rules that join the two.
 #[derive(Clone, Debug, PartialEq)]
@@ -136,8 +136,12 @@ impl Pair {
 /// What `model` finds in the whole `frame` once `other`'s plain circle (at `saliency`'s base
 /// radius) is moved to the background. `None` without a two-axis position readout.
 pub fn exclusion_search(model: &Model, saliency: &Saliency, frame: &[f32], other: &Track) -> Option<Sighting> {
+    excluding(model, frame, &saliency.region(model.shape, &Track { radius: saliency.radius, ..*other }, None))
+}
+
+/// What `model` finds in the whole `frame` once `circle` is moved to the background.
+fn excluding(model: &Model, frame: &[f32], circle: &Region) -> Option<Sighting> {
     // Only the circle's bounding box changes.
-    let circle = saliency.region(model.shape, &Track { radius: saliency.radius, ..*other }, None);
     let (window, width) = (&circle.window, circle.window.cols.len());
     let mut excluded = frame.to_vec();
     if width > 0 {
@@ -174,23 +178,36 @@ pub(super) fn step(model: &Model, pair: &Pair, state: &StreamState, frame: &[f32
     }
     let avoid = rule.avoidances(before);
     let targets: [(&Model, &Saliency); 2] = [(model, &pair.first), (&pair.partner, partner_saliency)];
+    // Each track's plain circle serves its own region (before the split) and, when the radius
+    // and core agree, the other target's exclusion search: built once (a fifth of the step).
+    let circles = [0, 1].map(|j| before[j].map(|t| targets[j].1.circle(model.shape, &t)));
     let mut tracks = [None; 2];
     let mut steps = Vec::with_capacity(2);
     for (k, &(target, region)) in targets.iter().enumerate() {
         let own = StreamState { track: before[k], ..StreamState::default() };
-        let stepped = saliency::step(target, &own, frame, region, avoid[k].as_ref());
+        let seen = match (&circles[k], before[k], avoid[k]) {
+            (Some(c), Some(t), Some(a)) => Some(c.clone().avoiding(&t, &a)),
+            (c, _, _) => c.clone(),
+        };
+        let stepped = saliency::step_through(target, &own, frame, region, seen);
         tracks[k] = stepped.state.track;
+        let exclusion = |other: &Track| match &circles[1 - k] {
+            Some(c) if before[1 - k] == Some(*other) && other.radius == region.radius && targets[1 - k].1.core == region.core => {
+                excluding(target, frame, c)
+            }
+            _ => exclusion_search(target, region, frame, other),
+        };
         if before[k].is_none() {
             // A new stream: the target with no track yet starts where its network finds it
             // with the other target's circle moved to the background, so the two do not start
             // on one blob.
             if let Some(other) = before[1 - k].or(tracks[1 - k]) {
-                if let Some(f) = exclusion_search(target, region, frame, &other) {
+                if let Some(f) = exclusion(&other) {
                     tracks[k] = Some(Track { x: f.x, y: f.y, radius: region.radius });
                 }
             }
         } else if let (Some(other), Some(local)) = (before[1 - k], position(target, &stepped.result.output).1) {
-            let found = exclusion_search(target, region, frame, &other).filter(|f| {
+            let found = exclusion(&other).filter(|f| {
                 let apart = |x: f32, y: f32| (f.x - x).hypot(f.y - y) > rule.apart;
                 f.fit_error < rule.exclusion_fit && f.peak > local.2 && apart(local.0, local.1) && apart(other.x, other.y)
             });

@@ -99,6 +99,21 @@ pub struct Region {
 }
 
 impl Region {
+    /// This region, centred at `t`, giving up the side of `avoid`: each weight times
+    /// [`Avoid::weight`].
+    pub fn avoiding(mut self, t: &Track, avoid: &Avoid) -> Region {
+        let Some(split) = avoid.split(t) else { return self };
+        let width = self.window.cols.len().max(1);
+        for (row, ws) in self.window.rows.clone().zip(self.weights.chunks_exact_mut(width)) {
+            for (col, w) in self.window.cols.clone().zip(ws) {
+                if *w > 0.0 {
+                    *w *= split.weight(col as f32, row as f32);
+                }
+            }
+        }
+        self
+    }
+
     /// The weights as a whole frame of `len` inputs (0 beyond the box).
     pub fn scatter(&self, len: usize) -> Vec<f32> {
         let mut all = vec![0.0; len];
@@ -157,6 +172,15 @@ impl Saliency {
     /// box every weight is 0. With `avoid`, each weight is also multiplied by
     /// [`Avoid::weight`].
     pub fn region(&self, shape: Shape, t: &Track, avoid: Option<&Avoid>) -> Region {
+        let plain = self.circle(shape, t);
+        match avoid {
+            Some(a) => plain.avoiding(t, a),
+            None => plain,
+        }
+    }
+
+    /// The plain circle's region (no side given up).
+    pub(super) fn circle(&self, shape: Shape, t: &Track) -> Region {
         let core = self.core * t.radius;
         let (core2, radius2) = (core * core, t.radius * t.radius);
         let span = |centre: f32, len: usize| {
@@ -165,23 +189,18 @@ impl Saliency {
             lo..hi.max(lo)
         };
         let window = Window { width: shape.cols(), rows: span(t.y, shape.rows()), cols: span(t.x, shape.cols()) };
-        let split = avoid.and_then(|a| a.split(t));
         let mut weights = Vec::with_capacity(window.len());
         for row in window.rows.clone() {
             let dy2 = (row as f32 - t.y).powi(2);
             for col in window.cols.clone() {
                 // Squared distances first: only the thin ring between core and radius needs a root.
                 let d2 = (col as f32 - t.x).powi(2) + dy2;
-                let w = if d2 <= core2 {
+                weights.push(if d2 <= core2 {
                     1.0
                 } else if d2 >= radius2 {
                     0.0
                 } else {
                     0.5 * (1.0 + (std::f32::consts::PI * (d2.sqrt() - core) / (t.radius - core)).cos())
-                };
-                weights.push(match split {
-                    Some(split) if w > 0.0 => w * split.weight(col as f32, row as f32),
-                    _ => w,
                 });
             }
         }
@@ -221,8 +240,19 @@ impl Saliency {
 /// A-priori saliency around the last position, giving up the side of `avoid` if given. With no
 /// track yet the whole frame is seen.
 pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: &Saliency, avoid: Option<&Avoid>) -> Step {
-    let Some(track) = state.track.as_ref() else { return whole_frame(model, frame, saliency) };
-    let region = saliency.region(model.shape, track, avoid);
+    let region = state.track.as_ref().map(|t| saliency.region(model.shape, t, avoid));
+    step_through(model, state, frame, saliency, region)
+}
+
+/// [`step`] through a region already made for the state's track (`None` without a track).
+pub(super) fn step_through(
+    model: &Model,
+    state: &StreamState,
+    frame: &[f32],
+    saliency: &Saliency,
+    region: Option<Region>,
+) -> Step {
+    let (Some(track), Some(region)) = (state.track.as_ref(), region) else { return whole_frame(model, frame, saliency) };
     let values = region.weighted(frame, &model.background);
     let filtered = region.seen(&values, &model.background);
     let units = run_window(model, &region, &values).unwrap_or_else(|| run_task(model, &filtered).0);
