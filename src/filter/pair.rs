@@ -136,7 +136,7 @@ impl Pair {
 /// What `model` finds in the whole `frame` once `other`'s plain circle (at `saliency`'s base
 /// radius) is moved to the background. `None` without a two-axis position readout.
 pub fn exclusion_search(model: &Model, saliency: &Saliency, frame: &[f32], other: &Track) -> Option<Sighting> {
-    excluding(model, frame, &saliency.region(model.shape, &Track { radius: saliency.radius, ..*other }, None))
+    excluding(model, frame, &saliency.circle(model.shape, &Track { radius: saliency.radius, ..*other }))
 }
 
 /// What `model` finds in the whole `frame` once `circle` is moved to the background.
@@ -182,8 +182,10 @@ pub(super) fn step(model: &Model, pair: &Pair, state: &StreamState, frame: &[f32
     // and core agree, the other target's exclusion search: built once (a fifth of the step).
     let circles = [0, 1].map(|j| before[j].map(|t| targets[j].1.circle(model.shape, &t)));
     let mut tracks = [None; 2];
-    let mut steps = Vec::with_capacity(2);
-    for (k, &(target, region)) in targets.iter().enumerate() {
+    // One target's step and search; the first target's runs first so that, on a new stream, the
+    // partner can start away from the first's new track.
+    let mut step_target = |k: usize| {
+        let (target, region) = targets[k];
         let own = StreamState { track: before[k], ..StreamState::default() };
         let seen = match (&circles[k], before[k], avoid[k]) {
             (Some(c), Some(t), Some(a)) => Some(c.clone().avoiding(&t, &a)),
@@ -220,13 +222,10 @@ pub(super) fn step(model: &Model, pair: &Pair, state: &StreamState, frame: &[f32
                 tracks[k] = Some(Track { x: c.x, y: c.y, radius: region.radius });
             }
         }
-        steps.push(stepped.result);
-    }
-    let partner = steps.pop();
-    let first = steps.pop();
-    let (Some(mut first), Some(partner)) = (first, partner) else {
-        return saliency::step(model, state, frame, &pair.first, None);
+        stepped.result
     };
+    let mut first = step_target(0);
+    let partner = step_target(1);
     merge_regions(&mut first, &partner, frame, &model.background);
     first.fault_score = first.fault_score.max(partner.fault_score);
     first.track = tracks[0];

@@ -78,66 +78,48 @@ fn saliency_of(model: &Model) -> Option<&Saliency> {
     }
 }
 
-/// One tracker's place in a sequence: the stream state it steps with and the position it reports.
-#[derive(Clone, Debug)]
-struct Tracker<'a> {
-    model: &'a Model,
-    saliency: Option<Saliency>,
-    axes: &'a [Axis],
-    method: Method,
-    state: StreamState,
-    last: (f32, f32),
-}
-
-impl<'a> Tracker<'a> {
-    /// Units are read as pixels, so the model must have a 48-unit-per-48-pixel readout (the hand
-    /// model does).
-    fn new(model: &'a Model, method: Method, start: (f32, f32)) -> Self {
-        let saliency = saliency_of(model).copied();
-        let axes: &[Axis] = match model.task.as_ref().map(|t| &t.readout) {
-            Some(Readout::Gaussian { axes }) => axes,
-            _ => &[],
-        };
-        let track = saliency.filter(|_| method.salient()).map(|s| Track { x: start.0, y: start.1, radius: s.radius });
-        Tracker { model, saliency, axes, method, state: StreamState { track, ..StreamState::default() }, last: start }
-    }
-
-    fn step(&mut self, frame: &[f32]) -> Result<Estimate, FrameError> {
-        let method = self.method;
-        let input_state = if method.salient() { self.state.clone() } else { StreamState::default() };
+/// Tracks one sequence with `method`, starting at `start`. Units are read as pixels, so the
+/// model must have a 48-unit-per-48-pixel readout (the hand model does).
+pub fn track(model: &Model, method: Method, frames: &[Vec<f32>], start: (f32, f32)) -> Result<Vec<Estimate>, FrameError> {
+    let saliency = saliency_of(model).copied();
+    let axes: &[Axis] = match model.task.as_ref().map(|t| &t.readout) {
+        Some(Readout::Gaussian { axes }) => axes,
+        _ => &[],
+    };
+    let track = saliency.filter(|_| method.salient()).map(|s| Track { x: start.0, y: start.1, radius: s.radius });
+    let mut state = StreamState { track, ..StreamState::default() };
+    let mut last = start;
+    let mut out = Vec::with_capacity(frames.len());
+    for frame in frames {
+        let input_state = if method.salient() { state.clone() } else { StreamState::default() };
         let radius = input_state.track.map(|t| t.radius);
-        let stepped = step(self.model, &input_state, frame)?;
+        let stepped = step(model, &input_state, frame)?;
         let TaskOutput::Position { values, fit_errors, units } = stepped.result.output else {
-            return Ok(Estimate { x: self.last.0, y: self.last.1, fit_error: f32::INFINITY, radius });
+            out.push(Estimate { x: last.0, y: last.1, fit_error: f32::INFINITY, radius });
+            continue;
         };
         // The re-acquisition rule judges the network's own output, before any weighting.
         let fit_error = fit_errors.iter().copied().fold(0.0, f32::max);
-        let peak = Saliency::weakest_peak(&units, self.axes);
-        let last = self.last;
+        let peak = Saliency::weakest_peak(&units, axes);
         let mut position = (values.first().copied().unwrap_or(last.0), values.get(1).copied().unwrap_or(last.1));
         if method.heuristic() {
             let (x, y) = heuristic_fit(&units, last);
             position = if (x - last.0).abs() > MAX_JUMP || (y - last.1).abs() > MAX_JUMP { last } else { (x, y) };
         }
-        self.state = match (method, self.saliency) {
+        state = match (method, saliency) {
             (Method::ExpectationHeuristics, Some(s)) => {
-                let track = Some(s.next_track(self.state.track.as_ref(), position.0, position.1, peak));
+                let track = Some(s.next_track(state.track.as_ref(), position.0, position.1, peak));
                 StreamState { track, ..StreamState::default() }
             }
             _ => stepped.state,
         };
-        if let Some(t) = self.state.track.filter(|_| method.salient()) {
+        if let Some(t) = state.track.filter(|_| method.salient()) {
             position = (t.x, t.y);
         }
-        self.last = position;
-        Ok(Estimate { x: position.0, y: position.1, fit_error, radius })
+        last = position;
+        out.push(Estimate { x: position.0, y: position.1, fit_error, radius });
     }
-}
-
-/// Tracks one sequence with `method`, starting at `start`.
-pub fn track(model: &Model, method: Method, frames: &[Vec<f32>], start: (f32, f32)) -> Result<Vec<Estimate>, FrameError> {
-    let mut tracker = Tracker::new(model, method, start);
-    frames.iter().map(|frame| tracker.step(frame)).collect()
+    Ok(out)
 }
 
 /// How the served pair joins the two hands' tracks (pixels and frames), each value chosen on
