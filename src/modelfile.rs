@@ -1,4 +1,4 @@
-//! The on-disk model format, versions 1 to 5.
+//! The on-disk model format, versions 1 to 6.
 //!
 //! Layout: an 8-byte magic `EXPECTD\0`, then a little-endian header — format version (u16),
 //! model kind (u8 length + UTF-8 name), input rows and columns (u32 each), body length (u64),
@@ -13,6 +13,8 @@
 //! there reads the difference across the drift (`filter::detector_input`): the version tells a
 //! version-3 reader to refuse it rather than report a width error. Version 5 adds two targets
 //! tracked at once (the saliency pair: the second target's whole model nested in the role).
+//! Version 6 adds the pair rules that version 5 cannot hold: the exchange by summed crossing depth
+//! and the side order of a jump from a shared blob.
 
 use std::path::Path;
 
@@ -20,14 +22,14 @@ use ndarray::{Array1, Array2};
 use serde::{Deserialize, Serialize};
 
 use crate::filter::{
-    reads_across_drift, Axis, Calibration, Detector, Expectation, InputRange, Model, ModelError, ModelKind, Pair, PairRule,
-    Readout, Role, Saliency, Shape, Surprise, TaskNet,
+    reads_across_drift, Axis, Calibration, Detector, Exchange, Expectation, InputRange, Model, ModelError, ModelKind, Pair,
+    PairRule, Readout, Role, Saliency, Shape, Surprise, TaskNet,
 };
 use crate::net::{Activation, Dense, Network};
 
 pub const MAGIC: &[u8; 8] = b"EXPECTD\0";
 /// The newest format version, read and written.
-pub const FORMAT_VERSION: u16 = 5;
+pub const FORMAT_VERSION: u16 = 6;
 /// The oldest format version read.
 pub const OLDEST_VERSION: u16 = 1;
 
@@ -90,6 +92,7 @@ fn version_needed(model: &Model) -> u16 {
         Role::Deemphasize { surprise: Surprise::LastTwo { .. }, .. } => 2,
         Role::Emphasize { drift: Some(_), detector: Some(d), .. } if reads_across_drift(d, model.shape.len()) => 4,
         Role::Emphasize { drift: Some(_), .. } => 3,
+        Role::SaliencyPair(pair) if PairRuleV5::holds(&pair.rule).is_none() => 6,
         Role::SaliencyPair(_) => 5,
         _ => 1,
     }
@@ -153,7 +156,7 @@ pub fn decode(bytes: &[u8]) -> Result<Model, ModelFileError> {
     Ok(model)
 }
 
-// ---- file types (version 1; versions 2, 3 and 5 each add a role variant at the end) ----
+// ---- file types (version 1; versions 2, 3, 5 and 6 each add a role variant at the end) ----
 
 #[derive(Serialize, Deserialize)]
 struct ModelV1 {
@@ -224,6 +227,12 @@ enum RoleV1 {
         partner: Box<ModelV1>,
         rule: PairRuleV5,
     },
+    /// Version 6: two targets tracked at once under a rule version 5 cannot hold. Appended.
+    SaliencyPairV6 {
+        first: SaliencyV1,
+        partner: Box<ModelV1>,
+        rule: PairRuleV6,
+    },
 }
 
 #[derive(Serialize, Deserialize)]
@@ -244,6 +253,76 @@ struct PairRuleV5 {
     exclusion_frames: u32,
     crossed_by: f32,
     crossed_frames: u32,
+}
+
+impl PairRuleV5 {
+    /// The rule in version 5's fields, if they can hold it (the exchange after frames in a row,
+    /// no side order for shared blobs).
+    fn holds(r: &PairRule) -> Option<Self> {
+        match r.exchange {
+            Exchange::Frames { by, frames } if r.shared == 0.0 => Some(PairRuleV5 {
+                edge: r.edge,
+                same_blob: r.same_blob,
+                exclusion_fit: r.exclusion_fit,
+                apart: r.apart,
+                exclusion_frames: r.exclusion_frames,
+                crossed_by: by,
+                crossed_frames: frames,
+            }),
+            _ => None,
+        }
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+struct PairRuleV6 {
+    edge: f32,
+    same_blob: f32,
+    exclusion_fit: f32,
+    apart: f32,
+    exclusion_frames: u32,
+    exchange: ExchangeV6,
+    shared: f32,
+}
+
+#[derive(Serialize, Deserialize)]
+enum ExchangeV6 {
+    Frames { by: f32, frames: u32 },
+    Depth { margin: f32, depth: u32 },
+}
+
+impl From<&PairRule> for PairRuleV6 {
+    fn from(r: &PairRule) -> Self {
+        PairRuleV6 {
+            edge: r.edge,
+            same_blob: r.same_blob,
+            exclusion_fit: r.exclusion_fit,
+            apart: r.apart,
+            exclusion_frames: r.exclusion_frames,
+            exchange: match r.exchange {
+                Exchange::Frames { by, frames } => ExchangeV6::Frames { by, frames },
+                Exchange::Depth { margin, depth } => ExchangeV6::Depth { margin, depth },
+            },
+            shared: r.shared,
+        }
+    }
+}
+
+impl From<PairRuleV6> for PairRule {
+    fn from(r: PairRuleV6) -> Self {
+        PairRule {
+            edge: r.edge,
+            same_blob: r.same_blob,
+            exclusion_fit: r.exclusion_fit,
+            apart: r.apart,
+            exclusion_frames: r.exclusion_frames,
+            exchange: match r.exchange {
+                ExchangeV6::Frames { by, frames } => Exchange::Frames { by, frames },
+                ExchangeV6::Depth { margin, depth } => Exchange::Depth { margin, depth },
+            },
+            shared: r.shared,
+        }
+    }
 }
 
 impl From<&Saliency> for SaliencyV1 {
@@ -367,19 +446,13 @@ impl From<&Model> for ModelV1 {
                     lost_peak: s.lost_peak,
                 },
                 Role::Observe => RoleV1::Observe,
-                Role::SaliencyPair(pair) => RoleV1::SaliencyPair {
-                    first: (&pair.first).into(),
-                    partner: Box::new((&pair.partner).into()),
-                    rule: PairRuleV5 {
-                        edge: pair.rule.edge,
-                        same_blob: pair.rule.same_blob,
-                        exclusion_fit: pair.rule.exclusion_fit,
-                        apart: pair.rule.apart,
-                        exclusion_frames: pair.rule.exclusion_frames,
-                        crossed_by: pair.rule.crossed_by,
-                        crossed_frames: pair.rule.crossed_frames,
-                    },
-                },
+                Role::SaliencyPair(pair) => {
+                    let (first, partner) = ((&pair.first).into(), Box::new((&pair.partner).into()));
+                    match PairRuleV5::holds(&pair.rule) {
+                        Some(rule) => RoleV1::SaliencyPair { first, partner, rule },
+                        None => RoleV1::SaliencyPairV6 { first, partner, rule: (&pair.rule).into() },
+                    }
+                }
             },
             background: m.background.clone(),
             calibration: m.calibration.as_ref().map(|c| c.values().to_vec()),
@@ -437,10 +510,13 @@ impl ModelV1 {
                     exclusion_fit: rule.exclusion_fit,
                     apart: rule.apart,
                     exclusion_frames: rule.exclusion_frames,
-                    crossed_by: rule.crossed_by,
-                    crossed_frames: rule.crossed_frames,
+                    exchange: Exchange::Frames { by: rule.crossed_by, frames: rule.crossed_frames },
+                    shared: 0.0,
                 },
             })),
+            RoleV1::SaliencyPairV6 { first, partner, rule } => {
+                Role::SaliencyPair(Box::new(Pair { first: first.into(), partner: partner.into_model()?, rule: rule.into() }))
+            }
         };
         let (low, high) = self.range;
         if !(low.is_finite() && high.is_finite() && low < high) {

@@ -2,7 +2,7 @@
 //! tracking both hands re-acquires by exclusion and exchanges swapped tracks, user frames load and
 //! score, the served model survives its file format.
 
-use expectd::filter::{exclusion_search, step, Model, PairState, Role, StreamState, TaskOutput, Track};
+use expectd::filter::{exclusion_search, step, Exchange, Model, PairRule, PairState, Role, StreamState, TaskOutput, Track};
 use expectd::report::write_grey_png;
 use expectd::tasks::hand::eval::{classify, judge, score, test_sequences, EvalSize, Found, Scored};
 use expectd::tasks::hand::scene::{generate, Hand, Motion, Sequence, SIDE};
@@ -45,13 +45,23 @@ fn expectation_beats_the_bare_network_for_both_hands() {
     }
     exclusion_finds_the_target_once_the_other_hand_is_gone(&models, &tests[0]);
     swapped_tracks_are_exchanged(&pair, &tests[0]);
+    a_jump_from_a_shared_blob_keeps_the_tracks_in_side_order(&pair, &tests[0]);
 }
 
 /// Both tracks started on the wrong hands (crossed, while the hands are not) follow those hands
-/// until they have been crossed for `crossed_frames` frames, then are exchanged.
+/// until their crossing's summed depth reaches the rule's, then are exchanged.
 fn swapped_tracks_are_exchanged(pair: &Model, seq: &Sequence) {
-    assert!(seq.right[0].0 - seq.left[0].0 > PAIR_RULE.crossed_by + 6.0, "the test needs the hands well apart at the start");
-    let crossed_frames = PAIR_RULE.crossed_frames as usize;
+    let Exchange::Depth { margin, depth } = PAIR_RULE.exchange else { panic!("the served rule sums the crossing's depth") };
+    assert!(seq.right[0].0 - seq.left[0].0 > margin + 6.0, "the test needs the hands well apart at the start");
+    // When the exchange is due if the tracks follow the hands exactly: they lag a little, so the
+    // windows keep a few frames' distance from it.
+    let mut sum = 0;
+    let due = (0..seq.len())
+        .position(|t| {
+            sum += (seq.right[t].0 - seq.left[t].0 - margin).max(0.0).round() as u32;
+            sum >= depth
+        })
+        .expect("the hands stay apart long enough");
     let both = track_both(pair, &seq.frames, [seq.right[0], seq.left[0]]).expect("tracks");
     for (k, hand) in Hand::BOTH.into_iter().enumerate() {
         let data = Scored::synthetic(seq, hand);
@@ -62,7 +72,7 @@ fn swapped_tracks_are_exchanged(pair: &Model, seq: &Sequence) {
                 .count();
             (hits, n)
         };
-        let (before, after) = (on(0..crossed_frames - 1), on(crossed_frames + 5..crossed_frames + 45));
+        let (before, after) = (on(0..due.saturating_sub(3)), on(due + 5..due + 45));
         eprintln!("{}: on target {before:?} before the exchange, {after:?} after", hand.name());
         assert!(before.0 < before.1 / 4, "{} hand: the tracks start swapped ({before:?})", hand.name());
         assert!(after.0 * 10 >= after.1 * 9, "{} hand: exchanged back ({after:?})", hand.name());
@@ -102,15 +112,46 @@ fn exclusion_finds_the_target_once_the_other_hand_is_gone(models: &[Model; 2], s
     }
 }
 
+/// The right track started on the left hand beside the left track (one blob for both): one of the
+/// two soon jumps to the free right hand by exclusion, and whichever it is, the find goes to the
+/// right track. Without the side order the left track's jump would leave the two crossed (on this
+/// seed it does: 16 of 30 frames on each hand).
+fn a_jump_from_a_shared_blob_keeps_the_tracks_in_side_order(pair: &Model, seq: &Sequence) {
+    let on_both = |pair: &Model| {
+        let start = (seq.left[0].0 + 0.6 * PAIR_RULE.shared, seq.left[0].1);
+        let both = track_both(pair, &seq.frames[..40], [seq.left[0], start]).expect("tracks");
+        let mut hits = [0; 2];
+        for (k, hand) in Hand::BOTH.into_iter().enumerate() {
+            let data = Scored::synthetic(seq, hand);
+            hits[k] = (10..40)
+                .filter(|&t| classify((both[k][t].x, both[k][t].y), data.target[t], data.other[t]) == Found::Target)
+                .count();
+        }
+        hits
+    };
+    let mut unordered = pair.clone();
+    if let Role::SaliencyPair(p) = &mut unordered.role {
+        p.rule.shared = 0.0;
+    }
+    let (with, without) = (on_both(pair), on_both(&unordered));
+    eprintln!("frames 10..40 on the targets (left, right): side order {with:?}, without {without:?}");
+    assert!(with.iter().all(|&n| n >= 27), "both tracks on their hands: {with:?}");
+}
+
 #[test]
-fn tracks_count_as_crossed_only_when_the_left_hand_is_well_right_of_the_right() {
+fn a_crossing_counts_by_its_depth_beyond_the_margin_until_the_tracks_are_in_order() {
     let t = |x, y| Some(Track { x, y, radius: 9.0 });
     // The pair's first target is the right hand, its partner the left.
-    let by = PAIR_RULE.crossed_by;
-    assert!(PAIR_RULE.crossed(t(30.0, 40.0), t(30.0 + by + 0.5, 20.0)));
-    assert!(!PAIR_RULE.crossed(t(30.0, 20.0), t(30.0 + by - 0.5, 20.0)), "a shallow crossing is a real one");
-    assert!(!PAIR_RULE.crossed(t(40.0, 20.0), t(10.0, 20.0)), "uncrossed");
-    assert!(!PAIR_RULE.crossed(None, t(40.0, 20.0)));
+    let Exchange::Depth { margin, depth } = PAIR_RULE.exchange else { panic!("the served rule sums the crossing's depth") };
+    assert_eq!(PAIR_RULE.crossing(5, t(10.0, 40.0), t(10.0 + margin + 20.0, 20.0)), 25, "a deep crossing counts fast");
+    assert_eq!(PAIR_RULE.crossing(5, t(10.0, 20.0), t(10.0 + margin - 0.5, 20.0)), 5, "a shallow one holds the count");
+    assert_eq!(PAIR_RULE.crossing(5, t(40.0, 20.0), t(10.0, 20.0)), 0, "in order again");
+    assert_eq!(PAIR_RULE.crossing(5, None, t(40.0, 20.0)), 0);
+    // The version-5 rule: frames in a row beyond a depth.
+    let frames = PairRule { exchange: Exchange::Frames { by: 12.0, frames: 20 }, ..PAIR_RULE };
+    assert_eq!(frames.crossing(5, t(10.0, 40.0), t(22.5, 20.0)), 6);
+    assert_eq!(frames.crossing(5, t(10.0, 40.0), t(21.5, 20.0)), 0);
+    assert!(depth > 0 && PAIR_RULE.shared > 0.0, "the served rule exchanges and orders");
 }
 
 #[test]
@@ -144,8 +185,16 @@ fn the_served_pair_tracks_both_hands_and_survives_its_file() {
     let tiny = TrainSize { sequences: 2, frames: 60, max_epochs: 3 };
     let pair = synthetic_pair(tiny, 2).expect("trains");
     let bytes = expectd::modelfile::encode(&pair).expect("encodes");
-    assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), 5, "a pair needs format version 5");
+    assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), 6, "the served pair rule needs format version 6");
     assert_eq!(expectd::modelfile::decode(&bytes).expect("decodes"), pair);
+    // The version-5 rule (frames in a row, no side order) is still written, and read, as version 5.
+    let mut older = pair.clone();
+    if let Role::SaliencyPair(p) = &mut older.role {
+        p.rule = PairRule { exchange: Exchange::Frames { by: 12.0, frames: 20 }, shared: 0.0, ..p.rule };
+    }
+    let old_bytes = expectd::modelfile::encode(&older).expect("encodes");
+    assert_eq!(u16::from_le_bytes([old_bytes[8], old_bytes[9]]), 5, "the previous rule fits version 5");
+    assert_eq!(expectd::modelfile::decode(&old_bytes).expect("decodes"), older);
     let Role::SaliencyPair(p) = &pair.role else { panic!("the served hand model is a pair") };
     assert_eq!(p.partner, synthetic_model(Hand::Left, tiny, 2).expect("trains"), "the partner is the left hand's model");
     // Two blobs far apart, the tracks on them: each region keeps its own blob, the reply's mask

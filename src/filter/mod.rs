@@ -15,7 +15,7 @@ pub use emphasize::{
     along_drift, detector_input, difference_statistic, reads_across_drift, DRIFT_FEED_CLIP, FEED_BELOW, FEED_CLIP,
 };
 pub use learn::{fit_expectation_head, hidden_activations, mean_background};
-pub use pair::{exclusion_search, Candidate, Pair, PairRule, PairState, PartnerResult, Sighting};
+pub use pair::{exclusion_search, Candidate, Exchange, Pair, PairRule, PairState, PartnerResult, Sighting};
 pub use saliency::{Avoid, Region, Saliency, Track};
 /// A small de-emphasising model for unit tests outside this module.
 #[cfg(test)]

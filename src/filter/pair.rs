@@ -9,7 +9,9 @@
 //!   its own target besides clutter), and its track jumps to a well-fitted find that is stronger
 //!   than what its circle showed and stays in one place for a few frames;
 //! - two tracks that stay crossed (the partner, normally the one at smaller x, lying well to the
-//!   first target's right) for long have swapped targets, and are exchanged.
+//!   first target's right) for long, or deeply, have swapped targets, and are exchanged;
+//! - when one of two tracks that shared a blob jumps to a find, the find goes to the track on
+//!   whose side it lies (the partner's being the smaller x).
 //!
 //! Both regions and both searches are drawn from the tracks before the frame, so neither target
 //! goes first. Measured in BENCHMARKS.md, `## Hand`.
@@ -42,10 +44,46 @@ pub struct PairRule {
     pub apart: f32,
     /// ...found at the same place on this many frames in a row.
     pub exclusion_frames: u32,
-    /// The partner's track more than this right of the first target's counts as crossed...
-    pub crossed_by: f32,
-    /// ...and after this many crossed frames in a row the tracks are exchanged (0: never).
-    pub crossed_frames: u32,
+    /// When two crossed tracks are exchanged.
+    pub exchange: Exchange,
+    /// A jump from tracks closer than this before the frame (one blob for both, as far as the
+    /// tracks tell) leaves the two in side order: the find and the other track are exchanged when
+    /// they are crossed (0: never).
+    pub shared: f32,
+}
+
+/// When two crossed tracks (the partner's right of the first target's) count as swapped, and are
+/// exchanged.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Exchange {
+    /// The partner's track more than `by` right of the first target's for `frames` frames in a row
+    /// (0: never). Model file version 5.
+    Frames { by: f32, frames: u32 },
+    /// The depth of the crossing beyond `margin`, summed (in whole pixels) over the frames since
+    /// the tracks were last in order, reaches `depth` pixel-frames: deep crossings are exchanged
+    /// sooner than shallow ones, which still wait.
+    Depth { margin: f32, depth: u32 },
+}
+
+impl Exchange {
+    /// The crossing count after a frame whose tracks (before it) are `first` and `partner`:
+    /// frames in a row, or summed depth.
+    fn count(&self, previous: u32, first: Option<Track>, partner: Option<Track>) -> u32 {
+        let Some(crossed_by) = first.zip(partner).map(|(f, p)| p.x - f.x) else { return 0 };
+        match *self {
+            Exchange::Frames { by, .. } if crossed_by > by => previous + 1,
+            Exchange::Depth { margin, .. } if crossed_by > 0.0 => previous + (crossed_by - margin).max(0.0).round() as u32,
+            _ => 0,
+        }
+    }
+
+    /// Whether a crossing count means the tracks have swapped.
+    fn swapped(&self, count: u32) -> bool {
+        match *self {
+            Exchange::Frames { frames, .. } => frames > 0 && count >= frames,
+            Exchange::Depth { depth, .. } => depth > 0 && count >= depth,
+        }
+    }
 }
 
 /// What a pair stream carries besides the first target's track.
@@ -54,7 +92,7 @@ pub struct PairState {
     pub partner: Option<Track>,
     /// Each target's pending exclusion find: first, partner.
     pub candidates: [Option<Candidate>; 2],
-    /// Frames in a row the two tracks have been crossed.
+    /// How long (or, with [`Exchange::Depth`], how deeply) the two tracks have been crossed.
     pub crossed: u32,
 }
 
@@ -86,7 +124,11 @@ pub struct Sighting {
 
 impl PairRule {
     pub fn validate(&self) -> Result<(), ModelError> {
-        let lengths = [self.edge, self.same_blob, self.exclusion_fit, self.apart, self.crossed_by];
+        let crossing = match self.exchange {
+            Exchange::Frames { by, .. } => by,
+            Exchange::Depth { margin, .. } => margin,
+        };
+        let lengths = [self.edge, self.same_blob, self.exclusion_fit, self.apart, crossing, self.shared];
         if lengths.iter().all(|v| v.is_finite() && *v >= 0.0) && self.exclusion_frames > 0 {
             Ok(())
         } else {
@@ -94,9 +136,14 @@ impl PairRule {
         }
     }
 
-    /// Whether the partner's track lies more than `crossed_by` right of the first target's.
-    pub fn crossed(&self, first: Option<Track>, partner: Option<Track>) -> bool {
-        matches!((first, partner), (Some(f), Some(p)) if p.x - f.x > self.crossed_by)
+    /// The crossing count after a frame whose tracks (before it) are `first` and `partner`.
+    pub fn crossing(&self, previous: u32, first: Option<Track>, partner: Option<Track>) -> u32 {
+        self.exchange.count(previous, first, partner)
+    }
+
+    /// Whether two tracks closer than `shared` before the frame are on one blob for this rule.
+    fn shared_blob(&self, tracks: [Option<Track>; 2]) -> bool {
+        matches!(tracks, [Some(a), Some(b)] if (a.x - b.x).hypot(a.y - b.y) < self.shared)
     }
 
     /// What each of two tracks' regions gives up: the other's side, unless they are on one blob.
@@ -170,18 +217,20 @@ pub(super) fn step(model: &Model, pair: &Pair, state: &StreamState, frame: &[f32
     let previous = state.pair.as_deref().cloned().unwrap_or_default();
     let mut before = [state.track, previous.partner];
     let mut candidates = previous.candidates;
-    let mut crossed = if rule.crossed(before[0], before[1]) { previous.crossed + 1 } else { 0 };
-    if rule.crossed_frames > 0 && crossed >= rule.crossed_frames {
+    let mut crossed = rule.crossing(previous.crossed, before[0], before[1]);
+    if rule.exchange.swapped(crossed) {
         before.swap(0, 1);
         candidates = [None, None];
         crossed = 0;
     }
+    let shared = rule.shared_blob(before);
     let avoid = rule.avoidances(before);
     let targets: [(&Model, &Saliency); 2] = [(model, &pair.first), (&pair.partner, partner_saliency)];
     // Each track's plain circle serves its own region (before the split) and, when the radius
     // and core agree, the other target's exclusion search: built once (a fifth of the step).
     let circles = [0, 1].map(|j| before[j].map(|t| targets[j].1.circle(model.shape, &t)));
     let mut tracks = [None; 2];
+    let mut jumped = false;
     // One target's step and search; the first target's runs first so that, on a new stream, the
     // partner can start away from the first's new track.
     let mut step_target = |k: usize| {
@@ -219,6 +268,7 @@ pub(super) fn step(model: &Model, pair: &Pair, state: &StreamState, frame: &[f32
             });
             if let Some(c) = candidates[k].filter(|c| c.frames >= rule.exclusion_frames) {
                 candidates[k] = None;
+                jumped = true;
                 tracks[k] = Some(Track { x: c.x, y: c.y, radius: region.radius });
             }
         }
@@ -226,6 +276,13 @@ pub(super) fn step(model: &Model, pair: &Pair, state: &StreamState, frame: &[f32
     };
     let mut first = step_target(0);
     let partner = step_target(1);
+    // Two tracks on one blob cannot tell which of them the find belongs to: the body prior can.
+    if let [Some(f), Some(p)] = tracks {
+        if jumped && shared && p.x > f.x {
+            tracks.swap(0, 1);
+            candidates = [None, None];
+        }
+    }
     merge_regions(&mut first, &partner, frame, &model.background);
     first.fault_score = first.fault_score.max(partner.fault_score);
     first.track = tracks[0];
@@ -260,8 +317,8 @@ mod tests {
         exclusion_fit: 0.1,
         apart: 6.0,
         exclusion_frames: 2,
-        crossed_by: 12.0,
-        crossed_frames: 20,
+        exchange: Exchange::Depth { margin: 8.0, depth: 200 },
+        shared: 6.0,
     };
 
     #[test]
@@ -279,5 +336,32 @@ mod tests {
         assert!(PairRule { apart: -1.0, ..RULE }.validate().is_err());
         assert!(PairRule { same_blob: f32::NAN, ..RULE }.validate().is_err());
         assert!(PairRule { exclusion_frames: 0, ..RULE }.validate().is_err());
+        assert!(PairRule { shared: -1.0, ..RULE }.validate().is_err());
+        assert!(PairRule { exchange: Exchange::Frames { by: f32::INFINITY, frames: 20 }, ..RULE }.validate().is_err());
+    }
+
+    #[test]
+    fn a_crossing_counts_frames_beyond_its_depth_or_its_summed_depth_until_the_tracks_are_in_order() {
+        let t = |x| Some(Track { x, y: 20.0, radius: 9.0 });
+        let frames = Exchange::Frames { by: 12.0, frames: 20 };
+        assert_eq!(frames.count(7, t(10.0), t(22.5)), 8);
+        assert_eq!(frames.count(7, t(10.0), t(21.5)), 0, "a shallow crossing restarts the count");
+        let depth = Exchange::Depth { margin: 8.0, depth: 200 };
+        assert_eq!(depth.count(7, t(10.0), t(30.0)), 19, "12 px beyond the margin");
+        assert_eq!(depth.count(7, t(10.0), t(15.0)), 7, "crossed within the margin: held");
+        assert_eq!(depth.count(7, t(10.0), t(9.0)), 0, "in order again");
+        assert_eq!(depth.count(7, None, t(30.0)), 0);
+        assert!(depth.swapped(200) && !depth.swapped(199));
+        assert!(!Exchange::Depth { margin: 8.0, depth: 0 }.swapped(1000), "0 never exchanges");
+        assert!(frames.swapped(20) && !frames.swapped(19));
+    }
+
+    #[test]
+    fn tracks_share_a_blob_only_when_closer_than_the_rule_says() {
+        let t = |x| Some(Track { x, y: 20.0, radius: 9.0 });
+        assert!(RULE.shared_blob([t(10.0), t(15.0)]));
+        assert!(!RULE.shared_blob([t(10.0), t(17.0)]));
+        assert!(!RULE.shared_blob([t(10.0), None]));
+        assert!(!PairRule { shared: 0.0, ..RULE }.shared_blob([t(10.0), t(10.0)]), "0 never");
     }
 }

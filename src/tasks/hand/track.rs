@@ -25,7 +25,8 @@
 use super::scene::{HAND_RADIUS, SIDE};
 use crate::filter::readout::fit_gaussian;
 use crate::filter::{
-    step, Axis, FrameError, Model, ModelError, Pair, PairRule, PairState, Readout, Role, Saliency, StreamState, TaskOutput, Track,
+    step, Axis, Exchange, FrameError, Model, ModelError, Pair, PairRule, PairState, Readout, Role, Saliency, StreamState,
+    TaskOutput, Track,
 };
 
 pub const HEURISTIC_SPREAD: f32 = 12.0;
@@ -136,22 +137,32 @@ pub fn track(model: &Model, method: Method, frames: &[Vec<f32>], start: (f32, f3
 ///   track is not somewhere else;
 /// - `exclusion_frames` 2: on one frame it jumped too often onto passing clutter (among 1–6 on
 ///   11..30 and 60..89, 3 within a point);
-/// - `crossed_by` 12, `crossed_frames` 20: the left hand's track (the partner) right of the right
-///   hand's by more than 12 px for 20 frames in a row means the two have swapped hands; real
-///   crossings that deep never lasted 20 frames in the generator's test scenes (on 11..30 and
-///   60..89, 8 of 45 000 frames lie beyond the 20th frame of such a crossing), while swapped
-///   tracks stay crossed for as long as the hands are uncrossed; other depth : duration pairs
-///   (8 : 30, 12 : 10, 16 : 5, 16 : 10, 20 : 5) were within half a point on those seeds. This is
-///   a body prior (hands are mostly on their own side): for other scenes, restate it or set
-///   `crossed_frames` to 0.
+/// - `exchange`: the left hand's track (the partner) right of the right hand's means the two may
+///   have swapped hands. Each frame they are crossed adds the depth beyond 8 px, in whole pixels;
+///   at 200 pixel-frames the two are exchanged; the sum restarts once they are in order. A
+///   swap crossed by 28 px is exchanged after 10 frames, one of 20 px after 17, one within 8 px
+///   never; real crossings are short, and are mostly shallow. Among margins 0–12 and sums
+///   100–400 on 11..30 and 60..89 (flat within 0.2 points for margins 6–10 and sums 150–250),
+///   confirmed on 120..149 and 31..50 (BENCHMARKS.md). The previous rule, more than 12 px for 20
+///   frames in a row, waited as long for a deep crossing as for one just past 12 px
+///   ([`Exchange::Frames`], what version-5 files hold);
+/// - `shared`, a hand's width: when one of two tracks this close (one blob, as far as the tracks
+///   tell: the other has just slid onto it, or a lost one is stuck near it) jumps to an
+///   exclusion find, the find goes to the track on whose side it lies. The tracks being on one
+///   blob, the body prior is the only evidence of which one the blob belongs to. Without that
+///   closeness the rule would also undo correct re-acquisitions during real crossings (tried:
+///   gains and losses of about 40 frames each, worse on 31..50).
+///
+/// Both are body priors (hands are mostly on their own side): for other scenes, restate them, or
+/// set `depth` and `shared` to 0.
 pub const PAIR_RULE: PairRule = PairRule {
     edge: 1.0,
     same_blob: 4.0,
     exclusion_fit: 0.1,
     apart: 2.0 * HAND_RADIUS,
     exclusion_frames: 2,
-    crossed_by: 12.0,
-    crossed_frames: 20,
+    exchange: Exchange::Depth { margin: 8.0, depth: 200 },
+    shared: 2.0 * HAND_RADIUS,
 };
 
 /// The served pair: the right hand's model with the left hand's as its partner, joined by
