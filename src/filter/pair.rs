@@ -71,8 +71,10 @@ impl Exchange {
     fn count(&self, previous: u32, first: Option<Track>, partner: Option<Track>) -> u32 {
         let Some(crossed_by) = first.zip(partner).map(|(f, p)| p.x - f.x) else { return 0 };
         match *self {
-            Exchange::Frames { by, .. } if crossed_by > by => previous + 1,
-            Exchange::Depth { margin, .. } if crossed_by > 0.0 => previous + (crossed_by - margin).max(0.0).round() as u32,
+            Exchange::Frames { by, .. } if crossed_by > by => previous.saturating_add(1),
+            Exchange::Depth { margin, .. } if crossed_by > 0.0 => {
+                previous.saturating_add((crossed_by - margin).max(0.0).round() as u32)
+            }
             _ => 0,
         }
     }
@@ -354,6 +356,7 @@ mod tests {
         assert!(depth.swapped(200) && !depth.swapped(199));
         assert!(!Exchange::Depth { margin: 8.0, depth: 0 }.swapped(1000), "0 never exchanges");
         assert!(frames.swapped(20) && !frames.swapped(19));
+        assert_eq!(depth.count(u32::MAX, t(10.0), t(30.0)), u32::MAX, "a restored count cannot overflow");
     }
 
     #[test]
