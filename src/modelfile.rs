@@ -288,7 +288,7 @@ struct PairRuleV6 {
 #[derive(Serialize, Deserialize)]
 enum ExchangeV6 {
     Frames { by: f32, frames: u32 },
-    Depth { margin: f32, depth: u32 },
+    Depth { margin: f32, depth: u32, jump: u32 },
 }
 
 impl From<&PairRule> for PairRuleV6 {
@@ -301,7 +301,7 @@ impl From<&PairRule> for PairRuleV6 {
             exclusion_frames: r.exclusion_frames,
             exchange: match r.exchange {
                 Exchange::Frames { by, frames } => ExchangeV6::Frames { by, frames },
-                Exchange::Depth { margin, depth } => ExchangeV6::Depth { margin, depth },
+                Exchange::Depth { margin, depth, jump } => ExchangeV6::Depth { margin, depth, jump },
             },
             shared: r.shared,
         }
@@ -318,7 +318,7 @@ impl From<PairRuleV6> for PairRule {
             exclusion_frames: r.exclusion_frames,
             exchange: match r.exchange {
                 ExchangeV6::Frames { by, frames } => Exchange::Frames { by, frames },
-                ExchangeV6::Depth { margin, depth } => Exchange::Depth { margin, depth },
+                ExchangeV6::Depth { margin, depth, jump } => Exchange::Depth { margin, depth, jump },
             },
             shared: r.shared,
         }

@@ -49,9 +49,15 @@ fn expectation_beats_the_bare_network_for_both_hands() {
 }
 
 /// Both tracks started on the wrong hands (crossed, while the hands are not) follow those hands
-/// until their crossing's summed depth reaches the rule's, then are exchanged.
+/// until their crossing's summed depth reaches the rule's, then are exchanged. Jumps across add
+/// nothing here, so that the exchange is due when the depth alone says (with them it comes
+/// earlier, whenever a lost track re-acquires its hand across the other).
 fn swapped_tracks_are_exchanged(pair: &Model, seq: &Sequence) {
-    let Exchange::Depth { margin, depth } = PAIR_RULE.exchange else { panic!("the served rule sums the crossing's depth") };
+    let Exchange::Depth { margin, depth, .. } = PAIR_RULE.exchange else { panic!("the served rule sums the crossing's depth") };
+    let mut pair = pair.clone();
+    if let Role::SaliencyPair(p) = &mut pair.role {
+        p.rule.exchange = Exchange::Depth { margin, depth, jump: 0 };
+    }
     assert!(seq.right[0].0 - seq.left[0].0 > margin + 6.0, "the test needs the hands well apart at the start");
     // When the exchange is due if the tracks follow the hands exactly: they lag a little, so the
     // windows keep a few frames' distance from it.
@@ -62,7 +68,7 @@ fn swapped_tracks_are_exchanged(pair: &Model, seq: &Sequence) {
             sum >= depth
         })
         .expect("the hands stay apart long enough");
-    let both = track_both(pair, &seq.frames, [seq.right[0], seq.left[0]]).expect("tracks");
+    let both = track_both(&pair, &seq.frames, [seq.right[0], seq.left[0]]).expect("tracks");
     for (k, hand) in Hand::BOTH.into_iter().enumerate() {
         let data = Scored::synthetic(seq, hand);
         let on = |frames: std::ops::Range<usize>| {
@@ -115,7 +121,7 @@ fn exclusion_finds_the_target_once_the_other_hand_is_gone(models: &[Model; 2], s
 /// The right track started on the left hand beside the left track (one blob for both): one of the
 /// two soon jumps to the free right hand by exclusion, and whichever it is, the find goes to the
 /// right track. Without the side order the left track's jump would leave the two crossed (on this
-/// seed it does: 16 of 30 frames on each hand).
+/// seed it does: 21 of 30 frames on each hand).
 fn a_jump_from_a_shared_blob_keeps_the_tracks_in_side_order(pair: &Model, seq: &Sequence) {
     let on_both = |pair: &Model| {
         let start = (seq.left[0].0 + 0.6 * PAIR_RULE.shared, seq.left[0].1);
@@ -142,7 +148,7 @@ fn a_jump_from_a_shared_blob_keeps_the_tracks_in_side_order(pair: &Model, seq: &
 fn a_crossing_counts_by_its_depth_beyond_the_margin_until_the_tracks_are_in_order() {
     let t = |x, y| Some(Track { x, y, radius: 9.0 });
     // The pair's first target is the right hand, its partner the left.
-    let Exchange::Depth { margin, depth } = PAIR_RULE.exchange else { panic!("the served rule sums the crossing's depth") };
+    let Exchange::Depth { margin, depth, .. } = PAIR_RULE.exchange else { panic!("the served rule sums the crossing's depth") };
     assert_eq!(PAIR_RULE.crossing(5, t(10.0, 40.0), t(10.0 + margin + 20.0, 20.0)), 25, "a deep crossing counts fast");
     assert_eq!(PAIR_RULE.crossing(5, t(10.0, 20.0), t(10.0 + margin - 0.5, 20.0)), 5, "a shallow one holds the count");
     assert_eq!(PAIR_RULE.crossing(5, t(40.0, 20.0), t(10.0, 20.0)), 0, "in order again");

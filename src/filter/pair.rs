@@ -60,9 +60,10 @@ pub enum Exchange {
     /// (0: never). Model file version 5.
     Frames { by: f32, frames: u32 },
     /// The depth of the crossing beyond `margin`, summed (in whole pixels) over the frames since
-    /// the tracks were last in order, reaches `depth` pixel-frames: deep crossings are exchanged
-    /// sooner than shallow ones, which still wait.
-    Depth { margin: f32, depth: u32 },
+    /// the tracks were last in order, reaches `depth` pixel-frames (0: never): deep crossings are
+    /// exchanged sooner than shallow ones, which still wait. An exclusion jump that leaves the
+    /// tracks crossed adds `jump` (the find lies on the other track's side: a sign of a swap).
+    Depth { margin: f32, depth: u32, jump: u32 },
 }
 
 impl Exchange {
@@ -76,6 +77,14 @@ impl Exchange {
                 previous.saturating_add((crossed_by - margin).max(0.0).round() as u32)
             }
             _ => 0,
+        }
+    }
+
+    /// The crossing count after an exclusion jump that left the tracks crossed.
+    fn jumped_across(&self, count: u32) -> u32 {
+        match *self {
+            Exchange::Frames { .. } => count,
+            Exchange::Depth { jump, .. } => count.saturating_add(jump),
         }
     }
 
@@ -278,11 +287,16 @@ pub(super) fn step(model: &Model, pair: &Pair, state: &StreamState, frame: &[f32
     };
     let mut first = step_target(0);
     let partner = step_target(1);
-    // Two tracks on one blob cannot tell which of them the find belongs to: the body prior can.
     if let [Some(f), Some(p)] = tracks {
-        if jumped && shared && p.x > f.x {
-            tracks.swap(0, 1);
-            candidates = [None, None];
+        if jumped && p.x > f.x {
+            if shared {
+                // Two tracks on one blob cannot tell which of them the find belongs to: the body
+                // prior can.
+                tracks.swap(0, 1);
+                candidates = [None, None];
+            } else {
+                crossed = rule.exchange.jumped_across(crossed);
+            }
         }
     }
     merge_regions(&mut first, &partner, frame, &model.background);
@@ -319,7 +333,7 @@ mod tests {
         exclusion_fit: 0.1,
         apart: 6.0,
         exclusion_frames: 2,
-        exchange: Exchange::Depth { margin: 8.0, depth: 200 },
+        exchange: Exchange::Depth { margin: 8.0, depth: 200, jump: 100 },
         shared: 6.0,
     };
 
@@ -348,13 +362,14 @@ mod tests {
         let frames = Exchange::Frames { by: 12.0, frames: 20 };
         assert_eq!(frames.count(7, t(10.0), t(22.5)), 8);
         assert_eq!(frames.count(7, t(10.0), t(21.5)), 0, "a shallow crossing restarts the count");
-        let depth = Exchange::Depth { margin: 8.0, depth: 200 };
+        let depth = Exchange::Depth { margin: 8.0, depth: 200, jump: 100 };
         assert_eq!(depth.count(7, t(10.0), t(30.0)), 19, "12 px beyond the margin");
         assert_eq!(depth.count(7, t(10.0), t(15.0)), 7, "crossed within the margin: held");
         assert_eq!(depth.count(7, t(10.0), t(9.0)), 0, "in order again");
         assert_eq!(depth.count(7, None, t(30.0)), 0);
         assert!(depth.swapped(200) && !depth.swapped(199));
-        assert!(!Exchange::Depth { margin: 8.0, depth: 0 }.swapped(1000), "0 never exchanges");
+        assert!(!Exchange::Depth { margin: 8.0, depth: 0, jump: 100 }.swapped(1000), "0 never exchanges");
+        assert_eq!((depth.jumped_across(7), frames.jumped_across(7)), (107, 7), "a jump across counts half an exchange");
         assert!(frames.swapped(20) && !frames.swapped(19));
         assert_eq!(depth.count(u32::MAX, t(10.0), t(30.0)), u32::MAX, "a restored count cannot overflow");
     }

@@ -145,7 +145,10 @@ pub fn track(model: &Model, method: Method, frames: &[Vec<f32>], start: (f32, f3
 ///   100–400 on 11..30 and 60..89 (flat within 0.2 points for margins 6–10 and sums 150–250),
 ///   confirmed on 120..149 and 31..50 (BENCHMARKS.md). The previous rule, more than 12 px for 20
 ///   frames in a row, waited as long for a deep crossing as for one just past 12 px
-///   ([`Exchange::Frames`], what version-5 files hold);
+///   ([`Exchange::Frames`], what version-5 files hold). An exclusion jump that leaves the tracks
+///   crossed adds half the sum, 100 (one of them found its hand on the other's side: more often
+///   a swap being completed than a re-acquisition during a real crossing; among 50, 100 and 150
+///   on 11..30 and 60..89, then +0.2 to +0.4 points or even on 120..149, 31..50 and 150..179);
 /// - `shared`, a hand's width: when one of two tracks this close (one blob, as far as the tracks
 ///   tell: the other has just slid onto it, or a lost one is stuck near it) jumps to an
 ///   exclusion find, the find goes to the track on whose side it lies. The tracks being on one
@@ -161,7 +164,7 @@ pub const PAIR_RULE: PairRule = PairRule {
     exclusion_fit: 0.1,
     apart: 2.0 * HAND_RADIUS,
     exclusion_frames: 2,
-    exchange: Exchange::Depth { margin: 8.0, depth: 200 },
+    exchange: Exchange::Depth { margin: 8.0, depth: 200, jump: 100 },
     shared: 2.0 * HAND_RADIUS,
 };
 
