@@ -224,7 +224,14 @@ fn restore(record: StreamV3, catalog: &Catalog) -> Option<(StreamId, Stream)> {
         pair: prev_pair.map(|p| Box::new(p.into_state())),
     };
     let basis_fits = prev.basis.as_deref().is_none_or(|b| finite(b) && filter::basis_fits(&model.model, b));
-    if record.last_frame.len() != model.model.shape.len() || !finite(&record.last_frame) || !basis_fits {
+    // A track steps the next frame's region: a non-finite centre or radius would poison it.
+    let track_fits = |t: &Track| finite(&[t.x, t.y, t.radius]) && t.radius > 0.0;
+    let pair_fits = prev
+        .pair
+        .as_deref()
+        .is_none_or(|p| p.partner.as_ref().is_none_or(track_fits) && p.candidates.iter().flatten().all(|c| finite(&[c.x, c.y])));
+    let tracks_fit = prev.track.as_ref().is_none_or(track_fits) && pair_fits;
+    if record.last_frame.len() != model.model.shape.len() || !finite(&record.last_frame) || !basis_fits || !tracks_fit {
         return None;
     }
     let stream = Stream {
@@ -239,4 +246,46 @@ fn restore(record: StreamV3, catalog: &Catalog) -> Option<(StreamId, Stream)> {
         next: None,
     };
     Some((id, stream))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::builtin::builtin_models;
+
+    fn hand_record<'a>(catalog: &Catalog, last_frame: &'a [f32], track: TrackV2, pair: Option<PairV3>) -> StreamV3<'a> {
+        let version = catalog.get("hand").map(|m| m.version.clone()).unwrap_or_default();
+        StreamV3 {
+            base: StreamV2 {
+                id: Cow::Borrowed("h"),
+                model: Cow::Borrowed("hand"),
+                model_version: Cow::Owned(version),
+                last_seq: 1,
+                frames_seen: 1,
+                last_seen_unix_ms: 0,
+                last_fault_score: 0.0,
+                gap: false,
+                prev_basis: None,
+                prev_track: Some(track),
+                last_frame: Cow::Borrowed(last_frame),
+            },
+            prev_pair: pair,
+        }
+    }
+
+    #[test]
+    fn a_record_whose_track_is_not_finite_or_has_no_radius_is_dropped() {
+        let catalog = Catalog::new(builtin_models().expect("built-in models")).expect("catalog");
+        let frame = vec![0.0; 48 * 48];
+        let pair =
+            |partner, candidate_x| PairV3 { partner: Some(partner), candidates: [None, Some((candidate_x, 1.0, 1))], crossed: 0 };
+        let ok = (20.0, 24.0, 9.0);
+        assert!(restore(hand_record(&catalog, &frame, ok, None), &catalog).is_some());
+        assert!(restore(hand_record(&catalog, &frame, ok, Some(pair(ok, 3.0))), &catalog).is_some());
+        for bad in [(f32::NAN, 24.0, 9.0), (20.0, f32::INFINITY, 9.0), (20.0, 24.0, 0.0), (20.0, 24.0, -1.0)] {
+            assert!(restore(hand_record(&catalog, &frame, bad, None), &catalog).is_none(), "{bad:?}");
+            assert!(restore(hand_record(&catalog, &frame, ok, Some(pair(bad, 3.0))), &catalog).is_none(), "partner {bad:?}");
+        }
+        assert!(restore(hand_record(&catalog, &frame, ok, Some(pair(ok, f32::NAN))), &catalog).is_none());
+    }
 }
