@@ -111,10 +111,15 @@ pub fn along_drift(frame: &[f32], reference: &[f32], d: &[f32]) -> f32 {
     frame.iter().zip(reference).zip(d).map(|((x, e), d)| (x - e) * d).sum()
 }
 
-/// Whether `detector` reads the across-drift layout of [`detector_input`] (3n + 1 inputs for
-/// frames of n values); one of 3n inputs reads the plain layout.
+/// Inputs of a detector of frames of `frame_len` values: the plain layout of
+/// [`detector_input`] has 3n, the across-drift layout one more (the change along the drift).
+pub fn detector_width(frame_len: usize, across_drift: bool) -> usize {
+    3 * frame_len + usize::from(across_drift)
+}
+
+/// Whether `detector` reads the across-drift layout of [`detector_input`].
 pub fn reads_across_drift(detector: &Detector, frame_len: usize) -> bool {
-    detector.net.input_len() == 3 * frame_len + 1
+    detector.net.input_len() == detector_width(frame_len, true)
 }
 
 /// The detector's input for `frame` against `reference` (its expectation, or the background on
@@ -129,7 +134,7 @@ pub fn detector_input(reference: &[f32], frame: &[f32], difference: &[f32], acro
     let n = frame.len();
     match across {
         Some((d, along)) => {
-            let mut input = vec![0.0; 3 * n + 1];
+            let mut input = vec![0.0; detector_width(n, true)];
             let (moved, rest) = input.split_at_mut(n);
             let (actual, rest) = rest.split_at_mut(n);
             let (left, last) = rest.split_at_mut(n);
@@ -139,7 +144,7 @@ pub fn detector_input(reference: &[f32], frame: &[f32], difference: &[f32], acro
             input
         }
         None => {
-            let mut input = Vec::with_capacity(3 * n);
+            let mut input = Vec::with_capacity(detector_width(n, false));
             for part in [reference, frame, difference] {
                 input.extend_from_slice(part);
             }

@@ -12,7 +12,7 @@ mod step;
 
 pub use calibration::Calibration;
 pub use emphasize::{
-    along_drift, detector_input, difference_statistic, reads_across_drift, DRIFT_FEED_CLIP, FEED_BELOW, FEED_CLIP,
+    along_drift, detector_input, detector_width, difference_statistic, reads_across_drift, DRIFT_FEED_CLIP, FEED_BELOW, FEED_CLIP,
 };
 pub use learn::{fit_expectation_head, hidden_activations, mean_background};
 pub use pair::{exclusion_search, Candidate, Exchange, Pair, PairRule, PairState, PartnerResult, Sighting};
@@ -294,7 +294,7 @@ impl Model {
                     }
                 }
                 if let Some(d) = detector {
-                    if d.net.input_len() != 3 * n && !(drift.is_some() && reads_across_drift(d, n)) {
+                    if d.net.input_len() != detector_width(n, false) && !(drift.is_some() && reads_across_drift(d, n)) {
                         return Err(ModelError::Width { what: "detector input / 3", expected: n, got: d.net.input_len() / 3 });
                     }
                     if d.net.output_len() != d.fault_types.len() + 1 {

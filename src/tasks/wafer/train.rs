@@ -9,9 +9,9 @@
 use ndarray::{concatenate, Array1, Array2, ArrayView1, ArrayView2, Axis};
 
 use crate::filter::{
-    along_drift, difference_statistic, mean_background, Calibration, Detector, Expectation, Model, ModelKind, Role, Shape,
+    along_drift, detector_width, difference_statistic, mean_background, step, Calibration, Detector, Expectation, InputRange,
+    Model, ModelKind, Role, Shape, StreamState,
 };
-use crate::filter::{step, InputRange, StreamState};
 use crate::net::{fit, Activation, Dense, Loss, NetError, Network, Optimizer, Progress, Samples, TrainConfig};
 use crate::Error;
 
@@ -287,12 +287,6 @@ pub fn detector_input(expected: ArrayView1<f32>, actual: ArrayView1<f32>, drift:
     Array1::from(crate::filter::detector_input(&expected, &actual, &difference, across))
 }
 
-/// Inputs of a detector of rows of `n` values: one more (the change along the drift) with a
-/// drift direction.
-fn detector_width(n: usize, drift: Option<&[f32]>) -> usize {
-    3 * n + usize::from(drift.is_some())
-}
-
 /// Detector inputs as a stream sees them when only normal traces feed the expectation (the
 /// first rows, with no normal row before, are compared with the background), plus every
 /// `background_every`-th row once more against the background, as on a stream's first frame.
@@ -318,7 +312,7 @@ pub fn detector_inputs(
             classes.push(labels[t].map_or(0, |k| k + 1));
         }
     }
-    (stack_rows(&inputs, detector_width(rows.ncols(), drift)), classes)
+    (stack_rows(&inputs, detector_width(rows.ncols(), drift.is_some())), classes)
 }
 
 fn stack_rows(rows: &[Array1<f32>], width: usize) -> Array2<f32> {
@@ -391,10 +385,8 @@ pub fn supervised_model(
         fit_classifier(inputs.view(), &scale, classes, class_count, Some(budget.detector_hidden), budget, seed_offset)
     };
     let net = fit_detector(&inputs, &classes, 2)?;
-    let mut model = trace_model(name, kind, rows, predictor, Some(Detector { net, fault_types }), spread, background)?;
-    if let Role::Emphasize { drift: d, .. } = &mut model.role {
-        *d = drift;
-    }
+    let role = Role::Emphasize { detector: Some(Detector { net, fault_types }), residual_spread: Some(spread), drift };
+    let mut model = trace_model(name, kind, rows, predictor, role, background)?;
     // A second round on the expectations the stream really holds under the feed policy (after a
     // misjudged wafer they differ from the ideal ones), so the detector learns to recover.
     let (seen, seen_classes) = stream_inputs(&model, rows, labels)?;
@@ -408,15 +400,14 @@ pub fn supervised_model(
     Ok(model)
 }
 
-/// A trace model: the predictor's expectation, emphasised, with or without a detector; the
-/// calibration is filled in by the caller when there is no detector.
+/// A trace model: the predictor's expectation under `role` (emphasis, with or without a
+/// detector); the calibration is filled in by the caller when there is no detector.
 fn trace_model(
     name: &str,
     kind: ModelKind,
     rows: ArrayView2<f32>,
     predictor: Network,
-    detector: Option<Detector>,
-    residual_spread: Vec<f32>,
+    role: Role,
     background: Vec<f32>,
 ) -> Result<Model, Error> {
     Ok(Model {
@@ -426,7 +417,7 @@ fn trace_model(
         range: value_range(rows),
         task: None,
         expectation: Expectation::Predictor { net: predictor },
-        role: Role::Emphasize { detector, residual_spread: Some(residual_spread), drift: None },
+        role,
         background,
         calibration: None,
     })
@@ -440,7 +431,7 @@ fn stream_inputs(model: &Model, rows: ArrayView2<f32>, labels: &[Option<usize>])
         _ => None,
     };
     let Expectation::Predictor { net } = &model.expectation else {
-        return Ok((Array2::zeros((0, detector_width(rows.ncols(), drift))), Vec::new()));
+        return Ok((Array2::zeros((0, detector_width(rows.ncols(), drift.is_some()))), Vec::new()));
     };
     let ideal = net.forward_batch(rows);
     let previous = last_normal_before(rows.nrows(), Some(labels));
@@ -458,7 +449,7 @@ fn stream_inputs(model: &Model, rows: ArrayView2<f32>, labels: &[Option<usize>])
         }
         state = s.state;
     }
-    Ok((stack_rows(&inputs, detector_width(rows.ncols(), drift)), classes))
+    Ok((stack_rows(&inputs, detector_width(rows.ncols(), drift.is_some())), classes))
 }
 
 /// Share of the rows held out (at the end of the stream) to calibrate an unlabelled model.
@@ -476,7 +467,8 @@ pub fn unsupervised_model(name: &str, kind: ModelKind, rows: ArrayView2<f32>, bu
     let train = rows.slice(ndarray::s![..split, ..]);
     let predictor = fit_predictor(train, None, budget)?;
     let residual_spread = residual_spread(&predictor, train, None);
-    let mut model = trace_model(name, kind, rows, predictor, None, residual_spread, mean_background(train))?;
+    let role = Role::Emphasize { detector: None, residual_spread: Some(residual_spread), drift: None };
+    let mut model = trace_model(name, kind, rows, predictor, role, mean_background(train))?;
     model.calibration = Calibration::from_normal(calibration_statistics(&model, rows, split)?);
     model.validate()?;
     Ok(model)
