@@ -23,7 +23,10 @@ pub const SALIENT_CORE: f32 = 0.4;
 /// How far off the hand the salient region of a masked training copy may be centred (pixels).
 pub const MASK_JITTER: f32 = 4.0;
 
-/// How much simple training data to generate.
+/// How much simple training data to generate. The full size, 36 sequences of 200 frames, was
+/// chosen on dev seeds (session 7, BENCHMARKS.md `## Hand`): against 12, the two-hand tracker gains
+/// about 2 points on every dev range (48 gave no more), because its whole-frame exclusion search
+/// needs a network that finds a hand anywhere in the frame.
 #[derive(Clone, Copy, Debug)]
 pub struct TrainSize {
     pub sequences: usize,
@@ -32,7 +35,7 @@ pub struct TrainSize {
 }
 
 impl TrainSize {
-    pub const FULL: TrainSize = TrainSize { sequences: 12, frames: 200, max_epochs: 60 };
+    pub const FULL: TrainSize = TrainSize { sequences: 36, frames: 200, max_epochs: 60 };
 }
 
 /// Labelled training frames: inputs and (x, y) in pixels of the 48×48 frame.
