@@ -222,7 +222,7 @@ fn excluding(model: &Model, frame: &[f32], circle: &Region) -> Option<Sighting> 
 /// larger of the two.
 pub(super) fn step(model: &Model, pair: &Pair, state: &StreamState, frame: &[f32]) -> Step {
     let Some(partner_saliency) = pair.partner_saliency() else {
-        return saliency::step(model, state, frame, &pair.first, None);
+        return saliency::step(model, state, frame, &pair.first);
     };
     let rule = &pair.rule;
     let previous = state.pair.as_deref().cloned().unwrap_or_default();

@@ -165,22 +165,12 @@ impl Saliency {
     /// track yet.
     pub fn mask(&self, shape: Shape, track: Option<&Track>) -> Vec<f32> {
         let Some(t) = track else { return vec![1.0; shape.len()] };
-        self.region(shape, t, None).scatter(shape.len())
+        self.circle(shape, t).scatter(shape.len())
     }
 
     /// The circle's bounding box (clipped to the frame) and the weights inside it: outside the
-    /// box every weight is 0. With `avoid`, each weight is also multiplied by
-    /// [`Avoid::weight`].
-    pub fn region(&self, shape: Shape, t: &Track, avoid: Option<&Avoid>) -> Region {
-        let plain = self.circle(shape, t);
-        match avoid {
-            Some(a) => plain.avoiding(t, a),
-            None => plain,
-        }
-    }
-
-    /// The plain circle's region (no side given up).
-    pub(super) fn circle(&self, shape: Shape, t: &Track) -> Region {
+    /// box every weight is 0 (a side is given up with [`Region::avoiding`]).
+    pub fn circle(&self, shape: Shape, t: &Track) -> Region {
         let core = self.core * t.radius;
         let (core2, radius2) = (core * core, t.radius * t.radius);
         let span = |centre: f32, len: usize| {
@@ -237,10 +227,9 @@ impl Saliency {
     }
 }
 
-/// A-priori saliency around the last position, giving up the side of `avoid` if given. With no
-/// track yet the whole frame is seen.
-pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: &Saliency, avoid: Option<&Avoid>) -> Step {
-    let region = state.track.as_ref().map(|t| saliency.region(model.shape, t, avoid));
+/// A-priori saliency around the last position. With no track yet the whole frame is seen.
+pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: &Saliency) -> Step {
+    let region = state.track.as_ref().map(|t| saliency.circle(model.shape, t));
     step_through(model, state, frame, saliency, region)
 }
 
@@ -278,9 +267,8 @@ pub(super) fn step_through(
 /// two-axis position readout.
 pub(super) fn position(model: &Model, output: &TaskOutput) -> (Option<f32>, Option<(f32, f32, f32)>) {
     match (output, model.task.as_ref().map(|t| &t.readout)) {
-        (TaskOutput::Position { values, fit_errors, units }, Some(Readout::Gaussian { axes })) if values.len() == 2 => {
-            let error = fit_errors.iter().copied().fold(0.0, f32::max);
-            (Some(error), Some((values[0], values[1], Saliency::weakest_peak(units, axes))))
+        (TaskOutput::Position { values, units, .. }, Some(Readout::Gaussian { axes })) if values.len() == 2 => {
+            (output.worst_fit_error(), Some((values[0], values[1], Saliency::weakest_peak(units, axes))))
         }
         _ => (None, None),
     }
@@ -381,7 +369,7 @@ mod tests {
             let Role::Saliency(s) = model.role else { panic!("saliency role") };
             for (x, y, radius) in [(20.3, 17.8, 9.0), (0.0, 0.0, 9.0), (47.0, 47.0, 24.0), (-5.0, 60.0, 9.0), (24.5, 24.5, 0.5)] {
                 let t = Track { x, y, radius };
-                let region = s.region(model.shape, &t, None);
+                let region = s.circle(model.shape, &t);
                 let values = region.weighted(&frame, &model.background);
                 let fast = run_window(&model, &region, &values).expect("the box fits");
                 // The plain rule: every input through the mask, the whole network.
@@ -445,7 +433,7 @@ mod tests {
         ] {
             let a = Avoid { x: other.0, y: other.1, edge: 1.0 };
             let plain = naive(&s, shape, &t);
-            let split = s.region(shape, &t, Some(&a)).scatter(shape.len());
+            let split = s.circle(shape, &t).avoiding(&t, &a).scatter(shape.len());
             for (i, (&w, &p)) in split.iter().zip(&plain).enumerate() {
                 let (col, row) = ((i % 48) as f32, (i / 48) as f32);
                 assert!((w - p * a.weight(&t, col, row)).abs() < 1e-5, "pixel ({col}, {row}): {w} vs {p}");
@@ -471,7 +459,9 @@ mod tests {
         let state = StreamState { track: Some(Track { x: 20.0, y: 20.0, radius: 9.0 }), ..StreamState::default() };
         let seen = |avoid: Option<&Avoid>| {
             let Role::Saliency(s) = &model.role else { panic!("saliency role") };
-            let stepped = step(&model, &state, &frame, s, avoid);
+            let t = state.track.expect("a track");
+            let region = avoid.map_or_else(|| s.circle(model.shape, &t), |a| s.circle(model.shape, &t).avoiding(&t, a));
+            let stepped = step_through(&model, &state, &frame, s, Some(region));
             stepped.result.filtered.expect("saliency filters")
         };
         let (plain, avoiding) = (seen(None), seen(Some(&Avoid { x: 28.0, y: 20.0, edge: 1.0 })));

@@ -71,6 +71,17 @@ pub enum TaskOutput {
     None,
 }
 
+impl TaskOutput {
+    /// A position's fit error on its worse axis (`None` for other outputs): how the saliency
+    /// rules and the hand tracker judge a fit.
+    pub fn worst_fit_error(&self) -> Option<f32> {
+        match self {
+            TaskOutput::Position { fit_errors, .. } => Some(fit_errors.iter().copied().fold(0.0, f32::max)),
+            _ => None,
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct StepResult {
     pub output: TaskOutput,
@@ -132,7 +143,7 @@ pub fn step(model: &Model, state: &StreamState, frame: &[f32]) -> Result<Step, F
             Ok(learned(model, state, frame, expected, difference, filtered))
         }
         Role::Observe => Ok(learned(model, state, frame, expected, difference, None)),
-        Role::Saliency(saliency) => Ok(super::saliency::step(model, state, frame, saliency, None)),
+        Role::Saliency(saliency) => Ok(super::saliency::step(model, state, frame, saliency)),
         Role::SaliencyPair(pair) => Ok(super::pair::step(model, pair, state, frame)),
     }
 }

@@ -95,12 +95,12 @@ pub fn track(model: &Model, method: Method, frames: &[Vec<f32>], start: (f32, f3
         let input_state = if method.salient() { state.clone() } else { StreamState::default() };
         let radius = input_state.track.map(|t| t.radius);
         let stepped = step(model, &input_state, frame)?;
-        let TaskOutput::Position { values, fit_errors, units } = stepped.result.output else {
-            out.push(Estimate { x: last.0, y: last.1, fit_error: f32::INFINITY, radius });
+        // The re-acquisition rule judges the network's own output, before any weighting.
+        let fit_error = stepped.result.output.worst_fit_error().unwrap_or(f32::INFINITY);
+        let TaskOutput::Position { values, units, .. } = stepped.result.output else {
+            out.push(Estimate { x: last.0, y: last.1, fit_error, radius });
             continue;
         };
-        // The re-acquisition rule judges the network's own output, before any weighting.
-        let fit_error = fit_errors.iter().copied().fold(0.0, f32::max);
         let peak = Saliency::weakest_peak(&units, axes);
         let mut position = (values.first().copied().unwrap_or(last.0), values.get(1).copied().unwrap_or(last.1));
         if method.heuristic() {
@@ -206,11 +206,9 @@ pub fn track_both(pair: &Model, frames: &[Vec<f32>], starts: [(f32, f32); 2]) ->
         let seen = [partner.map(|p| (&p.output, p.track)), Some((&result.output, result.track))];
         for (((estimates, radius), seen), start) in out.iter_mut().zip(radii).zip(seen).zip(starts) {
             let last = estimates.last().map_or(start, |e: &Estimate| (e.x, e.y));
-            let (fit_error, at) = match seen {
-                Some((TaskOutput::Position { fit_errors, .. }, Some(t))) => {
-                    (fit_errors.iter().copied().fold(0.0, f32::max), (t.x, t.y))
-                }
-                _ => (f32::INFINITY, last),
+            let (fit_error, at) = match seen.and_then(|(output, track)| output.worst_fit_error().zip(track)) {
+                Some((error, t)) => (error, (t.x, t.y)),
+                None => (f32::INFINITY, last),
             };
             estimates.push(Estimate { x: at.0, y: at.1, fit_error, radius });
         }

@@ -142,9 +142,10 @@ pub fn fit_quality(model: &Model, frames: impl IntoIterator<Item = Vec<f32>>) ->
         _ => Vec::new(),
     };
     for frame in frames {
-        if let TaskOutput::Position { fit_errors, units, .. } = step(model, &StreamState::default(), &frame)?.result.output {
-            errors.push(fit_errors.iter().copied().fold(0.0, f32::max));
-            peaks.push(Saliency::weakest_peak(&units, &axes));
+        let output = step(model, &StreamState::default(), &frame)?.result.output;
+        if let (Some(error), TaskOutput::Position { units, .. }) = (output.worst_fit_error(), &output) {
+            errors.push(error);
+            peaks.push(Saliency::weakest_peak(units, &axes));
         }
     }
     Ok((errors, peaks))
