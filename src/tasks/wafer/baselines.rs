@@ -6,7 +6,7 @@ use nalgebra::DMatrix;
 use ndarray::{Array1, ArrayView1, ArrayView2};
 
 use super::operating_point;
-use super::train::{fit_classifier, Budget, Standardizer};
+use super::train::{fit_classifier, Budget, Jittered, Standardizer};
 use crate::net::{softmax_in_place, Network};
 use crate::Error;
 
@@ -23,8 +23,10 @@ impl TraceClassifier {
         hidden: Option<usize>,
         budget: &Budget,
     ) -> Result<Self, Error> {
+        let (rows, labels) = Jittered::new(rows, budget.jittered_copies, budget.seed).with_copies(rows, labels);
         let classes: Vec<usize> = labels.iter().map(|l| l.map_or(0, |k| k + 1)).collect();
-        Ok(TraceClassifier { net: fit_classifier(rows, &Standardizer::fit(rows), &classes, fault_types + 1, hidden, budget, 3)? })
+        let scale = Standardizer::fit(rows.view());
+        Ok(TraceClassifier { net: fit_classifier(rows.view(), &scale, &classes, fault_types + 1, hidden, budget, 3)? })
     }
 
     /// Flags a share `rate` of the normal validation rows (see `operating_point`).

@@ -46,6 +46,11 @@ pub const FALSE_ALARM: f32 = 0.01;
 /// Share of a labelled training file held out to set the operating point.
 pub const VALIDATION_SHARE: f32 = 0.2;
 
+/// Time-moved copies of each row that a trace file's classifiers also train on
+/// ([`train::Jittered`]); chosen on UCR Wafer's development splits (one gave less, three more
+/// errors than two).
+pub const TRACE_JITTERED_COPIES: usize = 2;
+
 /// Wafers in a generated training run and in its test run. A training run of 15000 holds ~375
 /// of each fault type (3000 held ~70, too few for the detector to learn power sags from).
 pub const TRAIN_WAFERS: usize = 15000;
@@ -115,6 +120,10 @@ pub struct NetArgs {
     /// Hidden tanh units of the detector (and of the no-state baseline).
     #[arg(long, default_value_t = train::DETECTOR_HIDDEN)]
     pub detector_hidden: usize,
+    /// Copies of each training row, moved in time by a sample, that the classifiers also train
+    /// on. Default: 2 on a user's trace files, 0 on generated wafers.
+    #[arg(long)]
+    pub jittered_copies: Option<usize>,
 }
 
 impl NetArgs {
@@ -128,13 +137,19 @@ impl NetArgs {
     /// net only where it predicts better than the mean normal row (a user's rows need not be a
     /// time series; otherwise the expectation is their medoid).
     pub fn trace_budget(&self, seed: u64) -> Budget {
-        Budget { follow_drift: false, medoid_if_unpredictable: true, ..self.budget_or(seed, 0) }
+        Budget {
+            follow_drift: false,
+            medoid_if_unpredictable: true,
+            jittered_copies: self.jittered_copies.unwrap_or(TRACE_JITTERED_COPIES),
+            ..self.budget_or(seed, 0)
+        }
     }
 
     fn budget_or(&self, seed: u64, predictor_hidden: usize) -> Budget {
         Budget {
             predictor_hidden: self.predictor_hidden.unwrap_or(predictor_hidden),
             detector_hidden: self.detector_hidden,
+            jittered_copies: self.jittered_copies.unwrap_or(0),
             ..Budget::new(seed)
         }
     }

@@ -7,6 +7,8 @@
 //! as the server receives them.
 
 use ndarray::{concatenate, Array1, Array2, ArrayView1, ArrayView2, Axis};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 use crate::filter::{
     along_drift, detector_width, difference_statistic, mean_background, step, Calibration, Detector, Expectation, InputRange,
@@ -31,6 +33,9 @@ pub struct Budget {
     /// Trace files: the expectation is the medoid of the normal rows when the prediction net does
     /// not beat their mean on held-out consecutive normal rows (see [`fit_predictor`]).
     pub medoid_if_unpredictable: bool,
+    /// Trace files: the classifiers also train on this many copies of each row, its trace
+    /// moved in time (see [`Jittered`]).
+    pub jittered_copies: usize,
 }
 
 /// Linear hidden units of the prediction net, and tanh hidden units of the detector.
@@ -49,6 +54,7 @@ impl Budget {
             seed,
             follow_drift: true,
             medoid_if_unpredictable: false,
+            jittered_copies: 0,
         }
     }
 
@@ -295,6 +301,7 @@ pub fn detector_inputs(
     predictor: &Network,
     rows: ArrayView2<f32>,
     labels: &[Option<usize>],
+    jittered: &Jittered,
     background: ArrayView1<f32>,
     drift: Option<&[f32]>,
 ) -> (Array2<f32>, Vec<usize>) {
@@ -305,14 +312,58 @@ pub fn detector_inputs(
     let mut classes = Vec::new();
     for (t, p) in previous.iter().enumerate() {
         let expected = p.map_or(background, |p| predictions.row(p));
-        inputs.push(detector_input(expected, rows.row(t), drift));
-        classes.push(labels[t].map_or(0, |k| k + 1));
+        let mut compare_with = |expected: ArrayView1<f32>| {
+            for actual in jittered.versions(rows, t) {
+                inputs.push(detector_input(expected, actual, drift));
+                classes.push(labels[t].map_or(0, |k| k + 1));
+            }
+        };
+        compare_with(expected);
         if t % BACKGROUND_EVERY == 0 && p.is_some() {
-            inputs.push(detector_input(background, rows.row(t), drift));
-            classes.push(labels[t].map_or(0, |k| k + 1));
+            compare_with(background);
         }
     }
     (stack_rows(&inputs, detector_width(rows.ncols(), drift.is_some())), classes)
+}
+
+/// Copies of training rows moved in time by whole samples, drawn from {−1, 0, +1} per copy
+/// (the trace's end values repeated where it moved away from them), for the classifiers to
+/// train on beside the rows themselves. A detector that has seen a phase start one sample early
+/// or late does not hinge on the exact sample: on UCR Wafer's development splits two copies
+/// cut both the missed faults and the false alarms (BENCHMARKS.md). Each copy keeps its row's
+/// label and expectation; every method draws the same copies from the budget's seed.
+pub struct Jittered {
+    /// Per row, its copies.
+    copies: Vec<Vec<Array1<f32>>>,
+}
+
+impl Jittered {
+    pub fn new(rows: ArrayView2<f32>, copies: usize, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(JITTER_SEED));
+        let copies = rows.outer_iter().map(|row| (0..copies).map(|_| moved(row, rng.random_range(-1..=1))).collect()).collect();
+        Jittered { copies }
+    }
+
+    /// Row `t` of `rows` (the rows these copies were made of), then its copies.
+    pub fn versions<'a>(&'a self, rows: ArrayView2<'a, f32>, t: usize) -> impl Iterator<Item = ArrayView1<'a, f32>> {
+        std::iter::once(rows.index_axis_move(Axis(0), t)).chain(self.copies.get(t).into_iter().flatten().map(|c| c.view()))
+    }
+
+    /// `rows` and their copies, with their labels.
+    pub fn with_copies(&self, rows: ArrayView2<f32>, labels: &[Option<usize>]) -> (Array2<f32>, Vec<Option<usize>>) {
+        let (all, labels): (Vec<ArrayView1<f32>>, Vec<Option<usize>>) =
+            (0..rows.nrows()).flat_map(|t| self.versions(rows, t).map(move |v| (v, labels[t]))).unzip();
+        (ndarray::stack(Axis(0), &all).unwrap_or_else(|_| Array2::zeros((0, rows.ncols()))), labels)
+    }
+}
+
+/// Offset of the jitter's random stream from the budget seed (the nets use small offsets).
+const JITTER_SEED: u64 = 0x717e_0000;
+
+/// `row` moved later by `shift` samples (earlier when negative), its end values repeated.
+fn moved(row: ArrayView1<f32>, shift: i64) -> Array1<f32> {
+    let last = row.len().saturating_sub(1) as i64;
+    (0..=last).map(|t| row[(t - shift).clamp(0, last) as usize]).collect()
 }
 
 fn stack_rows(rows: &[Array1<f32>], width: usize) -> Array2<f32> {
@@ -377,8 +428,9 @@ pub fn supervised_model(
     let background = mean_background(rows.select(Axis(0), &normal_rows).view());
     let spread = residual_spread(&predictor, rows, Some(labels));
     let drift = budget.follow_drift.then(|| drift_direction(rows.select(Axis(0), &normal_rows).view())).flatten();
+    let jittered = Jittered::new(rows, budget.jittered_copies, budget.seed);
     let (mut inputs, mut classes) =
-        detector_inputs(&predictor, rows, labels, ArrayView1::from(&background[..]), drift.as_deref());
+        detector_inputs(&predictor, rows, labels, &jittered, ArrayView1::from(&background[..]), drift.as_deref());
     let class_count = fault_types.len() + 1;
     let fit_detector = |inputs: &Array2<f32>, classes: &[usize], seed_offset| {
         let scale = Standardizer::fit(inputs.view());
@@ -389,7 +441,7 @@ pub fn supervised_model(
     let mut model = trace_model(name, kind, rows, predictor, role, background)?;
     // A second round on the expectations the stream really holds under the feed policy (after a
     // misjudged wafer they differ from the ideal ones), so the detector learns to recover.
-    let (seen, seen_classes) = stream_inputs(&model, rows, labels)?;
+    let (seen, seen_classes) = stream_inputs(&model, rows, labels, &jittered)?;
     inputs = concatenate![Axis(0), inputs, seen];
     classes.extend(seen_classes);
     let net = fit_detector(&inputs, &classes, 4)?;
@@ -425,7 +477,12 @@ fn trace_model(
 
 /// The detector inputs of `rows` as a stream of `model` sees them, where its expectation differs
 /// from the ideal one (the prediction from the last truly normal row).
-fn stream_inputs(model: &Model, rows: ArrayView2<f32>, labels: &[Option<usize>]) -> Result<(Array2<f32>, Vec<usize>), Error> {
+fn stream_inputs(
+    model: &Model,
+    rows: ArrayView2<f32>,
+    labels: &[Option<usize>],
+    jittered: &Jittered,
+) -> Result<(Array2<f32>, Vec<usize>), Error> {
     let drift = match &model.role {
         Role::Emphasize { drift, .. } => drift.as_deref(),
         _ => None,
@@ -443,8 +500,10 @@ fn stream_inputs(model: &Model, rows: ArrayView2<f32>, labels: &[Option<usize>])
         if let (Some(e), Some(p)) = (&s.result.expectation, previous[t]) {
             let gap = e.iter().zip(ideal.row(p)).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
             if gap > 1e-4 {
-                inputs.push(detector_input(ArrayView1::from(&e[..]), row, drift));
-                classes.push(labels[t].map_or(0, |k| k + 1));
+                for actual in jittered.versions(rows, t) {
+                    inputs.push(detector_input(ArrayView1::from(&e[..]), actual, drift));
+                    classes.push(labels[t].map_or(0, |k| k + 1));
+                }
             }
         }
         state = s.state;
@@ -531,6 +590,33 @@ mod tests {
             assert!((got - want).abs() < 0.01, "{d:?}");
         }
         assert!(drift_direction(Array2::<f32>::ones((5, 3)).view()).is_none());
+    }
+
+    #[test]
+    fn jittered_copies_are_the_rows_moved_by_at_most_a_sample() {
+        let rows = Array2::from_shape_fn((40, 6), |(i, j)| (i * 10 + j * j) as f32);
+        let labels: Vec<Option<usize>> = (0..40).map(|i| (i % 5 == 0).then_some(0)).collect();
+        let jittered = Jittered::new(rows.view(), 2, 9);
+        let mut shifts = std::collections::BTreeSet::new();
+        for t in 0..rows.nrows() {
+            let versions: Vec<ArrayView1<f32>> = jittered.versions(rows.view(), t).collect();
+            assert_eq!(versions.len(), 3);
+            assert_eq!(versions[0], rows.row(t));
+            for copy in &versions[1..] {
+                let shift = [-1i64, 0, 1].into_iter().find(|&s| *copy == moved(rows.row(t), s)).expect("a move by ≤ 1");
+                shifts.insert(shift);
+            }
+        }
+        assert_eq!(shifts.len(), 3, "all three moves are drawn");
+        assert_eq!(moved(rows.row(1), 1).to_vec(), vec![10.0, 10.0, 11.0, 14.0, 19.0, 26.0]);
+        assert_eq!(moved(rows.row(1), -1).to_vec(), vec![11.0, 14.0, 19.0, 26.0, 35.0, 35.0]);
+        let (all, all_labels) = jittered.with_copies(rows.view(), &labels);
+        assert_eq!(all.nrows(), 120);
+        assert_eq!(all_labels.iter().filter(|l| l.is_some()).count(), 24);
+        let again = Jittered::new(rows.view(), 2, 9).with_copies(rows.view(), &labels).0;
+        assert_eq!(all, again, "the same seed draws the same copies");
+        let (plain, _) = Jittered::new(rows.view(), 0, 9).with_copies(rows.view(), &labels);
+        assert_eq!(plain, rows, "no copies: the rows themselves");
     }
 
     #[test]
