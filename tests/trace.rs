@@ -140,3 +140,43 @@ fn tep_reads_the_transposed_normal_file_and_scores_each_fault() {
     assert!(faults[0]["expectation"].as_f64().unwrap_or(0.0) > 0.9);
     assert!(v["normal_held_out"]["expectation"].as_f64().unwrap_or(1.0) < 0.1);
 }
+
+/// Traces that step up at sample 20 (a phase start), some with a bump later on (the fault);
+/// `step_at` moves the step.
+fn stepped_traces(rows: usize, step_at: &[usize], seed: u64) -> (ndarray::Array2<f32>, Vec<Option<usize>>) {
+    use rand::Rng;
+    let mut rng = expectd::net::rng_from_seed(seed);
+    let labels: Vec<Option<usize>> = (0..rows).map(|i| (i % 4 == 0).then_some(0)).collect();
+    let mut traces = ndarray::Array2::zeros((rows, 64));
+    for (i, mut row) in traces.outer_iter_mut().enumerate() {
+        let step = step_at[i % step_at.len()];
+        let bump = 36 + rng.random_range(0..16);
+        for (t, v) in row.iter_mut().enumerate() {
+            let bumped = labels[i].is_some() && (bump..bump + 4).contains(&t);
+            *v = f32::from(t >= step) + if bumped { 0.6 } else { 0.0 } + 0.02 * (rng.random::<f32>() - 0.5);
+        }
+    }
+    (traces, labels)
+}
+
+#[test]
+fn jittered_copies_teach_a_classifier_that_a_phase_may_start_a_sample_early_or_late() {
+    use expectd::tasks::wafer::baselines::TraceClassifier;
+    let (train, labels) = stepped_traces(400, &[20], 11);
+    // The test rows' phases start a sample early or late, which no training row does.
+    let (test, truth) = stepped_traces(400, &[19, 21], 12);
+    let judged = |copies: usize| {
+        let budget = Budget { max_epochs: 60, jittered_copies: copies, ..Budget::new(3) };
+        let judged = TraceClassifier::fit(train.view(), &labels, 1, Some(8), &budget).expect("fit").judge(test.view());
+        let flagged = |fault: bool| {
+            let rows: Vec<usize> = (0..truth.len()).filter(|&i| truth[i].is_some() == fault).collect();
+            rows.iter().filter(|&&i| judged[i].is_some()).count() as f32 / rows.len() as f32
+        };
+        (flagged(true), flagged(false))
+    };
+    let (detected, false_alarms) = judged(2);
+    assert!(detected > 0.95 && false_alarms < 0.05, "with copies: {detected} detected, {false_alarms} false");
+    // Without them the same classifier takes most of the moved normal rows for faults.
+    let (_, false_alarms) = judged(0);
+    assert!(false_alarms > 0.5, "without copies: {false_alarms} false");
+}
