@@ -3,7 +3,7 @@
 # splits of the first 700 rows of Wafer_TRAIN.tsv (the last 300 stay held out) and the given
 # model seeds. Recipes are chosen here, never on the held-out rows.
 #   scripts/ucr_dev.sh WAFER_TRAIN.tsv "SEEDS" [extra eval flags...]
-#   e.g. scripts/ucr_dev.sh ../shared/data/ucr-wafer/Wafer_TRAIN.tsv "$(seq -s' ' 1 25)" --false-alarm 0
+#   e.g. scripts/ucr_dev.sh ../shared/data/ucr-wafer/Wafer_TRAIN.tsv "$(seq -s' ' 1 25)" --jittered-copies 0
 # Split A is the first 700 rows (test: rows 491-700); B moves rows 1-210 to the end, C rows
 # 211-420, so that each split's last 210 rows are its test rows. Needs python3 for the sums.
 set -euo pipefail

@@ -43,6 +43,11 @@ use train::Budget;
 
 /// The share of normal rows a model is set to flag by default.
 pub const FALSE_ALARM: f32 = 0.01;
+/// The default for a detector trained on a user's labelled file: the most sensitive point that
+/// flags none of the normal validation rows (never stricter than argmax). Such a file's
+/// validation part holds a hundred-odd normal rows, where 1% is one row and rounding decides
+/// what it means; chosen on UCR Wafer's development splits (BENCHMARKS.md).
+pub const LABELLED_FALSE_ALARM: f32 = 0.0;
 /// Share of a labelled training file held out to set the operating point.
 pub const VALIDATION_SHARE: f32 = 0.2;
 
@@ -93,9 +98,10 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 24)]
     pub window: usize,
     /// The false-alarm rate a: supervised classifiers are set to flag a share a of the normal
-    /// validation rows; unlabelled models flag `fault_score > 1 − a`.
-    #[arg(long, default_value_t = FALSE_ALARM)]
-    pub false_alarm: f32,
+    /// validation rows; unlabelled models flag `fault_score > 1 − a`. Default: 0.01; 0 for the
+    /// classifiers of a labelled file (`--train`).
+    #[arg(long)]
+    pub false_alarm: Option<f32>,
     /// Supervised classifiers flag wherever a fault class wins (argmax), as trained on balanced
     /// classes, instead of at the operating point.
     #[arg(long)]
@@ -188,9 +194,23 @@ pub struct TableArgs {
 }
 
 impl EvalArgs {
-    /// The rate supervised classifiers are set to (`None`: argmax).
-    pub fn operating_rate(&self) -> Option<f32> {
-        (!self.argmax).then_some(self.false_alarm)
+    /// The rate supervised classifiers are set to (`None`: argmax): `--false-alarm`, else
+    /// `default`, the one for the data at hand.
+    pub fn operating_rate(&self, default: f32) -> Result<Option<f32>, Error> {
+        Ok((!self.argmax).then_some(checked_rate(self.false_alarm.unwrap_or(default))?))
+    }
+
+    /// The rate a at which unlabelled models alarm (`fault_score > 1 − a`).
+    pub fn alarm_rate(&self) -> Result<f32, Error> {
+        checked_rate(self.false_alarm.unwrap_or(FALSE_ALARM))
+    }
+}
+
+fn checked_rate(rate: f32) -> Result<f32, Error> {
+    if (0.0..1.0).contains(&rate) {
+        Ok(rate)
+    } else {
+        Err(Error::Usage(format!("--false-alarm must be in [0, 1), not {rate}")))
     }
 }
 
@@ -214,8 +234,9 @@ pub struct TraceTrainArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// With labels: the share of normal rows the detector is set to flag, on the last
-    /// `--validation` share of the rows (held out from training).
-    #[arg(long, default_value_t = FALSE_ALARM)]
+    /// `--validation` share of the rows (held out from training). Default 0: the most sensitive
+    /// point that flags none of them, never stricter than argmax.
+    #[arg(long, default_value_t = LABELLED_FALSE_ALARM)]
     pub false_alarm: f32,
     #[arg(long, default_value_t = VALIDATION_SHARE)]
     pub validation: f32,
@@ -271,7 +292,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
     let mut confusions = vec![vec![0usize; generator::FAULT_TYPES.len() + 1]; generator::FAULT_TYPES.len()];
     for &seed in &seeds {
         let (methods, confusion) =
-            eval::generated(seed, args.wafers, args.test_wafers, args.operating_rate(), &args.nets.budget(seed))?;
+            eval::generated(seed, args.wafers, args.test_wafers, args.operating_rate(FALSE_ALARM)?, &args.nets.budget(seed))?;
         if !args.json {
             print_table(&format!("seed {seed}"), &methods);
         }
@@ -346,7 +367,7 @@ pub fn train_trace(args: &TraceTrainArgs) -> Result<(), Error> {
             let predictor = train::fit_predictor(train_rows, Some(&labels[..split]), &budget)?;
             let mut model =
                 train::supervised_model(&args.name, ModelKind::Trace, predictor, train_rows, &labels[..split], types, &budget)?;
-            operating_point::set_for_stream(&mut model, validation, &labels[split..], args.false_alarm)?;
+            operating_point::set_for_stream(&mut model, validation, &labels[split..], checked_rate(args.false_alarm)?)?;
             model
         }
         None => train::unsupervised_model(&args.name, ModelKind::Trace, rows.view(), &budget)?,

@@ -68,7 +68,8 @@ pub fn labelled(train_path: &Path, test_path: Option<&Path>, args: &EvalArgs) ->
     let split = split_tail(rows.nrows(), args.validation)?;
     let (fit_rows, validation) = rows.view().split_at(Axis(0), split);
     let (fit_truth, validation_truth) = train_truth.split_at(split);
-    let operating = Operating { validation: (validation, validation_truth), false_alarm: args.operating_rate() };
+    let operating =
+        Operating { validation: (validation, validation_truth), false_alarm: args.operating_rate(super::LABELLED_FALSE_ALARM)? };
     let (methods, _) =
         compare(ModelKind::Trace, (fit_rows, fit_truth), operating, (test_rows.view(), &test_truth), &types, &budget, true)?;
     if args.json {
@@ -125,7 +126,7 @@ pub fn tep(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
     let (t2_normal, spe_normal) = pca_stats(normal.slice(s![calibration_from..TEP_FIT_ROWS, ..]));
     let limits = (Calibration::from_normal(t2_normal), Calibration::from_normal(spe_normal));
     let (Some(t2_limit), Some(spe_limit)) = limits else { return Err(Error::Usage("no finite PCA statistic".into())) };
-    let a = args.false_alarm;
+    let a = args.alarm_rate()?;
     let share = |flags: &[bool]| flags.iter().filter(|&&f| f).count() as f32 / flags.len().max(1) as f32;
     let judge = |rows: ArrayView2<f32>| -> Result<(f32, f32, f32), Error> {
         let expectd: Vec<bool> = run_stream(&model, rows, a)?.iter().map(|v| v.flagged).collect();
@@ -197,6 +198,7 @@ pub fn nab(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
         return Err(Error::Usage(format!("{} is not an object", labels_path.display())));
     };
     let layout = TableLayout { window: Some(args.window), ..Default::default() };
+    let a = args.alarm_rate()?;
     let mut per_stream = Vec::new();
     let mut totals = [0usize; 4];
     for (name, spans) in windows {
@@ -217,7 +219,7 @@ pub fn nab(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
             rows.slice_axis(Axis(0), (..probation).into()),
             &args.nets.trace_budget(args.seed),
         )?;
-        let flagged: Vec<bool> = run_stream(&model, rows.view(), args.false_alarm)?.iter().map(|v| v.flagged).collect();
+        let flagged: Vec<bool> = run_stream(&model, rows.view(), a)?.iter().map(|v| v.flagged).collect();
         let clip = |s: &str| s.chars().take(19).collect::<String>();
         let spans: Vec<(String, String)> = spans
             .as_array()
@@ -244,12 +246,12 @@ pub fn nab(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
     }
     if args.json {
         print_json(&json!({
-            "task": "wafer", "data": "nab", "window": args.window, "limit": 1.0 - args.false_alarm,
+            "task": "wafer", "data": "nab", "window": args.window, "limit": 1.0 - a,
             "anomaly_windows": totals[0], "detected": totals[1], "false_alarms": totals[2], "normal_rows": totals[3],
             "streams": per_stream,
         }));
     } else {
-        println!("NAB, windows of {} values, flagged at fault_score > {:.2}", args.window, 1.0 - args.false_alarm);
+        println!("NAB, windows of {} values, flagged at fault_score > {:.2}", args.window, 1.0 - a);
         for s in &per_stream {
             println!(
                 "{:<60} windows {:>2}, detected {:>2}, false alarms {:>3} of {:>4} normal rows",
