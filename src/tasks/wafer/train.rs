@@ -127,6 +127,11 @@ pub fn last_normal_before(rows: usize, labels: Option<&[Option<usize>]>) -> Vec<
         .collect()
 }
 
+/// The indices of the normal rows (all of them without labels).
+fn normal_rows(rows: usize, labels: Option<&[Option<usize>]>) -> Vec<usize> {
+    (0..rows).filter(|&t| labels.is_none_or(|l| l[t].is_none())).collect()
+}
+
 /// (last normal row before T, normal row T), in stream order.
 fn normal_pairs(rows: usize, labels: Option<&[Option<usize>]>) -> Vec<(usize, usize)> {
     last_normal_before(rows, labels)
@@ -157,8 +162,7 @@ pub fn fit_predictor(rows: ArrayView2<f32>, labels: Option<&[Option<usize>]>, bu
         return Err(Error::Usage("need at least three normal rows to train the prediction net".into()));
     }
     if budget.medoid_if_unpredictable && !predictable(rows, &pairs, budget)? {
-        let normal: Vec<usize> = (0..rows.nrows()).filter(|&t| labels.is_none_or(|l| l[t].is_none())).collect();
-        return constant(medoid(rows.select(Axis(0), &normal).view()));
+        return constant(medoid(rows.select(Axis(0), &normal_rows(rows.nrows(), labels)).view()));
     }
     fit_pairs(rows, &pairs, budget)
 }
@@ -424,7 +428,7 @@ pub fn supervised_model(
     fault_types: Vec<String>,
     budget: &Budget,
 ) -> Result<Model, Error> {
-    let normal_rows: Vec<usize> = (0..rows.nrows()).filter(|&t| labels[t].is_none()).collect();
+    let normal_rows = normal_rows(rows.nrows(), Some(labels));
     let background = mean_background(rows.select(Axis(0), &normal_rows).view());
     let spread = residual_spread(&predictor, rows, Some(labels));
     let drift = budget.follow_drift.then(|| drift_direction(rows.select(Axis(0), &normal_rows).view())).flatten();
