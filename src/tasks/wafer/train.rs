@@ -357,7 +357,7 @@ impl Jittered {
     pub fn with_copies(&self, rows: ArrayView2<f32>, labels: &[Option<usize>]) -> (Array2<f32>, Vec<Option<usize>>) {
         let (all, labels): (Vec<ArrayView1<f32>>, Vec<Option<usize>>) =
             (0..rows.nrows()).flat_map(|t| self.versions(rows, t).map(move |v| (v, labels[t]))).unzip();
-        (ndarray::stack(Axis(0), &all).unwrap_or_else(|_| Array2::zeros((0, rows.ncols()))), labels)
+        (stack_views(&all, rows.ncols()), labels)
     }
 }
 
@@ -366,13 +366,17 @@ const JITTER_SEED: u64 = 0x717e_0000;
 
 /// `row` moved later by `shift` samples (earlier when negative), its end values repeated.
 fn moved(row: ArrayView1<f32>, shift: i64) -> Array1<f32> {
-    let last = row.len().saturating_sub(1) as i64;
-    (0..=last).map(|t| row[(t - shift).clamp(0, last) as usize]).collect()
+    let n = row.len() as i64;
+    (0..n).map(|t| row[(t - shift).clamp(0, n - 1) as usize]).collect()
 }
 
 fn stack_rows(rows: &[Array1<f32>], width: usize) -> Array2<f32> {
-    let views: Vec<ArrayView1<f32>> = rows.iter().map(|r| r.view()).collect();
-    ndarray::stack(Axis(0), &views).unwrap_or_else(|_| Array2::zeros((0, width)))
+    stack_views(&rows.iter().map(|r| r.view()).collect::<Vec<_>>(), width)
+}
+
+/// `rows` as the rows of one matrix (none: 0 × `width`).
+fn stack_views(rows: &[ArrayView1<f32>], width: usize) -> Array2<f32> {
+    ndarray::stack(Axis(0), rows).unwrap_or_else(|_| Array2::zeros((0, width)))
 }
 
 /// Repeats the rows of each fault class so that the fault classes together weigh as much as the
@@ -614,6 +618,7 @@ mod tests {
         assert_eq!(shifts.len(), 3, "all three moves are drawn");
         assert_eq!(moved(rows.row(1), 1).to_vec(), vec![10.0, 10.0, 11.0, 14.0, 19.0, 26.0]);
         assert_eq!(moved(rows.row(1), -1).to_vec(), vec![11.0, 14.0, 19.0, 26.0, 35.0, 35.0]);
+        assert!(moved(ArrayView1::from(&[] as &[f32]), 1).is_empty(), "an empty row stays empty");
         let (all, all_labels) = jittered.with_copies(rows.view(), &labels);
         assert_eq!(all.nrows(), 120);
         assert_eq!(all_labels.iter().filter(|l| l.is_some()).count(), 24);
