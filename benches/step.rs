@@ -20,9 +20,9 @@ fn bench_steps(c: &mut Criterion) {
             bench_wafer_stream(c, &model);
             continue;
         }
-        let frame: Vec<f32> = (0..model.shape.len()).map(|i| ((i * 37 % 101) as f32 / 101.0) * 0.5).collect();
+        let frame: Vec<f32> = (0..model.shape().len()).map(|i| ((i * 37 % 101) as f32 / 101.0) * 0.5).collect();
         let warm = warm_state(&model, &frame);
-        c.bench_function(&format!("step/{}/{}", model.name, model.role.name()), |b| {
+        c.bench_function(&format!("step/{}/{}", model.name(), model.role.name()), |b| {
             b.iter(|| step(black_box(&model), black_box(&warm), black_box(&frame)))
         });
         if !matches!(model.role, Role::Observe | Role::Emphasize { .. }) {
@@ -31,7 +31,7 @@ fn bench_steps(c: &mut Criterion) {
             if plain.validate().is_ok() {
                 // Its own state: a role may keep a basis of another width (two frames' hidden units).
                 let warm = warm_state(&plain, &frame);
-                c.bench_function(&format!("step/{}/unfiltered", model.name), |b| {
+                c.bench_function(&format!("step/{}/unfiltered", model.name()), |b| {
                     b.iter(|| step(black_box(&plain), black_box(&warm), black_box(&frame)))
                 });
             }
@@ -56,7 +56,7 @@ fn bench_wafer_stream(c: &mut Criterion, model: &Model) {
     let faulty = (50..run.labels.len()).find(|&i| run.labels[i].is_some()).expect("a faulty wafer");
     for (name, index) in [("good", good), ("faulty", faulty)] {
         let (state, frame) = (state_before(index), row(index));
-        c.bench_function(&format!("step/{}/{}/{name}_wafer", model.name, model.role.name()), |b| {
+        c.bench_function(&format!("step/{}/{}/{name}_wafer", model.name(), model.role.name()), |b| {
             b.iter(|| step(black_box(model), black_box(&state), black_box(&frame)))
         });
     }

@@ -9,8 +9,8 @@ use expectd::stream::Processed;
 
 fn bench_wire(c: &mut Criterion) {
     let models = expectd::builtin::builtin_models().expect("built-in models decode");
-    let model = models.iter().find(|m| m.name == "lane").expect("a built-in lane model");
-    let frame: Vec<f32> = (0..model.shape.len()).map(|i| ((i * 37 % 101) as f32 / 101.0) * 2.0 - 1.0).collect();
+    let model = models.iter().find(|m| m.name() == "lane").expect("a built-in lane model");
+    let frame: Vec<f32> = (0..model.shape().len()).map(|i| ((i * 37 % 101) as f32 / 101.0) * 2.0 - 1.0).collect();
     let body = serde_json::json!({"model": "lane", "seq": 17, "frame": frame.iter().map(|v| (f64::from(*v) * 1e4).round() / 1e4).collect::<Vec<_>>()}).to_string();
     c.bench_function("wire/decode_lane_frame_json", |b| {
         b.iter(|| FrameRequest::from_json(black_box(body.as_bytes())).expect("valid body"))

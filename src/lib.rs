@@ -1,7 +1,8 @@
 //! expectd: filters live data streams with learned expectations (S. Baluja, "Using Expectation
 //! to Guide Processing", NIPS 1997).
 //!
-//! The math (`net`, `filter`) is pure and knows nothing of I/O; `tasks` reproduces the paper's
+//! The math (`net`, `filter`) is the `expectd-core` crate (`crates/core`), pure and knowing
+//! nothing of I/O, re-exported here; `tasks` reproduces the paper's
 //! applications on generated and user data; `stream` keeps per-stream state; `server` is the
 //! thin HTTP/WebSocket layer; `cli` is what `main.rs` dispatches to.
 
@@ -9,13 +10,13 @@ pub mod builtin;
 pub mod cli;
 pub mod dataset;
 pub mod error;
-pub mod filter;
 pub mod loadgen;
 pub mod modelfile;
-pub mod net;
+pub mod progress;
 pub mod report;
 pub mod server;
 pub mod stream;
 pub mod tasks;
 
 pub use error::Error;
+pub use expectd_core::{filter, net};

@@ -22,12 +22,49 @@ use ndarray::{Array1, Array2};
 use serde::{Deserialize, Serialize};
 
 use crate::filter::{
-    reads_across_drift, Axis, Calibration, Detector, Exchange, Expectation, InputRange, Model, ModelError, ModelKind, Pair,
-    PairRule, Readout, Role, Saliency, Shape, Surprise, TaskNet,
+    detector_width, Axis, Calibration, Deemphasize, Detector, DetectorLayout, Emphasize, Exchange, Expectation, Input,
+    InputRange, Judge, Learned, Model, ModelError, Observe, Pair, PairRule, Readout, Role, Saliency, Shape, Surprise, Target,
+    TaskNet,
 };
 use crate::net::{Activation, Dense, Network};
 
 pub const MAGIC: &[u8; 8] = b"EXPECTD\0";
+
+/// What a model is for, as the application names it: metadata of its file and of the catalogue
+/// (the core knows nothing of applications).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ModelKind {
+    Cross,
+    Lane,
+    Wafer,
+    Hand,
+    Trace,
+}
+
+impl ModelKind {
+    pub const ALL: [ModelKind; 5] = [ModelKind::Cross, ModelKind::Lane, ModelKind::Wafer, ModelKind::Hand, ModelKind::Trace];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::Cross => "cross",
+            ModelKind::Lane => "lane",
+            ModelKind::Wafer => "wafer",
+            ModelKind::Hand => "hand",
+            ModelKind::Trace => "trace",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+}
+
+/// A model and the kind its file names.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ModelFile {
+    pub kind: ModelKind,
+    pub model: Model,
+}
 /// The newest format version, read and written.
 pub const FORMAT_VERSION: u16 = 6;
 /// The oldest format version read.
@@ -57,29 +94,29 @@ pub enum ModelFileError {
     Invalid(#[from] ModelError),
 }
 
-pub fn save(model: &Model, path: &Path) -> Result<(), ModelFileError> {
+pub fn save(file: &ModelFile, path: &Path) -> Result<(), ModelFileError> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|source| ModelFileError::Io { path: dir.display().to_string(), source })?;
     }
-    std::fs::write(path, encode(model)?).map_err(|source| ModelFileError::Io { path: path.display().to_string(), source })
+    std::fs::write(path, encode(file)?).map_err(|source| ModelFileError::Io { path: path.display().to_string(), source })
 }
 
-pub fn load(path: &Path) -> Result<Model, ModelFileError> {
+pub fn load(path: &Path) -> Result<ModelFile, ModelFileError> {
     let bytes = std::fs::read(path).map_err(|source| ModelFileError::Io { path: path.display().to_string(), source })?;
     decode(&bytes)
 }
 
-pub fn encode(model: &Model) -> Result<Vec<u8>, ModelFileError> {
-    model.validate()?;
-    let body = postcard::to_stdvec(&ModelV1::from(model)).map_err(|e| ModelFileError::Decode(e.to_string()))?;
-    let kind = model.kind.name().as_bytes();
+pub fn encode(file: &ModelFile) -> Result<Vec<u8>, ModelFileError> {
+    let model = &file.model;
+    let body = postcard::to_stdvec(&ModelV1::of(model, file.kind)).map_err(|e| ModelFileError::Decode(e.to_string()))?;
+    let kind = file.kind.name().as_bytes();
     let mut out = Vec::with_capacity(body.len() + 40);
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&version_needed(model).to_le_bytes());
     out.push(kind.len() as u8);
     out.extend_from_slice(kind);
-    out.extend_from_slice(&(model.shape.rows() as u32).to_le_bytes());
-    out.extend_from_slice(&(model.shape.cols() as u32).to_le_bytes());
+    out.extend_from_slice(&(model.shape().rows() as u32).to_le_bytes());
+    out.extend_from_slice(&(model.shape().cols() as u32).to_le_bytes());
     out.extend_from_slice(&(body.len() as u64).to_le_bytes());
     out.extend_from_slice(&crc32fast::hash(&body).to_le_bytes());
     out.extend_from_slice(&body);
@@ -88,13 +125,21 @@ pub fn encode(model: &Model) -> Result<Vec<u8>, ModelFileError> {
 
 /// The oldest format version that can hold `model`.
 fn version_needed(model: &Model) -> u16 {
-    match &model.role {
-        Role::Deemphasize { surprise: Surprise::LastTwo { .. }, .. } => 2,
-        Role::Emphasize { drift: Some(_), detector: Some(d), .. } if reads_across_drift(d, model.shape.len()) => 4,
-        Role::Emphasize { drift: Some(_), .. } => 3,
-        Role::SaliencyPair(pair) if PairRuleV5::holds(&pair.rule).is_none() => 6,
-        Role::SaliencyPair(_) => 5,
-        _ => 1,
+    match model.role() {
+        Role::Deemphasize(d) => match d.surprise() {
+            Surprise::Last => 1,
+            Surprise::LastTwo { .. } => 2,
+        },
+        Role::Observe(_) | Role::Saliency(_) => 1,
+        Role::Emphasize(e) => match (e.drift(), e.detector().map(|d| d.layout)) {
+            (None, _) => 1,
+            (Some(_), Some(DetectorLayout::AcrossDrift)) => 4,
+            (Some(_), _) => 3,
+        },
+        Role::Pair(pair) => match PairRuleV5::holds(pair.rule()) {
+            Some(_) => 5,
+            None => 6,
+        },
     }
 }
 
@@ -118,7 +163,7 @@ impl<'a> Cursor<'a> {
     }
 }
 
-pub fn decode(bytes: &[u8]) -> Result<Model, ModelFileError> {
+pub fn decode(bytes: &[u8]) -> Result<ModelFile, ModelFileError> {
     let mut cur = Cursor(bytes);
     if cur.take(MAGIC.len(), "magic").map_err(|_| ModelFileError::BadMagic)? != MAGIC {
         return Err(ModelFileError::BadMagic);
@@ -140,20 +185,20 @@ pub fn decode(bytes: &[u8]) -> Result<Model, ModelFileError> {
         return Err(ModelFileError::Checksum);
     }
     let file: ModelV1 = postcard::from_bytes(body).map_err(|e| ModelFileError::Decode(e.to_string()))?;
-    let model = file.into_model()?;
+    let (body_kind, model) = file.into_model()?;
     // Every file is written in the oldest version that holds its model, so any other version in
     // the header is damage (the checksum covers only the body).
     if version_needed(&model) != version {
         return Err(bad("the header's format version is not the one the model's role needs"));
     }
-    if model.kind != kind || model.shape.rows() != rows || model.shape.cols() != cols {
+    let shape = model.shape();
+    if body_kind != kind || shape.rows() != rows || shape.cols() != cols {
         return Err(ModelFileError::HeaderMismatch {
             header: format!("{} {rows}x{cols}", kind.name()),
-            body: format!("{} {}x{}", model.kind.name(), model.shape.rows(), model.shape.cols()),
+            body: format!("{} {}x{}", body_kind.name(), shape.rows(), shape.cols()),
         });
     }
-    model.validate()?;
-    Ok(model)
+    Ok(ModelFile { kind, model })
 }
 
 // ---- file types (version 1; versions 2, 3, 5 and 6 each add a role variant at the end) ----
@@ -401,110 +446,189 @@ impl NetV1 {
     }
 }
 
-impl From<&Model> for ModelV1 {
-    fn from(m: &Model) -> Self {
+impl TaskV1 {
+    fn of(t: &TaskNet) -> Self {
+        TaskV1 {
+            net: (&t.net).into(),
+            hidden_layers: t.hidden_layers as u32,
+            readout: match &t.readout {
+                Readout::Classes { labels } => ReadoutV1::Classes(labels.clone()),
+                Readout::Gaussian { axes } => {
+                    ReadoutV1::Gaussian(axes.iter().map(|a| (a.name.clone(), a.units as u32, a.pixels as u32)).collect())
+                }
+            },
+        }
+    }
+
+    fn into_task(self) -> Result<TaskNet, ModelFileError> {
+        Ok(TaskNet {
+            net: self.net.into_network()?,
+            hidden_layers: self.hidden_layers as usize,
+            readout: match self.readout {
+                ReadoutV1::Classes(labels) => Readout::Classes { labels },
+                ReadoutV1::Gaussian(axes) => Readout::Gaussian {
+                    axes: axes
+                        .into_iter()
+                        .map(|(name, units, pixels)| Axis { name, units: units as usize, pixels: pixels as usize })
+                        .collect(),
+                },
+            },
+        })
+    }
+}
+
+/// What a learned role's file parts say: its task network, expectation and calibration.
+fn learned_parts(l: &Learned) -> (Option<TaskV1>, ExpectationV1, Option<Vec<f32>>) {
+    let expectation = match l.expectation() {
+        Expectation::TaskHidden { head } => ExpectationV1::TaskHidden(head.into()),
+        Expectation::Predictor { net } => ExpectationV1::Predictor(net.into()),
+    };
+    (Some(TaskV1::of(l.task())), expectation, l.calibration().map(|c| c.values().to_vec()))
+}
+
+fn saliency_of(s: &Saliency) -> RoleV1 {
+    RoleV1::Saliency { radius: s.radius, core: s.core, max_radius: s.max_radius, growth: s.growth, lost_peak: s.lost_peak }
+}
+
+impl ModelV1 {
+    /// The file body of `model` (of `kind`).
+    fn of(m: &Model, kind: ModelKind) -> Self {
+        let detector_of = |e: &Emphasize| e.detector().map(|d| ((&d.net).into(), d.fault_types.clone()));
+        let (task, expectation, role, calibration) = match m.role() {
+            Role::Deemphasize(d) => {
+                let (task, expectation, calibration) = learned_parts(d.learned());
+                let role = match d.surprise() {
+                    Surprise::Last => RoleV1::Deemphasize { gain: d.gain() },
+                    Surprise::LastTwo { darker } => RoleV1::DeemphasizeLastTwo { gain: d.gain(), darker },
+                };
+                (task, expectation, role, calibration)
+            }
+            Role::Observe(o) => {
+                let (task, expectation, calibration) = learned_parts(o.learned());
+                (task, expectation, RoleV1::Observe, calibration)
+            }
+            Role::Emphasize(e) => {
+                let (detector, residual_spread) = (detector_of(e), e.residual_spread().map(<[f32]>::to_vec));
+                let role = match e.drift() {
+                    None => RoleV1::Emphasize { detector, residual_spread },
+                    Some(drift) => RoleV1::EmphasizeWithDrift { detector, residual_spread, drift: drift.to_vec() },
+                };
+                let calibration = match e.judge() {
+                    Judge::Calibrated(c) => c.as_ref().map(|c| c.values().to_vec()),
+                    Judge::Detector(_) => None,
+                };
+                (None, ExpectationV1::Predictor(e.predictor().into()), role, calibration)
+            }
+            Role::Saliency(t) => {
+                (Some(TaskV1::of(t.task())), ExpectationV1::APriori, saliency_of(t.saliency()), calibration_of(t))
+            }
+            Role::Pair(pair) => {
+                let partner = pair.partner();
+                let partner = ModelV1 {
+                    name: pair.partner_name().to_string(),
+                    kind: kind.name().to_string(),
+                    rows: m.shape().rows() as u32,
+                    cols: m.shape().cols() as u32,
+                    range: (m.range().low, m.range().high),
+                    task: Some(TaskV1::of(partner.task())),
+                    expectation: ExpectationV1::APriori,
+                    role: saliency_of(partner.saliency()),
+                    background: m.background().to_vec(),
+                    calibration: calibration_of(partner),
+                };
+                let (first, partner) = (pair.first().saliency().into(), Box::new(partner));
+                let role = match PairRuleV5::holds(pair.rule()) {
+                    Some(rule) => RoleV1::SaliencyPair { first, partner, rule },
+                    None => RoleV1::SaliencyPairV6 { first, partner, rule: pair.rule().into() },
+                };
+                (Some(TaskV1::of(pair.first().task())), ExpectationV1::APriori, role, calibration_of(pair.first()))
+            }
+        };
         ModelV1 {
-            name: m.name.clone(),
-            kind: m.kind.name().to_string(),
-            rows: m.shape.rows() as u32,
-            cols: m.shape.cols() as u32,
-            range: (m.range.low, m.range.high),
-            task: m.task.as_ref().map(|t| TaskV1 {
-                net: (&t.net).into(),
-                hidden_layers: t.hidden_layers as u32,
-                readout: match &t.readout {
-                    Readout::Classes { labels } => ReadoutV1::Classes(labels.clone()),
-                    Readout::Gaussian { axes } => {
-                        ReadoutV1::Gaussian(axes.iter().map(|a| (a.name.clone(), a.units as u32, a.pixels as u32)).collect())
-                    }
-                },
-            }),
-            expectation: match &m.expectation {
-                Expectation::TaskHidden { head } => ExpectationV1::TaskHidden(head.into()),
-                Expectation::Predictor { net } => ExpectationV1::Predictor(net.into()),
-                Expectation::APriori => ExpectationV1::APriori,
-            },
-            role: match &m.role {
-                Role::Deemphasize { gain, surprise: Surprise::Last } => RoleV1::Deemphasize { gain: *gain },
-                Role::Deemphasize { gain, surprise: Surprise::LastTwo { darker } } => {
-                    RoleV1::DeemphasizeLastTwo { gain: *gain, darker: *darker }
-                }
-                Role::Emphasize { detector, residual_spread, drift: None } => RoleV1::Emphasize {
-                    detector: detector.as_ref().map(|d| ((&d.net).into(), d.fault_types.clone())),
-                    residual_spread: residual_spread.clone(),
-                },
-                Role::Emphasize { detector, residual_spread, drift: Some(drift) } => RoleV1::EmphasizeWithDrift {
-                    detector: detector.as_ref().map(|d| ((&d.net).into(), d.fault_types.clone())),
-                    residual_spread: residual_spread.clone(),
-                    drift: drift.clone(),
-                },
-                Role::Saliency(s) => RoleV1::Saliency {
-                    radius: s.radius,
-                    core: s.core,
-                    max_radius: s.max_radius,
-                    growth: s.growth,
-                    lost_peak: s.lost_peak,
-                },
-                Role::Observe => RoleV1::Observe,
-                Role::SaliencyPair(pair) => {
-                    let (first, partner) = ((&pair.first).into(), Box::new((&pair.partner).into()));
-                    match PairRuleV5::holds(&pair.rule) {
-                        Some(rule) => RoleV1::SaliencyPair { first, partner, rule },
-                        None => RoleV1::SaliencyPairV6 { first, partner, rule: (&pair.rule).into() },
-                    }
-                }
-            },
-            background: m.background.clone(),
-            calibration: m.calibration.as_ref().map(|c| c.values().to_vec()),
+            name: m.name().to_string(),
+            kind: kind.name().to_string(),
+            rows: m.shape().rows() as u32,
+            cols: m.shape().cols() as u32,
+            range: (m.range().low, m.range().high),
+            task,
+            expectation,
+            role,
+            background: m.background().to_vec(),
+            calibration,
         }
     }
 }
 
-fn detector_of(file: Option<(NetV1, Vec<String>)>) -> Result<Option<Detector>, ModelFileError> {
-    file.map(|(net, fault_types)| Ok(Detector { net: net.into_network()?, fault_types })).transpose()
+fn calibration_of(t: &Target) -> Option<Vec<f32>> {
+    t.calibration().map(|c| c.values().to_vec())
+}
+
+fn detector_of(file: Option<(NetV1, Vec<String>)>, n: usize, drift: bool) -> Result<Option<Detector>, ModelFileError> {
+    file.map(|(net, fault_types)| {
+        let net = net.into_network()?;
+        // A detector of 3n + 1 inputs beside a drift direction reads across it (version 4's rule).
+        let layout =
+            if drift && net.input_len() == detector_width(n, true) { DetectorLayout::AcrossDrift } else { DetectorLayout::Plain };
+        Ok(Detector { net, fault_types, layout })
+    })
+    .transpose()
+}
+
+fn calibration_from(values: Option<Vec<f32>>) -> Result<Option<Calibration>, ModelFileError> {
+    match values {
+        Some(values) => Ok(Some(Calibration::from_normal(values).ok_or_else(|| bad("empty calibration"))?)),
+        None => Ok(None),
+    }
 }
 
 impl ModelV1 {
-    fn into_model(self) -> Result<Model, ModelFileError> {
+    fn into_model(self) -> Result<(ModelKind, Model), ModelFileError> {
         let kind = ModelKind::from_name(&self.kind).ok_or(ModelFileError::UnknownKind(self.kind))?;
-        let task = match self.task {
-            Some(t) => Some(TaskNet {
-                net: t.net.into_network()?,
-                hidden_layers: t.hidden_layers as usize,
-                readout: match t.readout {
-                    ReadoutV1::Classes(labels) => Readout::Classes { labels },
-                    ReadoutV1::Gaussian(axes) => Readout::Gaussian {
-                        axes: axes
-                            .into_iter()
-                            .map(|(name, units, pixels)| Axis { name, units: units as usize, pixels: pixels as usize })
-                            .collect(),
-                    },
-                },
-            }),
-            None => None,
+        let (low, high) = self.range;
+        let shape = Shape::new(self.rows as usize, self.cols as usize)?;
+        let input = Input::new(shape, InputRange { low, high }, self.background)?;
+        let n = shape.len();
+        let task = self.task.map(TaskV1::into_task).transpose()?;
+        let calibration = calibration_from(self.calibration)?;
+        let learned = |task: Option<TaskNet>, expectation, calibration| -> Result<Learned, ModelFileError> {
+            let task = task.ok_or(ModelError::Inconsistent("only an emphasize model may have no task network"))?;
+            let expectation = match expectation {
+                ExpectationV1::TaskHidden(net) => Expectation::TaskHidden { head: net.into_network()? },
+                ExpectationV1::Predictor(net) => Expectation::Predictor { net: net.into_network()? },
+                ExpectationV1::APriori => return Err(ModelError::Inconsistent("an a-priori expectation needs a saliency role").into()),
+            };
+            Ok(Learned::new(task, expectation, calibration)?)
         };
-        let expectation = match self.expectation {
-            ExpectationV1::TaskHidden(net) => Expectation::TaskHidden { head: net.into_network()? },
-            ExpectationV1::Predictor(net) => Expectation::Predictor { net: net.into_network()? },
-            ExpectationV1::APriori => Expectation::APriori,
+        let a_priori = matches!(self.expectation, ExpectationV1::APriori);
+        let target = |task: Option<TaskNet>, s: SaliencyV1, calibration| -> Result<Target, ModelFileError> {
+            let task = task.ok_or(ModelError::Inconsistent("only an emphasize model may have no task network"))?;
+            if !a_priori {
+                return Err(ModelError::Inconsistent("a saliency model's expectation is a-priori").into());
+            }
+            Ok(Target::new(task, s.into(), calibration)?)
         };
         let role = match self.role {
-            RoleV1::Deemphasize { gain } => Role::Deemphasize { gain, surprise: Surprise::Last },
-            RoleV1::DeemphasizeLastTwo { gain, darker } => Role::Deemphasize { gain, surprise: Surprise::LastTwo { darker } },
+            RoleV1::Deemphasize { gain } => Role::Deemphasize(Deemphasize::new(learned(task, self.expectation, calibration)?, gain, Surprise::Last)?),
+            RoleV1::DeemphasizeLastTwo { gain, darker } => {
+                Role::Deemphasize(Deemphasize::new(learned(task, self.expectation, calibration)?, gain, Surprise::LastTwo { darker })?)
+            }
+            RoleV1::Observe => Role::Observe(Observe::new(learned(task, self.expectation, calibration)?)),
             RoleV1::Emphasize { detector, residual_spread } => {
-                Role::Emphasize { detector: detector_of(detector)?, residual_spread, drift: None }
+                Role::Emphasize(emphasis(task, self.expectation, detector_of(detector, n, false)?, residual_spread, None, calibration)?)
             }
-            RoleV1::EmphasizeWithDrift { detector, residual_spread, drift } => {
-                Role::Emphasize { detector: detector_of(detector)?, residual_spread, drift: Some(drift) }
-            }
+            RoleV1::EmphasizeWithDrift { detector, residual_spread, drift } => Role::Emphasize(emphasis(
+                task,
+                self.expectation,
+                detector_of(detector, n, true)?,
+                residual_spread,
+                Some(drift),
+                calibration,
+            )?),
             RoleV1::Saliency { radius, core, max_radius, growth, lost_peak } => {
-                Role::Saliency(Saliency { radius, core, max_radius, growth, lost_peak })
+                Role::Saliency(target(task, SaliencyV1 { radius, core, max_radius, growth, lost_peak }, calibration)?)
             }
-            RoleV1::Observe => Role::Observe,
-            RoleV1::SaliencyPair { first, partner, rule } => Role::SaliencyPair(Box::new(Pair {
-                first: first.into(),
-                partner: partner.into_model()?,
-                rule: PairRule {
+            RoleV1::SaliencyPair { first, partner, rule } => {
+                let rule = PairRule {
                     edge: rule.edge,
                     same_blob: rule.same_blob,
                     exclusion_fit: rule.exclusion_fit,
@@ -512,56 +636,55 @@ impl ModelV1 {
                     exclusion_frames: rule.exclusion_frames,
                     exchange: Exchange::Frames { by: rule.crossed_by, frames: rule.crossed_frames },
                     shared: 0.0,
-                },
-            })),
+                };
+                let (name, partner) = partner_of(*partner, kind, &input)?;
+                Role::Pair(Box::new(Pair::new(target(task, first, calibration)?, partner, name, rule)?))
+            }
             RoleV1::SaliencyPairV6 { first, partner, rule } => {
-                Role::SaliencyPair(Box::new(Pair { first: first.into(), partner: partner.into_model()?, rule: rule.into() }))
+                let (name, partner) = partner_of(*partner, kind, &input)?;
+                Role::Pair(Box::new(Pair::new(target(task, first, calibration)?, partner, name, rule.into())?))
             }
         };
-        let (low, high) = self.range;
-        if !(low.is_finite() && high.is_finite() && low < high) {
-            return Err(bad("input range must be finite and increasing"));
-        }
-        Ok(Model {
-            name: self.name,
-            kind,
-            shape: Shape::new(self.rows as usize, self.cols as usize)?,
-            range: InputRange { low, high },
-            task,
-            expectation,
-            role,
-            background: self.background,
-            calibration: match self.calibration {
-                Some(values) => Some(Calibration::from_normal(values).ok_or_else(|| bad("empty calibration"))?),
-                None => None,
-            },
-        })
+        Ok((kind, Model::new(self.name, input, role)?))
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::filter::small_deemphasis_model as model;
-
-    fn version(bytes: &[u8]) -> u16 {
-        u16::from_le_bytes([bytes[8], bytes[9]])
+/// An emphasise role from its file parts: no task network, a predictor's expectation.
+fn emphasis(
+    task: Option<TaskNet>,
+    expectation: ExpectationV1,
+    detector: Option<Detector>,
+    residual_spread: Option<Vec<f32>>,
+    drift: Option<Vec<f32>>,
+    calibration: Option<Calibration>,
+) -> Result<Emphasize, ModelFileError> {
+    if task.is_some() {
+        return Err(ModelError::Inconsistent("an emphasize model has no task network").into());
     }
+    let ExpectationV1::Predictor(net) = expectation else {
+        return Err(ModelError::Inconsistent("an emphasize model's expectation is a predictor").into());
+    };
+    let judge = match (detector, calibration) {
+        (Some(d), None) => Judge::Detector(d),
+        (None, c) => Judge::Calibrated(c),
+        (Some(_), Some(_)) => return Err(ModelError::Inconsistent("a detector's fault score needs no calibration").into()),
+    };
+    Ok(Emphasize::new(net.into_network()?, judge, residual_spread, drift)?)
+}
 
-    #[test]
-    fn each_surprise_rule_survives_a_round_trip_in_the_oldest_version_that_holds_it() {
-        for (surprise, v) in [(Surprise::Last, 1), (Surprise::LastTwo { darker: 2.0 }, 2)] {
-            let m = model(surprise);
-            let bytes = encode(&m).unwrap();
-            assert_eq!(version(&bytes), v, "{surprise:?}");
-            assert_eq!(decode(&bytes).unwrap(), m);
-        }
+/// A pair's partner from its nested file model: its name and target, which must read the
+/// outer model's input and be of its kind.
+fn partner_of(partner: ModelV1, kind: ModelKind, input: &Input) -> Result<(String, Target), ModelFileError> {
+    let (partner_kind, model) = partner.into_model()?;
+    if partner_kind != kind {
+        return Err(ModelError::Inconsistent("a pair's two targets must be of one kind").into());
     }
-
-    #[test]
-    fn a_two_frame_model_under_a_version_1_header_is_refused() {
-        let mut bytes = encode(&model(Surprise::LastTwo { darker: 2.0 })).unwrap();
-        bytes[8..10].copy_from_slice(&1u16.to_le_bytes());
-        assert!(matches!(decode(&bytes), Err(ModelFileError::Decode(_))));
+    if model.input() != input {
+        return Err(ModelError::Inconsistent("a pair's two targets must read the same input (shape, range, background)").into());
+    }
+    let (name, _, role) = model.into_parts();
+    match role {
+        Role::Saliency(target) => Ok((name, target)),
+        _ => Err(ModelError::Inconsistent("a pair's partner must be a one-target saliency model").into()),
     }
 }

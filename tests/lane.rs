@@ -69,7 +69,7 @@ fn attention_beats_the_unfiltered_baseline_on_short_seeds() {
 #[test]
 fn the_built_in_lane_model_measures_surprise_against_the_last_two_frames() {
     let models = expectd::builtin::builtin_models().expect("built-in models");
-    let lane = models.iter().find(|m| m.name == "lane").expect("a built-in lane model");
+    let lane = models.iter().find(|m| m.name() == "lane").expect("a built-in lane model");
     assert_eq!(lane.role, Role::Deemphasize { gain: GAIN, surprise: SURPRISE });
     let frames = road::generate(&Scene::test(), 1, 3, 7).remove(0).frames;
     let mut state = StreamState::default();

@@ -131,7 +131,7 @@ fn damaged_model_files_give_clear_errors_not_panics() {
 #[test]
 fn inconsistent_models_are_refused() {
     let mut model = small_model(1.0);
-    model.background.pop();
+    model.background().pop();
     assert!(model.validate().is_err());
     assert!(modelfile::encode(&model).is_err());
     let mut model = small_model(1.0);
@@ -147,7 +147,7 @@ fn the_built_in_cross_model_file_loads() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/cross.model");
     let model = modelfile::load(&path).expect("models/cross.model loads");
     assert_eq!(model.kind, ModelKind::Cross);
-    assert_eq!(model.shape.len(), 100);
+    assert_eq!(model.shape().len(), 100);
 }
 
 mod properties {

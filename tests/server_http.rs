@@ -49,7 +49,7 @@ async fn replies_are_the_pure_step_for_every_content_type() {
     // Images are decoded, made grey and scaled to the model's range, exactly as `expectd filter` does.
     let png = encode_image(&frames[0], image::ImageFormat::Png);
     let img = expectd::dataset::decode_image(&png, "test").expect("decode");
-    let input = expectd::dataset::image_to_input(&img, model.shape, model.range);
+    let input = expectd::dataset::image_to_input(&img, model.shape(), model.range());
     let reply = server.request(Method::POST, "/v1/streams/png/frames?model=cross&seq=7", Some("image/png"), png).await;
     assert_eq!(reply.status, StatusCode::OK, "{:?}", reply.body);
     assert_eq!(reply.json()["seq"].as_u64(), Some(7));
@@ -96,7 +96,7 @@ async fn seq_retries_replay_older_seqs_conflict_and_gaps_drop_the_expectation() 
 
     // A stream is bound to its first model until deleted.
     let mut other = cross();
-    other.name = "cross2".into();
+    other.name() = "cross2".into();
     let dir = tempfile::tempdir().expect("temp dir");
     expectd::modelfile::save(&other, &dir.path().join("cross2.model")).expect("save");
     server.stop().await.expect("stop");
@@ -449,13 +449,13 @@ async fn every_builtin_model_answers_with_its_readout() {
     use expectd::filter::{Readout, Role};
     let server = TestServer::start(config()).await;
     for model in expectd::builtin::builtin_models().expect("built-in models") {
-        let n = model.shape.len();
+        let n = model.shape().len();
         let values: Vec<f32> =
-            (0..n).map(|i| model.range.low + (model.range.high - model.range.low) * ((i * 7) % 13) as f32 / 12.0).collect();
-        let stream = format!("generic-{}", model.name);
+            (0..n).map(|i| model.range().low + (model.range().high - model.range().low) * ((i * 7) % 13) as f32 / 12.0).collect();
+        let stream = format!("generic-{}", model.name());
         for seq in 0..2 {
-            let reply = server.frame(&stream, &model.name, Some(seq), &values).await;
-            assert_eq!(reply.status, StatusCode::OK, "{}: {:?}", model.name, reply.body);
+            let reply = server.frame(&stream, &model.name(), Some(seq), &values).await;
+            assert_eq!(reply.status, StatusCode::OK, "{}: {:?}", model.name(), reply.body);
             let r = reply.json();
             let output = &r["output"];
             match (model.task.as_ref().map(|t| &t.readout), &model.role) {
@@ -464,7 +464,7 @@ async fn every_builtin_model_answers_with_its_readout() {
                 }
                 (Some(Readout::Gaussian { axes }), _) => {
                     for axis in axes {
-                        assert!(output[axis.name.as_str()].is_number(), "{} lacks {}: {output}", model.name, axis.name);
+                        assert!(output[axis.name.as_str()].is_number(), "{} lacks {}: {output}", model.name(), axis.name);
                     }
                     assert!(output["units"].is_array());
                 }
@@ -476,6 +476,6 @@ async fn every_builtin_model_answers_with_its_readout() {
             assert!(r["fault_score"].as_f64().is_some_and(|s| (0.0..=1.0).contains(&s)));
         }
         let view = server.get(&format!("/v1/streams/{stream}/view.png?layer=filtered")).await;
-        assert_eq!(view.status, StatusCode::OK, "{}", model.name);
+        assert_eq!(view.status, StatusCode::OK, "{}", model.name());
     }
 }

@@ -66,7 +66,7 @@ impl Metrics {
         let models = catalog
             .iter()
             .map(|m| {
-                let name = m.model.name.clone();
+                let name = m.model.name().to_string();
                 let frames = |transport: Transport| {
                     counter(
                         "expectd_frames_total",

@@ -46,13 +46,13 @@ pub fn process(
         Some(m) => m.clone(),
         None => app.store.model_of(id).ok_or(ApiError::ModelRequired)?,
     };
-    let shape = model.model.shape;
+    let shape = model.model.shape();
     let values = match body {
         FrameBody::Values(v) => v,
         FrameBody::Binary(bytes) => {
             if bytes.len() != shape.len() * 4 {
                 return Err(ApiError::BinaryLength {
-                    model: model.model.name.clone(),
+                    model: model.model.name().to_string(),
                     expected: shape.len(),
                     bytes: bytes.len(),
                 });
@@ -61,14 +61,14 @@ pub fn process(
         }
         FrameBody::Image(bytes) => {
             let img = decode_image(bytes, "request body").map_err(|e| ApiError::BadImage(e.to_string()))?;
-            image_to_input(&img, shape, model.model.range)
+            image_to_input(&img, shape, model.model.range())
         }
     };
     let processed = app.store.submit(id, &model, seq, &values)?;
     let reply = FrameReply { stream: id.as_str(), model: &model.model, processed: &processed, fields };
     let json = reply.to_json().map_err(|_| ApiError::Internal)?;
     if !processed.replayed {
-        app.metrics.frame(&model.model.name, transport, processed.result.fault_score);
+        app.metrics.frame(&model.model.name(), transport, processed.result.fault_score);
     }
     Ok(json)
 }

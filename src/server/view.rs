@@ -50,10 +50,10 @@ pub fn render(last: &LastFrame, layer: Layer) -> Option<Vec<u8>> {
         // Roles that use the input as it is show it unchanged.
         Layer::Filtered => result.filtered.as_deref().unwrap_or(&last.frame),
     };
-    let span = (model.range.high - model.range.low).max(f32::EPSILON);
-    let low = if layer == Layer::Difference { 0.0 } else { model.range.low };
+    let span = (model.range().high - model.range().low).max(f32::EPSILON);
+    let low = if layer == Layer::Difference { 0.0 } else { model.range().low };
     let unit: Vec<f32> = values.iter().map(|v| (v - low) / span).collect();
-    let (rows, cols) = (model.shape.rows(), model.shape.cols());
+    let (rows, cols) = (model.shape().rows(), model.shape().cols());
     let scale = (VIEW_SIDE / rows.max(cols)).clamp(1, 32) as u32;
     let mut png = Vec::new();
     grey_image(&unit, rows, cols, scale).write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).ok()?;

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::error::ApiError;
 use super::{floats, frame_json};
-use crate::filter::{Expectation, Model, Readout, Role, StepResult, TaskOutput, Track};
+use crate::filter::{Expectation, Model, Readout, Role, RoleOutput, StepResult, TaskOutput, Track};
 use crate::stream::{CatalogModel, Processed, StreamSummary};
 
 /// serde_json's own formatting, except floats: replies are mostly f32 arrays, and `ryu` writes
@@ -118,7 +118,7 @@ impl FrameReply<'_> {
         let arrays = result.expectation.as_ref().map_or(0, Vec::len) + result.difference.as_ref().map_or(0, Vec::len);
         let output = match &result.output {
             TaskOutput::Class { probabilities, .. } | TaskOutput::Fault { probabilities, .. } => probabilities.len(),
-            TaskOutput::Position { units, .. } => units.len() * if result.partner.is_some() { 2 } else { 1 },
+            TaskOutput::Position { units, .. } => units.len() * if matches!(result.role, RoleOutput::Pair(_)) { 2 } else { 1 },
             TaskOutput::None => 0,
         };
         256 + 12 * (output + if self.fields.expectation || self.fields.difference { arrays } else { 0 })
@@ -161,7 +161,7 @@ impl Serialize for ReplyHead<'_, '_> {
         let mut map = serializer.serialize_map(None)?;
         map.serialize_entry("stream", reply.stream)?;
         map.serialize_entry("seq", &reply.processed.seq)?;
-        map.serialize_entry("model", &reply.model.name)?;
+        map.serialize_entry("model", &reply.model.name())?;
         map.serialize_entry("gap", &reply.processed.gap)?;
         if reply.fields.output {
             map.serialize_entry("output", &OutputWire::of(reply.model, &reply.processed.result))?;
@@ -174,7 +174,8 @@ impl Serialize for ReplyHead<'_, '_> {
 /// `{"<axis>":..,"fit_errors","units"}` (a saliency model adds its `track`, a pair model its
 /// `partner` in the same shape), or `{"fault","fault_type","probabilities"}`.
 struct OutputWire<'a> {
-    model: &'a Model,
+    readout: Option<&'a Readout>,
+    fault_types: &'a [String],
     output: &'a TaskOutput,
     track: Option<Track>,
     partner: Option<Box<OutputWire<'a>>>,
@@ -182,13 +183,23 @@ struct OutputWire<'a> {
 
 impl<'a> OutputWire<'a> {
     fn of(model: &'a Model, result: &'a StepResult) -> Self {
-        let partner = match (&model.role, result.partner.as_deref()) {
-            (Role::SaliencyPair(pair), Some(p)) => {
-                Some(Box::new(OutputWire { model: &pair.partner, output: &p.output, track: p.track, partner: None }))
+        let readout = model.task().map(|t| &t.readout);
+        let (fault_types, track, partner): (&[String], _, _) = match (model.role(), &result.role) {
+            (Role::Emphasize(e), _) => (e.detector().map_or(&[], |d| &d.fault_types), None, None),
+            (Role::Pair(pair), RoleOutput::Pair(p)) => {
+                let partner = OutputWire {
+                    readout: Some(&pair.partner().task().readout),
+                    fault_types: &[],
+                    output: &p.partner.output,
+                    track: p.partner.track,
+                    partner: None,
+                };
+                (&[], p.track, Some(Box::new(partner)))
             }
-            _ => None,
+            (_, RoleOutput::Saliency { track }) => (&[], *track, None),
+            (Role::Deemphasize(_) | Role::Observe(_) | Role::Saliency(_) | Role::Pair(_), _) => (&[], None, None),
         };
-        OutputWire { model, output: &result.output, track: result.track, partner }
+        OutputWire { readout, fault_types, output: &result.output, track, partner }
     }
 }
 
@@ -203,7 +214,7 @@ struct TrackWire {
 impl Serialize for OutputWire<'_> {
     fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
         let mut map = serializer.serialize_map(None)?;
-        let readout = self.model.task.as_ref().map(|t| &t.readout);
+        let readout = self.readout;
         match self.output {
             TaskOutput::Class { index, probabilities } => {
                 let label = match readout {
@@ -230,10 +241,7 @@ impl Serialize for OutputWire<'_> {
                 }
             }
             TaskOutput::Fault { fault_type, probabilities } => {
-                let name = match (&self.model.role, fault_type) {
-                    (Role::Emphasize { detector: Some(d), .. }, Some(i)) => d.fault_types.get(*i).map(String::as_str),
-                    _ => None,
-                };
+                let name = fault_type.and_then(|i| self.fault_types.get(i)).map(String::as_str);
                 map.serialize_entry("fault", &fault_type.is_some())?;
                 map.serialize_entry("fault_type", &name)?;
                 map.serialize_entry("probabilities", probabilities)?;
@@ -334,32 +342,40 @@ enum ReadoutWire<'a> {
 impl<'a> From<&'a CatalogModel> for ModelWire<'a> {
     fn from(c: &'a CatalogModel) -> Self {
         let m = &c.model;
-        let output = match (m.task.as_ref().map(|t| &t.readout), &m.role) {
+        let output = match (m.task().map(|t| &t.readout), m.role()) {
             (Some(Readout::Classes { labels }), _) => ReadoutWire::Classes { labels },
             (Some(Readout::Gaussian { axes }), _) => {
                 ReadoutWire::Positions { axes: axes.iter().map(|a| a.name.as_str()).collect() }
             }
-            (None, Role::Emphasize { detector: Some(d), .. }) => ReadoutWire::Fault { fault_types: &d.fault_types },
+            (None, Role::Emphasize(e)) => e.detector().map_or(ReadoutWire::None, |d| ReadoutWire::Fault { fault_types: &d.fault_types }),
             (None, _) => ReadoutWire::None,
         };
         ModelWire {
-            name: &m.name,
-            kind: m.kind.name(),
+            name: &m.name(),
+            kind: c.kind.name(),
             input: InputWire {
-                rows: m.shape.rows(),
-                cols: m.shape.cols(),
-                len: m.shape.len(),
-                range: [m.range.low, m.range.high],
+                rows: m.shape().rows(),
+                cols: m.shape().cols(),
+                len: m.shape().len(),
+                range: [m.range().low, m.range().high],
             },
-            role: m.role.name(),
-            expectation: match m.expectation {
-                Expectation::TaskHidden { .. } => "task_hidden",
-                Expectation::Predictor { .. } => "predictor",
-                Expectation::APriori => "a_priori",
+            role: m.role().name(),
+            expectation: match m.role() {
+                Role::Deemphasize(r) => learned_name(r.learned().expectation()),
+                Role::Observe(r) => learned_name(r.learned().expectation()),
+                Role::Emphasize(_) => "predictor",
+                Role::Saliency(_) | Role::Pair(_) => "a_priori",
             },
             version: &c.version,
             output,
         }
+    }
+}
+
+fn learned_name(e: &Expectation) -> &'static str {
+    match e {
+        Expectation::TaskHidden { .. } => "task_hidden",
+        Expectation::Predictor { .. } => "predictor",
     }
 }
 
@@ -375,15 +391,14 @@ mod tests {
 
     fn reply_json(expectation: Vec<f32>, fields: Fields) -> serde_json::Value {
         let models = crate::builtin::builtin_models().expect("built-in models");
-        let model = models.iter().find(|m| m.name == "cross").expect("cross model");
+        let model = &models.iter().find(|f| f.model.name() == "cross").expect("cross model").model;
         let result = StepResult {
             output: TaskOutput::None,
             difference: Some(expectation.iter().map(|v| v.abs()).collect()),
             expectation: Some(expectation),
             filtered: None,
             fault_score: 0.25,
-            track: None,
-            partner: None,
+            role: RoleOutput::Observe,
         };
         let processed = Processed { seq: 3, gap: false, replayed: false, result };
         let text = FrameReply { stream: "a \"quoted\" name", model, processed: &processed, fields }.to_json().expect("encodes");

@@ -2,13 +2,15 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use crate::filter::Model;
-use crate::modelfile::{self, ModelFileError};
+use crate::modelfile::{self, ModelFile, ModelFileError, ModelKind};
 
 /// A served model and the version streams are bound to: the CRC-32 of its encoded file, so a
 /// replaced model (same name, new weights) is told apart from the one a snapshot was made with.
 #[derive(Debug)]
 pub struct CatalogModel {
     pub model: Model,
+    /// What its file says the model is for.
+    pub kind: ModelKind,
     pub version: String,
 }
 
@@ -19,11 +21,12 @@ pub struct Catalog {
 }
 
 impl Catalog {
-    pub fn new(models: Vec<Model>) -> Result<Self, ModelFileError> {
+    pub fn new(models: Vec<ModelFile>) -> Result<Self, ModelFileError> {
         let mut catalog = Catalog::default();
-        for model in models {
-            let version = format!("{:08x}", crc32fast::hash(&modelfile::encode(&model)?));
-            catalog.models.insert(model.name.clone(), Arc::new(CatalogModel { model, version }));
+        for file in models {
+            let version = format!("{:08x}", crc32fast::hash(&modelfile::encode(&file)?));
+            let ModelFile { kind, model } = file;
+            catalog.models.insert(model.name().to_string(), Arc::new(CatalogModel { model, kind, version }));
         }
         Ok(catalog)
     }

@@ -23,7 +23,7 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant, SystemTime};
 
-use crate::filter::{self, FrameError, StepResult, StreamState};
+use crate::filter::{self, FrameError, RoleState, StepResult};
 
 /// Number of independently locked parts of the stream map.
 pub const SHARDS: usize = 64;
@@ -164,10 +164,10 @@ struct Stream {
     last_fault_score: f32,
     gap: bool,
     /// The state the last frame was stepped from.
-    prev: StreamState,
+    prev: RoleState,
     last_frame: Box<[f32]>,
     /// The state after the last frame; `None` once compacted (recomputed on the next frame).
-    next: Option<StreamState>,
+    next: Option<RoleState>,
 }
 
 impl Stream {
@@ -176,14 +176,14 @@ impl Stream {
         filter::step(&self.model.model, &self.prev, &self.last_frame)
     }
 
-    fn recompute_next(&self) -> StreamState {
-        self.replay().map(|s| s.state).unwrap_or_default()
+    fn recompute_next(&self) -> RoleState {
+        self.replay().map_or_else(|_| RoleState::new(&self.model.model), |s| s.state)
     }
 
     fn summary(&self, id: &StreamId) -> StreamSummary {
         StreamSummary {
             id: id.clone(),
-            model: self.model.model.name.clone(),
+            model: self.model.model.name().to_string(),
             last_seq: self.last_seq,
             frames_seen: self.frames_seen,
             last_seen: self.last_seen,
@@ -294,7 +294,7 @@ impl Store {
             last_seen: SystemTime::now(),
             last_fault_score: step.result.fault_score,
             gap: false,
-            prev: StreamState::default(),
+            prev: RoleState::new(&model.model),
             last_frame: frame.into(),
             next: Some(step.state),
         };
@@ -319,7 +319,7 @@ impl Store {
         loop {
             let Some(slot) = self.touch(id) else {
                 if first.is_none() {
-                    first = Some(filter::step(&model.model, &StreamState::default(), frame)?);
+                    first = Some(filter::step(&model.model, &RoleState::new(&model.model), frame)?);
                 }
                 if let Some(processed) = self.create(id, model, seq, frame, &mut first) {
                     self.enforce_capacity(id);
@@ -338,10 +338,10 @@ impl Store {
                 SlotState::Gone => continue,
                 SlotState::Live(stream) => stream,
             };
-            if stream.model.model.name != model.model.name {
+            if stream.model.model.name() != model.model.name() {
                 return Err(StreamError::ModelConflict {
-                    bound: stream.model.model.name.clone(),
-                    requested: model.model.name.clone(),
+                    bound: stream.model.model.name().to_string(),
+                    requested: model.model.name().to_string(),
                 });
             }
             let following = stream.last_seq.checked_add(1);
@@ -355,13 +355,13 @@ impl Store {
                 (None, None) => return Err(StreamError::StaleSeq { seq: stream.last_seq, last: stream.last_seq }),
             };
             let gap = Some(seq) != following;
-            let fresh = StreamState::default();
+            let fresh = RoleState::new(&model.model);
             if !gap && stream.next.is_none() {
                 stream.next = Some(stream.recompute_next());
             }
             let from = if gap { &fresh } else { stream.next.as_ref().unwrap_or(&fresh) };
             let step = filter::step(&model.model, from, frame)?;
-            stream.prev = if gap { fresh } else { stream.next.take().unwrap_or_default() };
+            stream.prev = if gap { fresh } else { stream.next.take().unwrap_or_else(|| RoleState::new(&model.model)) };
             // Same model, so the same length (step checked it); reuse the allocation.
             match stream.last_frame.len() == frame.len() {
                 true => stream.last_frame.copy_from_slice(frame),

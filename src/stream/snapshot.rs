@@ -15,7 +15,7 @@ use std::time::{Duration, UNIX_EPOCH};
 use serde::{Deserialize, Serialize};
 
 use super::{lock, Catalog, Entry, Slot, SlotState, Store, Stream, StreamId};
-use crate::filter::{self, Candidate, PairState, StreamState, Track};
+use crate::filter::{Candidate, EmphasizeState, LearnedState, PairState, Role, RoleState, SaliencyState, Track};
 
 const MAGIC: &[u8; 8] = b"EXPSNAP\0";
 /// 2: a stream keeps its expectation's basis (hidden units or fed frame), not the expectation.
@@ -67,7 +67,7 @@ struct StreamV3<'a> {
 
 type TrackV2 = (f32, f32, f32);
 
-#[derive(Serialize, Deserialize)]
+#[derive(Default, Serialize, Deserialize)]
 struct PairV3 {
     partner: Option<TrackV2>,
     candidates: [Option<(f32, f32, u32)>; 2],
@@ -77,36 +77,71 @@ struct PairV3 {
 impl PairV3 {
     fn of(p: &PairState) -> Self {
         PairV3 {
-            partner: p.partner.map(|t| (t.x, t.y, t.radius)),
+            partner: p.partner.map(track_of),
             candidates: p.candidates.map(|c| c.map(|c| (c.x, c.y, c.frames))),
             crossed: p.crossed,
         }
     }
+}
 
-    fn into_state(self) -> PairState {
-        PairState {
-            partner: self.partner.map(|(x, y, radius)| Track { x, y, radius }),
-            candidates: self.candidates.map(|c| c.map(|(x, y, frames)| Candidate { x, y, frames })),
-            crossed: self.crossed,
-        }
+fn track_of(t: Track) -> TrackV2 {
+    (t.x, t.y, t.radius)
+}
+
+fn track_from((x, y, radius): TrackV2) -> Track {
+    Track { x, y, radius }
+}
+
+/// A state's record fields: the basis (a learned role's hidden units or an emphasise stream's
+/// fed frame), the (first) track, and a pair's second track with its counters.
+fn fields_of(state: &RoleState) -> (Option<&[f32]>, Option<TrackV2>, Option<PairV3>) {
+    match state {
+        RoleState::Deemphasize(s) | RoleState::Observe(s) => (s.basis.as_deref(), None, None),
+        RoleState::Emphasize(s) => (s.fed.as_deref(), None, None),
+        RoleState::Saliency(s) => (None, s.track.map(track_of), None),
+        RoleState::Pair(s) => (None, s.first.map(track_of), Some(PairV3::of(s))),
     }
 }
 
-impl<'a> StreamV2<'a> {
+/// The state of `role` that a record's fields hold; `None` when it holds a field the role does
+/// not keep.
+fn state_from(role: &Role, basis: Option<Box<[f32]>>, track: Option<TrackV2>, pair: Option<PairV3>) -> Option<RoleState> {
+    let learned = |basis| (track.is_none() && pair.is_none()).then_some(LearnedState { basis });
+    Some(match role {
+        Role::Deemphasize(_) => RoleState::Deemphasize(learned(basis)?),
+        Role::Observe(_) => RoleState::Observe(learned(basis)?),
+        Role::Emphasize(_) => RoleState::Emphasize(EmphasizeState { fed: learned(basis)?.basis }),
+        Role::Saliency(_) if basis.is_none() && pair.is_none() => RoleState::Saliency(SaliencyState { track: track.map(track_from) }),
+        Role::Pair(_) if basis.is_none() => {
+            let pair = pair.unwrap_or_default();
+            RoleState::Pair(PairState {
+                first: track.map(track_from),
+                partner: pair.partner.map(track_from),
+                candidates: pair.candidates.map(|c| c.map(|(x, y, frames)| Candidate { x, y, frames })),
+                crossed: pair.crossed,
+            })
+        }
+        Role::Saliency(_) | Role::Pair(_) => return None,
+    })
+}
+
+impl<'a> StreamV3<'a> {
     fn of(id: &'a StreamId, s: &'a Stream) -> Self {
-        StreamV2 {
+        let (basis, track, pair) = fields_of(&s.prev);
+        let base = StreamV2 {
             id: Cow::Borrowed(id.as_str()),
-            model: Cow::Borrowed(&s.model.model.name),
+            model: Cow::Borrowed(&s.model.model.name()),
             model_version: Cow::Borrowed(&s.model.version),
             last_seq: s.last_seq,
             frames_seen: s.frames_seen,
             last_seen_unix_ms: s.last_seen.duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64),
             last_fault_score: s.last_fault_score,
             gap: s.gap,
-            prev_basis: s.prev.basis.as_deref().map(Cow::Borrowed),
-            prev_track: s.prev.track.map(|t| (t.x, t.y, t.radius)),
+            prev_basis: basis.map(Cow::Borrowed),
+            prev_track: track,
             last_frame: Cow::Borrowed(&s.last_frame),
-        }
+        };
+        StreamV3 { base, prev_pair: pair }
     }
 }
 
@@ -126,8 +161,7 @@ impl Store {
                 {
                     let state = lock(&slot.state);
                     let SlotState::Live(stream) = &*state else { continue };
-                    let record =
-                        StreamV3 { base: StreamV2::of(&id, stream), prev_pair: stream.prev.pair.as_deref().map(PairV3::of) };
+                    let record = StreamV3::of(&id, stream);
                     body = postcard::to_extend(&record, std::mem::take(&mut body))
                         .map_err(|e| SnapshotError::Corrupt { path: path.display().to_string(), what: e.to_string() })?;
                 }
@@ -212,26 +246,15 @@ impl Store {
 }
 
 /// A stream from its record, if its model is still served at the same version and the record
-/// fits the model.
+/// fits the model (its role's own checks, [`RoleState::check`]).
 fn restore(record: StreamV3, catalog: &Catalog) -> Option<(StreamId, Stream)> {
     let StreamV3 { base: record, prev_pair } = record;
     let id = StreamId::parse(&record.id).ok()?;
     let model = catalog.get(&record.model).filter(|m| m.version == record.model_version)?.clone();
-    let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
-    let prev = StreamState {
-        basis: record.prev_basis.map(|e| e.into_owned().into_boxed_slice()),
-        track: record.prev_track.map(|(x, y, radius)| Track { x, y, radius }),
-        pair: prev_pair.map(|p| Box::new(p.into_state())),
-    };
-    let basis_fits = prev.basis.as_deref().is_none_or(|b| finite(b) && filter::basis_fits(&model.model, b));
-    // A track steps the next frame's region: a non-finite centre or radius would poison it.
-    let track_fits = |t: &Track| finite(&[t.x, t.y, t.radius]) && t.radius > 0.0;
-    let pair_fits = prev
-        .pair
-        .as_deref()
-        .is_none_or(|p| p.partner.as_ref().is_none_or(track_fits) && p.candidates.iter().flatten().all(|c| finite(&[c.x, c.y])));
-    let tracks_fit = prev.track.as_ref().is_none_or(track_fits) && pair_fits;
-    if record.last_frame.len() != model.model.shape.len() || !finite(&record.last_frame) || !basis_fits || !tracks_fit {
+    let basis = record.prev_basis.map(|e| e.into_owned().into_boxed_slice());
+    let prev = state_from(model.model.role(), basis, record.prev_track, prev_pair)?;
+    prev.check(&model.model).ok()?;
+    if record.last_frame.len() != model.model.shape().len() || !record.last_frame.iter().all(|x| x.is_finite()) {
         return None;
     }
     let stream = Stream {
@@ -253,12 +276,18 @@ mod tests {
     use super::*;
     use crate::builtin::builtin_models;
 
-    fn hand_record<'a>(catalog: &Catalog, last_frame: &'a [f32], track: TrackV2, pair: Option<PairV3>) -> StreamV3<'a> {
-        let version = catalog.get("hand").map(|m| m.version.clone()).unwrap_or_default();
+    fn record<'a>(
+        catalog: &Catalog,
+        model: &'a str,
+        last_frame: &'a [f32],
+        track: TrackV2,
+        pair: Option<PairV3>,
+    ) -> StreamV3<'a> {
+        let version = catalog.get(model).map(|m| m.version.clone()).unwrap_or_default();
         StreamV3 {
             base: StreamV2 {
                 id: Cow::Borrowed("h"),
-                model: Cow::Borrowed("hand"),
+                model: Cow::Borrowed(model),
                 model_version: Cow::Owned(version),
                 last_seq: 1,
                 frames_seen: 1,
@@ -280,12 +309,15 @@ mod tests {
         let pair =
             |partner, candidate_x| PairV3 { partner: Some(partner), candidates: [None, Some((candidate_x, 1.0, 1))], crossed: 0 };
         let ok = (20.0, 24.0, 9.0);
-        assert!(restore(hand_record(&catalog, &frame, ok, None), &catalog).is_some());
-        assert!(restore(hand_record(&catalog, &frame, ok, Some(pair(ok, 3.0))), &catalog).is_some());
+        assert!(restore(record(&catalog, "hand", &frame, ok, None), &catalog).is_some());
+        assert!(restore(record(&catalog, "hands", &frame, ok, Some(pair(ok, 3.0))), &catalog).is_some());
+        assert!(restore(record(&catalog, "hands", &frame, ok, None), &catalog).is_some(), "a pair record of version 2");
+        assert!(restore(record(&catalog, "hand", &frame, ok, Some(pair(ok, 3.0))), &catalog).is_none(), "not a pair model");
         for bad in [(f32::NAN, 24.0, 9.0), (20.0, f32::INFINITY, 9.0), (20.0, 24.0, 0.0), (20.0, 24.0, -1.0)] {
-            assert!(restore(hand_record(&catalog, &frame, bad, None), &catalog).is_none(), "{bad:?}");
-            assert!(restore(hand_record(&catalog, &frame, ok, Some(pair(bad, 3.0))), &catalog).is_none(), "partner {bad:?}");
+            assert!(restore(record(&catalog, "hand", &frame, bad, None), &catalog).is_none(), "{bad:?}");
+            assert!(restore(record(&catalog, "hands", &frame, bad, Some(pair(ok, 3.0))), &catalog).is_none(), "{bad:?}");
+            assert!(restore(record(&catalog, "hands", &frame, ok, Some(pair(bad, 3.0))), &catalog).is_none(), "partner {bad:?}");
         }
-        assert!(restore(hand_record(&catalog, &frame, ok, Some(pair(ok, f32::NAN))), &catalog).is_none());
+        assert!(restore(record(&catalog, "hands", &frame, ok, Some(pair(ok, f32::NAN))), &catalog).is_none());
     }
 }

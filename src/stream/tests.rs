@@ -33,7 +33,7 @@ fn a_stream_matches_the_pure_step_frame_by_frame_even_after_compaction() {
     let cross = catalog.get("cross").expect("cross");
     let store = store(10);
     let s = id("s");
-    let mut state = StreamState::default();
+    let mut state = RoleState::new(&cross.model);
     for i in 0..6 {
         if i == 3 {
             // compact_after is zero: the cached next state is dropped and must be recomputed.
@@ -144,7 +144,11 @@ fn a_snapshot_restores_streams_that_continue_as_if_never_stopped() {
     assert_eq!(next.result, want.result);
 
     let mut other_models = builtin_models().expect("models");
-    other_models[0].background[0] += 0.5;
+    let (name, input, role) = other_models[0].model.clone().into_parts();
+    let mut background = input.background().to_vec();
+    background[0] += 0.5;
+    let input = crate::filter::Input::new(input.shape(), input.range(), background).expect("input");
+    other_models[0].model = crate::filter::Model::new(name, input, role).expect("model");
     let replaced = Catalog::new(other_models).expect("catalog");
     assert_eq!(store(10).load_snapshot(&path, &replaced).expect("load"), SnapshotLoad { restored: 0, dropped: 2 });
     std::fs::write(&path, b"EXPSNAP\0\x02\x00\x10\x00\x00\x00").expect("write");

@@ -20,9 +20,11 @@ use rand::Rng;
 use serde_json::json;
 
 use crate::filter::{
-    fit_expectation_head, mean_background, Calibration, Expectation, InputRange, Model, ModelKind, Readout, Role, Shape, TaskNet,
+    fit_expectation_head, mean_background, Calibration, Expectation, Input, InputRange, Learned, Model, Observe, Readout, Role,
+    Shape, TaskNet,
 };
-use crate::net::{fit, rng_from_seed, Activation, Loss, Network, Optimizer, Progress, Samples, TrainConfig};
+use crate::modelfile::{ModelFile, ModelKind};
+use crate::net::{fit, rng_from_seed, Activation, Loss, Network, Optimizer, Samples, TrainConfig};
 use crate::report::{print_json, write_grey_png};
 use crate::Error;
 
@@ -129,7 +131,7 @@ fn config(loss: Loss, seed: u64) -> TrainConfig {
         batch_size: 32,
         max_epochs: 150,
         patience: 15,
-        progress: Progress::Auto,
+        progress: crate::progress::terminal(),
         ..TrainConfig::new(loss, seed)
     }
 }
@@ -361,24 +363,14 @@ pub fn build_model(seed: u64) -> Result<Model, Error> {
     let calibration = Calibration::from_normal(
         recon.outer_iter().zip(valid.images.outer_iter()).map(|(r, x)| (&r - &x).mapv(f32::abs).mean().unwrap_or(0.0)),
     );
-    let model = Model {
-        name: "cross".into(),
-        kind: ModelKind::Cross,
-        shape: Shape::new(SIDE, SIDE)?,
-        range: InputRange::UNIT,
-        task: Some(task),
-        expectation: Expectation::TaskHidden { head },
-        role: Role::Observe,
-        background: mean_background(train.images.view()),
-        calibration,
-    };
-    model.validate()?;
-    Ok(model)
+    let input = Input::new(Shape::new(SIDE, SIDE)?, InputRange::UNIT, mean_background(train.images.view()))?;
+    let learned = Learned::new(task, Expectation::TaskHidden { head }, calibration)?;
+    Ok(Model::new("cross", input, Role::Observe(Observe::new(learned)))?)
 }
 
 pub fn train(args: &TrainArgs) -> Result<(), Error> {
     let model = build_model(args.seed)?;
-    crate::modelfile::save(&model, &args.out)?;
+    crate::modelfile::save(&ModelFile { kind: ModelKind::Cross, model }, &args.out)?;
     eprintln!("wrote {}", args.out.display());
     Ok(())
 }

@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::dataset::load_frames;
-use crate::filter::{step, Model, Readout, Role, StepResult, StreamState, TaskOutput};
+use crate::filter::{step, Model, Readout, Role, RoleState, StepResult, TaskOutput};
 use crate::report::write_grey_png;
 use crate::Error;
 
@@ -37,14 +37,14 @@ pub struct FilterSummary {
 }
 
 pub fn run(args: &FilterArgs) -> Result<(), Error> {
-    let model = crate::modelfile::load(&args.model)?;
+    let model = crate::modelfile::load(&args.model)?.model;
     let summary = filter_folder(&model, &args.frames, &args.out, args.scale)?;
     eprintln!(
         "{} frames in {} sequence(s) through {} ({}): mean |x - expected| {:.3}; wrote {}",
         summary.frames,
         summary.sequences,
-        model.name,
-        model.role.name(),
+        model.name(),
+        model.role().name(),
         summary.mean_difference,
         args.out.display()
     );
@@ -54,18 +54,18 @@ pub fn run(args: &FilterArgs) -> Result<(), Error> {
 /// Runs every sequence under `frames` through `model` from a fresh stream state, writing one
 /// picture per frame (same relative path, `.png`) and `output.csv` under `out`.
 pub fn filter_folder(model: &Model, frames: &Path, out: &Path, scale: u32) -> Result<FilterSummary, Error> {
-    if model.shape.rows() < 2 {
+    if model.shape().rows() < 2 {
         return Err(Error::Usage(format!(
             "model {} reads {}-long traces, not images: use `expectd score` for it",
-            model.name,
-            model.shape.len()
+            model.name(),
+            model.shape().len()
         )));
     }
-    let set = load_frames(frames, model.shape, model.range, &[])?;
+    let set = load_frames(frames, model.shape(), model.range(), &[])?;
     let mut csv = String::new();
     let (mut count, mut diff_sum, mut diff_count) = (0usize, 0.0f64, 0usize);
     for seq in &set.sequences {
-        let mut state = StreamState::default();
+        let mut state = RoleState::new(model);
         for (file, input) in seq.files.iter().zip(&seq.inputs) {
             let next = step(model, &state, input)?;
             state = next.state;
@@ -82,8 +82,8 @@ pub fn filter_folder(model: &Model, frames: &Path, out: &Path, scale: u32) -> Re
             write_grey_png(
                 &out.join(picture_name(file)),
                 &triptych(model, input, &result),
-                model.shape.rows(),
-                3 * model.shape.cols() + 2,
+                model.shape().rows(),
+                3 * model.shape().cols() + 2,
                 scale,
             )?;
             count += 1;
@@ -106,16 +106,16 @@ fn picture_name(file: &str) -> PathBuf {
 /// Raw | expectation | filtered input (or, for roles that do not change the input, the
 /// difference), side by side with a white column between panels, scaled to [0, 1].
 fn triptych(model: &Model, raw: &[f32], result: &StepResult) -> Vec<f32> {
-    let (rows, cols) = (model.shape.rows(), model.shape.cols());
-    let span = (model.range.high - model.range.low).max(f32::EPSILON);
-    let level = |v: f32| (v - model.range.low) / span;
+    let (rows, cols) = (model.shape().rows(), model.shape().cols());
+    let span = (model.range().high - model.range().low).max(f32::EPSILON);
+    let level = |v: f32| (v - model.range().low) / span;
     let third: Vec<f32> = match (&result.filtered, &result.difference) {
         (Some(f), _) => f.iter().map(|&v| level(v)).collect(),
         (None, Some(d)) => d.iter().map(|&v| v / span).collect(),
         (None, None) => raw.iter().map(|&v| level(v)).collect(),
     };
     // Before the first expectation exists, show the background: nothing is expected yet.
-    let expectation: Vec<f32> = result.expectation.as_deref().unwrap_or(&model.background).iter().map(|&v| level(v)).collect();
+    let expectation: Vec<f32> = result.expectation.as_deref().unwrap_or(model.background()).iter().map(|&v| level(v)).collect();
     let panels = [raw.iter().map(|&v| level(v)).collect::<Vec<f32>>(), expectation, third];
     let width = 3 * cols + 2;
     let mut out = vec![1.0; rows * width];
@@ -130,7 +130,7 @@ fn triptych(model: &Model, raw: &[f32], result: &StepResult) -> Vec<f32> {
 
 fn header(model: &Model, output: &TaskOutput) -> String {
     let mut columns = vec!["frame".to_string(), "sequence".to_string()];
-    match (output, model.task.as_ref().map(|t| &t.readout)) {
+    match (output, model.task().map(|t| &t.readout)) {
         (TaskOutput::Position { .. }, Some(Readout::Gaussian { axes })) => {
             for axis in axes {
                 columns.push(axis.name.clone());
@@ -155,7 +155,7 @@ fn write_row(csv: &mut String, file: &str, sequence: &str, model: &Model, result
             }
         }
         TaskOutput::Class { index, probabilities } => {
-            let label = match model.task.as_ref().map(|t| &t.readout) {
+            let label = match model.task().map(|t| &t.readout) {
                 Some(Readout::Classes { labels }) => labels.get(*index).cloned().unwrap_or_else(|| index.to_string()),
                 _ => index.to_string(),
             };
@@ -164,10 +164,10 @@ fn write_row(csv: &mut String, file: &str, sequence: &str, model: &Model, result
         }
         TaskOutput::Fault { fault_type, probabilities } => {
             let index = fault_type.map_or(0, |t| t + 1);
-            let name = match (&model.role, fault_type) {
+            let name = match (model.role(), fault_type) {
                 (_, None) => "normal".to_string(),
-                (Role::Emphasize { detector: Some(d), .. }, Some(t)) => {
-                    d.fault_types.get(*t).cloned().unwrap_or_else(|| t.to_string())
+                (Role::Emphasize(e), Some(t)) => {
+                    e.detector().and_then(|d| d.fault_types.get(*t).cloned()).unwrap_or_else(|| t.to_string())
                 }
                 (_, Some(t)) => t.to_string(),
             };

@@ -34,21 +34,21 @@ pub fn run(args: &ScoreArgs) -> Result<(), Error> {
     if !(0.0..=1.0).contains(&args.false_alarm) {
         return Err(Error::Usage("--false-alarm must be in [0, 1]".into()));
     }
-    let model = crate::modelfile::load(&args.model)?;
+    let model = crate::modelfile::load(&args.model)?.model;
     let table = read_table(&args.table.data, &args.table.layout())?;
-    if table.width() != model.shape.len() {
+    if table.width() != model.shape().len() {
         return Err(Error::Usage(format!(
             "{} has rows of {} values; model {} takes {}",
             args.table.data.display(),
             table.width(),
-            model.name,
-            model.shape.len()
+            model.name(),
+            model.shape().len()
         )));
     }
     let rows = rows_array(&table)?;
     let verdicts = run_stream(&model, rows.view(), args.false_alarm)?;
-    let fault_types: &[String] = match &model.role {
-        Role::Emphasize { detector: Some(d), .. } => &d.fault_types,
+    let fault_types: &[String] = match model.role() {
+        Role::Emphasize(e) => e.detector().map_or(&[], |d| &d.fault_types),
         _ => &[],
     };
     let stdout = std::io::stdout();

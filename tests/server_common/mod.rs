@@ -123,7 +123,7 @@ pub fn config() -> ServerConfig {
 }
 
 pub fn cross() -> Model {
-    expectd::builtin::builtin_models().expect("built-in models").into_iter().find(|m| m.name == "cross").expect("cross model")
+    expectd::builtin::builtin_models().expect("built-in models").into_iter().find(|m| m.name() == "cross").expect("cross model")
 }
 
 /// A deterministic cross-sized frame in [0, 1].

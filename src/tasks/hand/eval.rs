@@ -12,7 +12,7 @@ use serde_json::{json, Value};
 use super::scene::{self, Hand, Motion, Sequence, HAND_RADIUS};
 use super::track::{pair_model, track, track_both, Estimate, Method};
 use super::train::{synthetic_model, TrainSize};
-use crate::filter::{Model, Role};
+use crate::filter::{Model, Role, Saliency, Target};
 use crate::Error;
 
 pub const ON_HAND: f32 = 2.0 * HAND_RADIUS;
@@ -177,8 +177,8 @@ pub fn judge(model: &Model, estimates: &[Estimate], data: &Scored, hand: Hand) -
         estimates.iter().zip(&data.target).zip(&data.other).map(|((e, &t), &o)| classify((e.x, e.y), t, o)).collect();
     let mut counts = Counts::default();
     found.iter().for_each(|&f| counts.add(hand, f));
-    let base = match &model.role {
-        Role::Saliency(s) => s.radius,
+    let base = match model.role() {
+        Role::Saliency(t) => t.saliency().radius,
         _ => f32::INFINITY,
     };
     (counts, Reacquisition::measure(estimates, &found, base))
@@ -281,12 +281,12 @@ pub fn run(seeds: &[u64], size: EvalSize) -> Result<HandReport, Error> {
         tests.iter().for_each(|s| report.scene.add(s));
         let models = [synthetic_model(Hand::Left, size.train, seed)?, synthetic_model(Hand::Right, size.train, seed)?];
         for (hand, model) in Hand::BOTH.into_iter().zip(&models) {
-            if let Role::Saliency(s) = &model.role {
-                report.lost_peaks.push((seed, hand.name(), s.lost_peak));
+            if let Role::Saliency(t) = model.role() {
+                report.lost_peaks.push((seed, hand.name(), t.saliency().lost_peak));
             }
         }
-        let pair = pair_model(&models[1], &models[0])?;
-        let fixed = [without_widening(&models[0]), without_widening(&models[1])];
+        let pair = pair_model("hands", &models[1], &models[0])?;
+        let fixed = [without_widening(&models[0])?, without_widening(&models[1])?];
         let mut seed_counts: BTreeMap<(&'static str, &'static str), Counts> = BTreeMap::new();
         for seq in &tests {
             for row in Row::TABLE {
@@ -321,12 +321,10 @@ pub fn run(seeds: &[u64], size: EvalSize) -> Result<HandReport, Error> {
 }
 
 /// The same model with the circle never widening: what re-acquisition is measured against.
-fn without_widening(model: &Model) -> Model {
-    let mut fixed = model.clone();
-    if let Role::Saliency(s) = &mut fixed.role {
-        s.growth = 0.0;
-    }
-    fixed
+fn without_widening(model: &Model) -> Result<Model, Error> {
+    let Role::Saliency(t) = model.role() else { return Ok(model.clone()) };
+    let fixed = Target::new(t.task().clone(), Saliency { growth: 0.0, ..*t.saliency() }, t.calibration().cloned())?;
+    Ok(Model::new(model.name(), model.input().clone(), Role::Saliency(fixed))?)
 }
 
 /// Two decimals: one frame of 4 500 is 0.022 points, so one decimal could round a figure up onto

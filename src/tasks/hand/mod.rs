@@ -27,6 +27,8 @@ use std::path::PathBuf;
 use serde_json::json;
 
 use super::SeedRange;
+use crate::filter::Model;
+use crate::modelfile::{ModelFile, ModelKind};
 use crate::report::{print_json, write_grey_png};
 use crate::Error;
 use eval::{distance_rule, methods_json, print_counts, EvalSize};
@@ -130,16 +132,13 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
 
 pub fn train(args: &TrainArgs) -> Result<(), Error> {
     let (model, tracks) = if args.hand == "both" {
-        let mut pair = train::synthetic_pair(TrainSize::FULL, args.seed)?;
-        pair.name = "hands".into();
-        (pair, "both hands, the right one first".to_string())
+        (train::synthetic_pair("hands", TrainSize::FULL, args.seed)?, "both hands, the right one first".to_string())
     } else {
         let hand = parse_hand(&args.hand)?;
-        let mut model = train::synthetic_model(hand, TrainSize::FULL, args.seed)?;
-        model.name = "hand".into();
-        (model, format!("the {} hand", hand.name()))
+        let (_, input, role) = train::synthetic_model(hand, TrainSize::FULL, args.seed)?.into_parts();
+        (Model::new("hand", input, role)?, format!("the {} hand", hand.name()))
     };
-    crate::modelfile::save(&model, &args.out)?;
+    crate::modelfile::save(&ModelFile { kind: ModelKind::Hand, model }, &args.out)?;
     eprintln!("wrote {} (tracks {tracks})", args.out.display());
     Ok(())
 }

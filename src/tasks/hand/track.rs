@@ -25,8 +25,8 @@
 use super::scene::{HAND_RADIUS, SIDE};
 use crate::filter::readout::fit_gaussian;
 use crate::filter::{
-    step, Axis, Exchange, FrameError, Model, ModelError, Pair, PairRule, PairState, Readout, Role, Saliency, StreamState,
-    TaskOutput, Track,
+    step, Axis, Exchange, FrameError, Model, ModelError, Pair, PairRule, PairState, Readout, Role, RoleOutput, RoleState,
+    Saliency, SaliencyState, TaskOutput, Track,
 };
 
 pub const HEURISTIC_SPREAD: f32 = 12.0;
@@ -73,8 +73,21 @@ pub struct Estimate {
 }
 
 fn saliency_of(model: &Model) -> Option<&Saliency> {
-    match &model.role {
-        Role::Saliency(s) => Some(s),
+    match model.role() {
+        Role::Saliency(t) => Some(t.saliency()),
+        _ => None,
+    }
+}
+
+/// A one-target stream state holding `track`.
+fn tracked(track: Option<Track>) -> RoleState {
+    RoleState::Saliency(SaliencyState { track })
+}
+
+/// The track a one-target stream state holds.
+fn track_of(state: &RoleState) -> Option<Track> {
+    match state {
+        RoleState::Saliency(s) => s.track,
         _ => None,
     }
 }
@@ -83,17 +96,17 @@ fn saliency_of(model: &Model) -> Option<&Saliency> {
 /// model must have a 48-unit-per-48-pixel readout (the hand model does).
 pub fn track(model: &Model, method: Method, frames: &[Vec<f32>], start: (f32, f32)) -> Result<Vec<Estimate>, FrameError> {
     let saliency = saliency_of(model).copied();
-    let axes: &[Axis] = match model.task.as_ref().map(|t| &t.readout) {
+    let axes: &[Axis] = match model.task().map(|t| &t.readout) {
         Some(Readout::Gaussian { axes }) => axes,
         _ => &[],
     };
     let track = saliency.filter(|_| method.salient()).map(|s| Track { x: start.0, y: start.1, radius: s.radius });
-    let mut state = StreamState { track, ..StreamState::default() };
+    let mut state = tracked(track);
     let mut last = start;
     let mut out = Vec::with_capacity(frames.len());
     for frame in frames {
-        let input_state = if method.salient() { state.clone() } else { StreamState::default() };
-        let radius = input_state.track.map(|t| t.radius);
+        let input_state = if method.salient() { state.clone() } else { RoleState::new(model) };
+        let radius = track_of(&input_state).map(|t| t.radius);
         let stepped = step(model, &input_state, frame)?;
         // The re-acquisition rule judges the network's own output, before any weighting.
         let fit_error = stepped.result.output.worst_fit_error().unwrap_or(f32::INFINITY);
@@ -109,12 +122,11 @@ pub fn track(model: &Model, method: Method, frames: &[Vec<f32>], start: (f32, f3
         }
         state = match (method, saliency) {
             (Method::ExpectationHeuristics, Some(s)) => {
-                let track = Some(s.next_track(state.track.as_ref(), position.0, position.1, peak));
-                StreamState { track, ..StreamState::default() }
+                tracked(Some(s.next_track(track_of(&state).as_ref(), position.0, position.1, peak)))
             }
             _ => stepped.state,
         };
-        if let Some(t) = state.track.filter(|_| method.salient()) {
+        if let Some(t) = track_of(&state).filter(|_| method.salient()) {
             position = (t.x, t.y);
         }
         last = position;
@@ -168,42 +180,38 @@ pub const PAIR_RULE: PairRule = PairRule {
     shared: 2.0 * HAND_RADIUS,
 };
 
-/// The served pair: the right hand's model with the left hand's as its partner, joined by
-/// [`PAIR_RULE`]. Both must be one-hand saliency models of the same shape.
-pub fn pair_model(right: &Model, left: &Model) -> Result<Model, ModelError> {
-    let Role::Saliency(first) = right.role else {
+/// The served pair, named `name`: the right hand's target with the left hand's as its partner,
+/// joined by [`PAIR_RULE`], over the right hand's input. Both must be one-hand saliency models.
+pub fn pair_model(name: &str, right: &Model, left: &Model) -> Result<Model, ModelError> {
+    let (Role::Saliency(first), Role::Saliency(partner)) = (right.role(), left.role()) else {
         return Err(ModelError::Inconsistent("a pair is made of two one-target saliency models"));
     };
-    let mut pair = right.clone();
-    pair.role = Role::SaliencyPair(Box::new(Pair { first, partner: left.clone(), rule: PAIR_RULE }));
-    pair.validate()?;
-    Ok(pair)
+    let pair = Pair::new(first.clone(), partner.clone(), left.name(), PAIR_RULE)?;
+    Model::new(name, right.input().clone(), Role::Pair(Box::new(pair)))
 }
 
 /// Tracks both hands of one sequence at once through the served pair step: `pair` is a
 /// [`pair_model`] (right hand first), `starts` the left and right hands' first positions. Returns
 /// the left and right hands' estimates (each track's centre after the frame).
 pub fn track_both(pair: &Model, frames: &[Vec<f32>], starts: [(f32, f32); 2]) -> Result<[Vec<Estimate>; 2], FrameError> {
-    let Role::SaliencyPair(p) = &pair.role else {
+    let Role::Pair(p) = pair.role() else {
         return Ok([Vec::new(), Vec::new()]);
     };
     let track = |(x, y): (f32, f32), s: &Saliency| Some(Track { x, y, radius: s.radius });
-    let partner_radius = p.partner_saliency().map_or(p.first.radius, |s| s.radius);
-    let mut state = StreamState {
-        track: track(starts[1], &p.first),
-        pair: Some(Box::new(PairState {
-            partner: Some(Track { x: starts[0].0, y: starts[0].1, radius: partner_radius }),
-            ..PairState::default()
-        })),
-        ..StreamState::default()
+    let mut state = PairState {
+        first: track(starts[1], p.first().saliency()),
+        partner: track(starts[0], p.partner().saliency()),
+        ..PairState::default()
     };
     let mut out = [Vec::with_capacity(frames.len()), Vec::with_capacity(frames.len())];
     for frame in frames {
-        let radii = [state.pair.as_ref().and_then(|s| s.partner).map(|t| t.radius), state.track.map(|t| t.radius)];
-        let stepped = step(pair, &state, frame)?;
+        let radii = [state.partner.map(|t| t.radius), state.first.map(|t| t.radius)];
+        let stepped = step(pair, &RoleState::Pair(state), frame)?;
         let result = &stepped.result;
-        let partner = result.partner.as_deref();
-        let seen = [partner.map(|p| (&p.output, p.track)), Some((&result.output, result.track))];
+        let RoleOutput::Pair(joint) = &result.role else {
+            return Ok([Vec::new(), Vec::new()]);
+        };
+        let seen = [Some((&joint.partner.output, joint.partner.track)), Some((&result.output, joint.track))];
         for (((estimates, radius), seen), start) in out.iter_mut().zip(radii).zip(seen).zip(starts) {
             let last = estimates.last().map_or(start, |e: &Estimate| (e.x, e.y));
             let (fit_error, at) = match seen.and_then(|(output, track)| output.worst_fit_error().zip(track)) {
@@ -212,7 +220,10 @@ pub fn track_both(pair: &Model, frames: &[Vec<f32>], starts: [(f32, f32); 2]) ->
             };
             estimates.push(Estimate { x: at.0, y: at.1, fit_error, radius });
         }
-        state = stepped.state;
+        state = match stepped.state {
+            RoleState::Pair(s) => s,
+            _ => PairState::default(),
+        };
     }
     Ok(out)
 }

@@ -6,10 +6,10 @@ use rand::Rng;
 use super::scene::{self, Hand, Motion, HAND_RADIUS, MAX_STEP, SIDE};
 use crate::filter::readout::gaussian_target;
 use crate::filter::{
-    step, Axis, Calibration, Expectation, InputRange, Model, ModelKind, Readout, Role, Saliency, Shape, StreamState, TaskNet,
+    step, Axis, Calibration, Input, InputRange, Model, Readout, Role, RoleState, Saliency, Shape, Target, TaskNet,
     TaskOutput, Track,
 };
-use crate::net::{fit, rng_from_seed, Activation, Network, Optimizer, Progress, Samples, TrainConfig};
+use crate::net::{fit, rng_from_seed, Activation, Network, Optimizer, Samples, TrainConfig};
 use crate::Error;
 
 const HIDDEN: usize = 24;
@@ -112,7 +112,7 @@ pub fn train_task(examples: &Examples, max_epochs: usize, seed: u64) -> Result<T
         batch_size: 32,
         max_epochs,
         patience: 8,
-        progress: Progress::Auto,
+        progress: crate::progress::terminal(),
         ..TrainConfig::new(crate::net::Loss::MeanSquared, seed)
     };
     fit(&mut net, Samples::new(examples.inputs.view(), targets.view()), None, &config)?;
@@ -137,12 +137,12 @@ pub fn saliency(lost_peak: f32) -> Saliency {
 /// axis's output peak.
 pub fn fit_quality(model: &Model, frames: impl IntoIterator<Item = Vec<f32>>) -> Result<(Vec<f32>, Vec<f32>), Error> {
     let (mut errors, mut peaks) = (Vec::new(), Vec::new());
-    let axes = match model.task.as_ref().map(|t| &t.readout) {
+    let axes = match model.task().map(|t| &t.readout) {
         Some(Readout::Gaussian { axes }) => axes.clone(),
         _ => Vec::new(),
     };
     for frame in frames {
-        let output = step(model, &StreamState::default(), &frame)?.result.output;
+        let output = step(model, &RoleState::new(model), &frame)?.result.output;
         if let (Some(error), TaskOutput::Position { units, .. }) = (output.worst_fit_error(), &output) {
             errors.push(error);
             peaks.push(Saliency::weakest_peak(units, &axes));
@@ -155,30 +155,20 @@ pub fn fit_quality(model: &Model, frames: impl IntoIterator<Item = Vec<f32>>) ->
 /// calibrated on `clean` frames (the fault score), whose output peaks' [`LOST_RATE`] low tail
 /// sets the re-acquisition threshold.
 pub fn build_model(name: &str, task: TaskNet, clean: impl IntoIterator<Item = Vec<f32>>) -> Result<Model, Error> {
-    let mut model = Model {
-        name: name.into(),
-        kind: ModelKind::Hand,
-        shape: Shape::new(SIDE, SIDE)?,
-        range: InputRange::UNIT,
-        task: Some(task),
-        expectation: Expectation::APriori,
-        role: Role::Saliency(saliency(0.0)),
-        background: vec![0.0; scene::PIXELS],
-        calibration: None,
-    };
-    let (errors, mut peaks) = fit_quality(&model, clean)?;
+    let input = Input::new(Shape::new(SIDE, SIDE)?, InputRange::UNIT, vec![0.0; scene::PIXELS])?;
+    // The whole-frame fit (no track yet) does not depend on the region or the calibration.
+    let unset = Model::new(name, input.clone(), Role::Saliency(Target::new(task.clone(), saliency(0.0), None)?))?;
+    let (errors, mut peaks) = fit_quality(&unset, clean)?;
     let calibration = Calibration::from_normal(errors)
         .ok_or_else(|| Error::Usage("no frame gave a finite fit error to calibrate on".into()))?;
     peaks.retain(|p| p.is_finite());
     peaks.sort_by(f32::total_cmp);
     let lost_peak = peaks.get((LOST_RATE * peaks.len() as f32) as usize).copied().unwrap_or(0.0);
-    model.role = Role::Saliency(saliency(lost_peak));
-    model.calibration = Some(calibration);
-    model.validate()?;
-    Ok(model)
+    Ok(Model::new(name, input, Role::Saliency(Target::new(task, saliency(lost_peak), Some(calibration))?))?)
 }
 
 /// Trains the network for `hand` on simple sequences from `seed` and calibrates it on others.
+/// The model is named `hand-<hand>`.
 pub fn synthetic_model(hand: Hand, size: TrainSize, seed: u64) -> Result<Model, Error> {
     let examples = Examples::simple(hand, size, seed)?;
     let task = train_task(&examples, size.max_epochs, seed)?;
@@ -187,12 +177,12 @@ pub fn synthetic_model(hand: Hand, size: TrainSize, seed: u64) -> Result<Model, 
     build_model(&format!("hand-{}", hand.name()), task, clean.inputs.outer_iter().map(|r| r.to_vec()).collect::<Vec<_>>())
 }
 
-/// Both hands' models for `seed`, joined as the served pair (`track::pair_model`, the right
-/// hand first).
-pub fn synthetic_pair(size: TrainSize, seed: u64) -> Result<Model, Error> {
+/// Both hands' models for `seed`, joined as the served pair named `name` (`track::pair_model`,
+/// the right hand first).
+pub fn synthetic_pair(name: &str, size: TrainSize, seed: u64) -> Result<Model, Error> {
     let right = synthetic_model(Hand::Right, size, seed)?;
     let left = synthetic_model(Hand::Left, size, seed)?;
-    Ok(super::track::pair_model(&right, &left)?)
+    Ok(super::track::pair_model(name, &right, &left)?)
 }
 
 #[cfg(test)]

@@ -19,6 +19,7 @@ use serde_json::json;
 use super::SeedRange;
 use crate::filter::Surprise;
 use crate::report::print_json;
+use crate::modelfile::{ModelFile, ModelKind};
 use crate::Error;
 use eval::{generated_training, run_seed, run_user, Comparison, Size};
 
@@ -192,7 +193,7 @@ pub fn train(args: &TrainArgs) -> Result<(), Error> {
         None => generated_training(args.seed, Size::FULL),
     };
     let trained = train::train(&train_set, &valid, &args.surprise.recipe(), args.seed)?;
-    crate::modelfile::save(&trained.model, &args.out)?;
+    crate::modelfile::save(&ModelFile { kind: ModelKind::Lane, model: trained.model }, &args.out)?;
     eprintln!("wrote {} (validation MAE by round {:?})", args.out.display(), trained.validation_mae);
     Ok(())
 }

@@ -4,8 +4,8 @@
 use super::data::{shape, LaneSequence};
 use super::road::COLS;
 use crate::filter::{
-    step, Axis, Calibration, Expectation, FrameError, InputRange, Model, ModelError, ModelKind, Readout, Role, StreamState,
-    Surprise, TaskNet, TaskOutput,
+    step, Axis, Calibration, Deemphasize, Expectation, FrameError, Input, InputRange, Learned, Model, ModelError, Readout, Role,
+    RoleState, Surprise, TaskNet, TaskOutput,
 };
 use crate::net::{Activation, Network};
 
@@ -39,25 +39,15 @@ pub fn assemble(
     calibration: Option<Calibration>,
 ) -> Result<Model, ModelError> {
     let shape = shape()?;
-    let model = Model {
-        name: "lane".into(),
-        kind: ModelKind::Lane,
-        shape,
-        range: InputRange::SIGNED,
-        task: Some(task),
-        expectation: Expectation::TaskHidden { head },
-        role: Role::Deemphasize { gain, surprise },
-        background: vec![0.0; shape.len()],
-        calibration,
-    };
-    model.validate()?;
-    Ok(model)
+    let input = Input::new(shape, InputRange::SIGNED, vec![0.0; shape.len()])?;
+    let learned = Learned::new(task, Expectation::TaskHidden { head }, calibration)?;
+    Model::new("lane", input, Role::Deemphasize(Deemphasize::new(learned, gain, surprise)?))
 }
 
 /// Runs one sequence through `filter::step` from a fresh stream state, exactly as the server
 /// would: training, validation and test all see the same filtering.
 pub fn run(model: &Model, sequence: &LaneSequence) -> Result<Run, FrameError> {
-    let mut state = StreamState::default();
+    let mut state = RoleState::new(model);
     let mut out = Run { filtered: Vec::new(), positions: Vec::new(), mean_difference: Vec::new() };
     for frame in &sequence.frames {
         let next = step(model, &state, frame)?;

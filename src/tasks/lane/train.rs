@@ -9,8 +9,8 @@ use super::data::LaneSequence;
 use super::model::{assemble, mean_abs_error, run, task_net};
 use super::road::COLS;
 use crate::filter::readout::gaussian_target;
-use crate::filter::{fit_expectation_head, Calibration, Model, Surprise};
-use crate::net::{fit, Loss, Optimizer, Progress, Samples, TrainConfig};
+use crate::filter::{fit_expectation_head, Calibration, Model, Surprise, TaskNet};
+use crate::net::{fit, Loss, Network, Optimizer, Samples, TrainConfig};
 use crate::Error;
 
 /// Hidden tanh units. They are trained on task error only, so they carry what the tracker needs,
@@ -80,7 +80,7 @@ fn config(loss: Loss, epochs: usize, patience: usize, seed: u64) -> TrainConfig 
         batch_size: 32,
         max_epochs: epochs,
         patience,
-        progress: Progress::Hidden,
+        progress: None,
         ..TrainConfig::new(loss, seed)
     }
 }
@@ -131,7 +131,7 @@ pub fn train(train: &[LaneSequence], valid: &[LaneSequence], recipe: &Recipe, se
     let mut train_inputs: Vec<Vec<Vec<f32>>> = train.iter().map(|s| s.frames.clone()).collect();
     let mut valid_inputs: Vec<Vec<Vec<f32>>> = valid.iter().map(|s| s.frames.clone()).collect();
     let mut validation_mae = Vec::new();
-    let mut best: Option<(f32, Model, Vec<f32>)> = None;
+    let mut best: Option<(f32, TaskNet, Network, Vec<f32>)> = None;
     let mut since_best = 0;
     for round in 0..recipe.max_rounds as u64 {
         let (x, y) = labelled_rows(train, &train_inputs);
@@ -150,23 +150,23 @@ pub fn train(train: &[LaneSequence], valid: &[LaneSequence], recipe: &Recipe, se
             hy.view(),
             &config(Loss::MeanSquared, recipe.epochs, recipe.patience, round_seed + 1),
         )?;
-        let model = assemble(task.clone(), head, recipe.gain, recipe.surprise, None)?;
+        let model = assemble(task.clone(), head.clone(), recipe.gain, recipe.surprise, None)?;
         let (mae, valid_runs) = mean_abs_error(&model, valid)?;
         validation_mae.push(mae);
         train_inputs = train.iter().map(|s| run(&model, s).map(|r| r.filtered)).collect::<Result<_, _>>()?;
         let differences = valid_runs.iter().flat_map(|r| r.mean_difference.iter().flatten().copied()).collect();
         valid_inputs = valid_runs.into_iter().map(|r| r.filtered).collect();
-        if best.as_ref().is_some_and(|(b, _, _)| mae >= *b) {
+        if best.as_ref().is_some_and(|(b, ..)| mae >= *b) {
             since_best += 1;
             if since_best >= recipe.round_patience {
                 break;
             }
         } else {
             since_best = 0;
-            best = Some((mae, model, differences));
+            best = Some((mae, task.clone(), head, differences));
         }
     }
-    let (_, mut model, differences) = best.ok_or(Error::Usage("lane training needs at least one round".into()))?;
-    model.calibration = Calibration::from_normal(differences);
+    let (_, task, head, differences) = best.ok_or(Error::Usage("lane training needs at least one round".into()))?;
+    let model = assemble(task, head, recipe.gain, recipe.surprise, Calibration::from_normal(differences))?;
     Ok(Trained { model, validation_mae })
 }

@@ -11,7 +11,7 @@ use super::baselines::{nearest_neighbour, TraceClassifier};
 use super::generator;
 use super::operating_point;
 use super::train::{fit_predictor, identity, supervised_model, Budget};
-use crate::filter::{step, Model, ModelKind, StreamState, TaskOutput};
+use crate::filter::{step, Model, RoleState, TaskOutput};
 use crate::Error;
 
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -84,7 +84,7 @@ pub struct Verdict {
 /// Runs `rows` in order through `model` as one stream, exactly as the server does. A model with
 /// a detector flags what its detector calls a fault; one without flags `fault_score > 1 − a`.
 pub fn run_stream(model: &Model, rows: ArrayView2<f32>, false_alarm_rate: f32) -> Result<Vec<Verdict>, Error> {
-    let mut state = StreamState::default();
+    let mut state = RoleState::new(model);
     let mut verdicts = Vec::with_capacity(rows.nrows());
     for row in rows.outer_iter() {
         let frame = row.to_vec();
@@ -128,7 +128,7 @@ pub struct Operating<'a> {
 /// expectation method's judgement of each test row. `with_neighbour` adds 1-NN Euclidean, the
 /// usual reference on labelled archives.
 pub fn compare(
-    kind: ModelKind,
+    name: &str,
     train: Labelled,
     operating: Operating,
     test: Labelled,
@@ -138,11 +138,11 @@ pub fn compare(
 ) -> Result<(Methods, Vec<Option<usize>>), Error> {
     let (rows, labels) = train;
     let (validation, validation_labels) = operating.validation;
-    let at_operating_point = |mut model: Model| -> Result<Model, Error> {
-        if let Some(rate) = operating.false_alarm {
-            operating_point::set_for_stream(&mut model, validation, validation_labels, rate)?;
+    let at_operating_point = |model: Model| -> Result<Model, Error> {
+        match operating.false_alarm {
+            Some(rate) => operating_point::set_for_stream(model, validation, validation_labels, rate),
+            None => Ok(model),
         }
-        Ok(model)
     };
     let classifier = |hidden| -> Result<TraceClassifier, Error> {
         let mut c = TraceClassifier::fit(rows, labels, fault_types.len(), hidden, budget)?;
@@ -153,20 +153,13 @@ pub fn compare(
     };
     let predictor = fit_predictor(rows, Some(labels), budget)?;
     let expectation =
-        at_operating_point(supervised_model(kind.name(), kind, predictor, rows, labels, fault_types.to_vec(), budget)?)?;
+        at_operating_point(supervised_model(name, predictor, rows, labels, fault_types.to_vec(), budget)?)?;
     let (test_rows, truth) = test;
     let mut methods = BTreeMap::new();
     let expectation_judged = judged(&run_stream(&expectation, test_rows, 0.0)?);
     methods.insert("expectation", Rates::of(truth, &expectation_judged));
-    let last_good = at_operating_point(supervised_model(
-        "last_good",
-        kind,
-        identity(rows.ncols())?,
-        rows,
-        labels,
-        fault_types.to_vec(),
-        budget,
-    )?)?;
+    let last_good =
+        at_operating_point(supervised_model("last_good", identity(rows.ncols())?, rows, labels, fault_types.to_vec(), budget)?)?;
     let perceptron = classifier(None)?;
     let no_state = classifier(Some(budget.detector_hidden))?;
 
@@ -213,7 +206,7 @@ pub fn generated(
     let test = generator::generate(test_wafers, seed.wrapping_add(0x5eed_0000));
     let budget = Budget { seed, ..*budget };
     let (methods, expectation_judged) = compare(
-        ModelKind::Wafer,
+        "wafer",
         (train.traces.view(), &train.labels),
         Operating { validation: (validation.traces.view(), &validation.labels), false_alarm },
         (test.traces.view(), &test.labels),

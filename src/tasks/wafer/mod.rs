@@ -35,7 +35,7 @@ use serde_json::json;
 
 use super::SeedRange;
 use crate::dataset::{read_table, Table, TableLayout};
-use crate::filter::ModelKind;
+use crate::modelfile::{ModelFile, ModelKind};
 use crate::report::print_json;
 use crate::Error;
 use eval::{methods_json, print_table, Rates};
@@ -336,18 +336,11 @@ pub fn train(args: &TrainArgs) -> Result<(), Error> {
     let run = generator::generate(args.wafers, args.seed);
     let budget = Budget::new(args.seed);
     let predictor = train::fit_predictor(run.traces.view(), Some(&run.labels), &budget)?;
-    let mut model = train::supervised_model(
-        "wafer",
-        ModelKind::Wafer,
-        predictor,
-        run.traces.view(),
-        &run.labels,
-        eval::fault_type_names(),
-        &budget,
-    )?;
+    let model =
+        train::supervised_model("wafer", predictor, run.traces.view(), &run.labels, eval::fault_type_names(), &budget)?;
     let validation = eval::validation_run(args.seed);
-    operating_point::set_for_stream(&mut model, validation.traces.view(), &validation.labels, FALSE_ALARM)?;
-    crate::modelfile::save(&model, &args.out)?;
+    let model = operating_point::set_for_stream(model, validation.traces.view(), &validation.labels, FALSE_ALARM)?;
+    crate::modelfile::save(&ModelFile { kind: ModelKind::Wafer, model }, &args.out)?;
     eprintln!("wrote {}", args.out.display());
     Ok(())
 }
@@ -365,14 +358,12 @@ pub fn train_trace(args: &TraceTrainArgs) -> Result<(), Error> {
             let split = split_tail(rows.nrows(), args.validation)?;
             let (train_rows, validation) = rows.view().split_at(ndarray::Axis(0), split);
             let predictor = train::fit_predictor(train_rows, Some(&labels[..split]), &budget)?;
-            let mut model =
-                train::supervised_model(&args.name, ModelKind::Trace, predictor, train_rows, &labels[..split], types, &budget)?;
-            operating_point::set_for_stream(&mut model, validation, &labels[split..], checked_rate(args.false_alarm)?)?;
-            model
+            let model = train::supervised_model(&args.name, predictor, train_rows, &labels[..split], types, &budget)?;
+            operating_point::set_for_stream(model, validation, &labels[split..], checked_rate(args.false_alarm)?)?
         }
-        None => train::unsupervised_model(&args.name, ModelKind::Trace, rows.view(), &budget)?,
+        None => train::unsupervised_model(&args.name, rows.view(), &budget)?,
     };
-    crate::modelfile::save(&model, &args.out)?;
+    crate::modelfile::save(&ModelFile { kind: ModelKind::Trace, model }, &args.out)?;
     eprintln!("wrote {} ({} rows of {} values)", args.out.display(), rows.nrows(), rows.ncols());
     Ok(())
 }

@@ -15,7 +15,7 @@
 
 use ndarray::{Array1, ArrayView2};
 
-use crate::filter::{step, Model, Role, StreamState, TaskOutput};
+use crate::filter::{step, Detector, Judge, Model, Role, RoleState, TaskOutput};
 use crate::net::{Dense, NetError, Network};
 use crate::Error;
 
@@ -75,8 +75,11 @@ pub fn margin_of_probabilities(probabilities: &[f32]) -> f32 {
 /// The detector's margins on the normal rows of `rows`, stepped through `model` as one stream
 /// (the step has already run the detector, so its probabilities give the margin).
 fn stream_margins(model: &Model, rows: ArrayView2<f32>, labels: &[Option<usize>]) -> Result<Vec<f32>, Error> {
-    let Role::Emphasize { detector: Some(_), .. } = &model.role else { return Ok(Vec::new()) };
-    let mut state = StreamState::default();
+    let Role::Emphasize(role) = model.role() else { return Ok(Vec::new()) };
+    if role.detector().is_none() {
+        return Ok(Vec::new());
+    }
+    let mut state = RoleState::new(model);
     let mut margins = Vec::new();
     for (row, label) in rows.outer_iter().zip(labels) {
         let s = step(model, &state, &row.to_vec())?;
@@ -88,17 +91,26 @@ fn stream_margins(model: &Model, rows: ArrayView2<f32>, labels: &[Option<usize>]
     Ok(margins)
 }
 
-/// Shifts the detector of `model` so that a share `rate` of the normal validation rows is
-/// flagged (or leaves argmax where it flags more). A model without a detector is left as it is.
-pub fn set_for_stream(model: &mut Model, rows: ArrayView2<f32>, labels: &[Option<usize>], rate: f32) -> Result<(), Error> {
+/// `model` with its detector shifted so that a share `rate` of the normal validation rows is
+/// flagged (or argmax left where it flags more). A model without a detector is returned as it
+/// is.
+pub fn set_for_stream(mut model: Model, rows: ArrayView2<f32>, labels: &[Option<usize>], rate: f32) -> Result<Model, Error> {
     for _ in 0..PASSES {
-        let Some(offset) = sensitivity_offset(&stream_margins(model, rows, labels)?, rate) else { return Ok(()) };
-        if let Role::Emphasize { detector: Some(d), .. } = &mut model.role {
-            d.net = shift_normal_logit(&d.net, offset)?;
-        }
+        let Some(offset) = sensitivity_offset(&stream_margins(&model, rows, labels)?, rate) else { return Ok(model) };
+        let (name, input, role) = model.into_parts();
+        let role = match role {
+            Role::Emphasize(e) => match e.detector() {
+                Some(d) => {
+                    let shifted = Detector { net: shift_normal_logit(&d.net, offset)?, ..d.clone() };
+                    Role::Emphasize(e.with_judge(Judge::Detector(shifted))?)
+                }
+                None => Role::Emphasize(e),
+            },
+            other => other,
+        };
+        model = Model::new(name, input, role)?;
     }
-    model.validate()?;
-    Ok(())
+    Ok(model)
 }
 
 /// `net` (a classifier of single rows) shifted so that a share `rate` of the normal validation

@@ -11,7 +11,7 @@ use super::eval::{compare, methods_json, print_table, run_stream, Operating};
 use super::train::unsupervised_model;
 use super::{fault_labels, rows_array, split_tail, EvalArgs};
 use crate::dataset::{read_table, TableLayout};
-use crate::filter::{Calibration, ModelKind};
+use crate::filter::Calibration;
 use crate::report::print_json;
 use crate::Error;
 
@@ -71,7 +71,7 @@ pub fn labelled(train_path: &Path, test_path: Option<&Path>, args: &EvalArgs) ->
     let operating =
         Operating { validation: (validation, validation_truth), false_alarm: args.operating_rate(super::LABELLED_FALSE_ALARM)? };
     let (methods, _) =
-        compare(ModelKind::Trace, (fit_rows, fit_truth), operating, (test_rows.view(), &test_truth), &types, &budget, true)?;
+        compare("trace", (fit_rows, fit_truth), operating, (test_rows.view(), &test_truth), &types, &budget, true)?;
     if args.json {
         print_json(&json!({
             "task": "wafer",
@@ -119,7 +119,7 @@ pub fn tep(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
         )));
     }
     let fit_rows = normal.slice(s![..TEP_FIT_ROWS, ..]);
-    let model = unsupervised_model("tep", ModelKind::Trace, fit_rows, &args.nets.trace_budget(args.seed))?;
+    let model = unsupervised_model("tep", fit_rows, &args.nets.trace_budget(args.seed))?;
     let calibration_from = TEP_FIT_ROWS - (TEP_FIT_ROWS as f32 * super::train::CALIBRATION_SHARE).round() as usize;
     let pca = Pca::fit(normal.slice(s![..calibration_from, ..]))?;
     let pca_stats = |rows: ArrayView2<f32>| -> (Vec<f32>, Vec<f32>) { rows.outer_iter().map(|x| pca.statistics(x)).unzip() };
@@ -215,7 +215,6 @@ pub fn nab(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
         }
         let model = unsupervised_model(
             name,
-            ModelKind::Trace,
             rows.slice_axis(Axis(0), (..probation).into()),
             &args.nets.trace_budget(args.seed),
         )?;

@@ -11,10 +11,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::filter::{
-    along_drift, detector_width, difference_statistic, mean_background, step, Calibration, Detector, Expectation, InputRange,
-    Model, ModelKind, Role, Shape, StreamState,
+    along_drift, detector_width, difference_statistic, mean_background, step, Calibration, Detector, DetectorLayout, Emphasize,
+    Input, InputRange, Judge, Model, Role, RoleState, Shape,
 };
-use crate::net::{fit, Activation, Dense, Loss, NetError, Network, Optimizer, Progress, Samples, TrainConfig};
+use crate::net::{fit, Activation, Dense, Loss, NetError, Network, Optimizer, Samples, TrainConfig};
 use crate::Error;
 
 /// Sizes and budget of the nets; the baselines get the same.
@@ -65,7 +65,7 @@ impl Budget {
             max_epochs: self.max_epochs,
             patience: self.patience,
             weight_decay: self.weight_decay,
-            progress: Progress::Auto,
+            progress: crate::progress::terminal(),
             ..TrainConfig::new(loss, self.seed.wrapping_mul(1000).wrapping_add(seed_offset))
         }
     }
@@ -425,7 +425,6 @@ pub fn fit_classifier(
 /// the last-fault-free baseline).
 pub fn supervised_model(
     name: &str,
-    kind: ModelKind,
     predictor: Network,
     rows: ArrayView2<f32>,
     labels: &[Option<usize>],
@@ -436,6 +435,7 @@ pub fn supervised_model(
     let background = mean_background(rows.select(Axis(0), &normal_rows).view());
     let spread = residual_spread(&predictor, rows, Some(labels));
     let drift = budget.follow_drift.then(|| drift_direction(rows.select(Axis(0), &normal_rows).view())).flatten();
+    let layout = if drift.is_some() { DetectorLayout::AcrossDrift } else { DetectorLayout::Plain };
     let jittered = Jittered::new(rows, budget.jittered_copies, budget.seed);
     let (mut inputs, mut classes) =
         detector_inputs(&predictor, rows, labels, &jittered, ArrayView1::from(&background[..]), drift.as_deref());
@@ -444,43 +444,24 @@ pub fn supervised_model(
         let scale = Standardizer::fit(inputs.view());
         fit_classifier(inputs.view(), &scale, classes, class_count, Some(budget.detector_hidden), budget, seed_offset)
     };
-    let net = fit_detector(&inputs, &classes, 2)?;
-    let role = Role::Emphasize { detector: Some(Detector { net, fault_types }), residual_spread: Some(spread), drift };
-    let mut model = trace_model(name, kind, rows, predictor, role, background)?;
+    let model_with = |net| -> Result<Model, Error> {
+        let detector = Detector { net, fault_types: fault_types.clone(), layout };
+        let role = Emphasize::new(predictor.clone(), Judge::Detector(detector), Some(spread.clone()), drift.clone())?;
+        trace_model(name, rows, role, background.clone())
+    };
+    let first = model_with(fit_detector(&inputs, &classes, 2)?)?;
     // A second round on the expectations the stream really holds under the feed policy (after a
     // misjudged wafer they differ from the ideal ones), so the detector learns to recover.
-    let (seen, seen_classes) = stream_inputs(&model, rows, labels, &jittered)?;
+    let (seen, seen_classes) = stream_inputs(&first, rows, labels, &jittered)?;
     inputs = concatenate![Axis(0), inputs, seen];
     classes.extend(seen_classes);
-    let net = fit_detector(&inputs, &classes, 4)?;
-    if let Role::Emphasize { detector: Some(d), .. } = &mut model.role {
-        d.net = net;
-    }
-    model.validate()?;
-    Ok(model)
+    model_with(fit_detector(&inputs, &classes, 4)?)
 }
 
-/// A trace model: the predictor's expectation under `role` (emphasis, with or without a
-/// detector); the calibration is filled in by the caller when there is no detector.
-fn trace_model(
-    name: &str,
-    kind: ModelKind,
-    rows: ArrayView2<f32>,
-    predictor: Network,
-    role: Role,
-    background: Vec<f32>,
-) -> Result<Model, Error> {
-    Ok(Model {
-        name: name.to_string(),
-        kind,
-        shape: Shape::new(1, rows.ncols())?,
-        range: value_range(rows),
-        task: None,
-        expectation: Expectation::Predictor { net: predictor },
-        role,
-        background,
-        calibration: None,
-    })
+/// A trace model: the predictor's expectation under an emphasise role.
+fn trace_model(name: &str, rows: ArrayView2<f32>, role: Emphasize, background: Vec<f32>) -> Result<Model, Error> {
+    let input = Input::new(Shape::new(1, rows.ncols())?, value_range(rows), background)?;
+    Ok(Model::new(name, input, Role::Emphasize(role))?)
 }
 
 /// The detector inputs of `rows` as a stream of `model` sees them, where its expectation differs
@@ -491,16 +472,13 @@ fn stream_inputs(
     labels: &[Option<usize>],
     jittered: &Jittered,
 ) -> Result<(Array2<f32>, Vec<usize>), Error> {
-    let drift = match &model.role {
-        Role::Emphasize { drift, .. } => drift.as_deref(),
-        _ => None,
+    let Role::Emphasize(role) = model.role() else {
+        return Ok((Array2::zeros((0, detector_width(rows.ncols(), false))), Vec::new()));
     };
-    let Expectation::Predictor { net } = &model.expectation else {
-        return Ok((Array2::zeros((0, detector_width(rows.ncols(), drift.is_some()))), Vec::new()));
-    };
-    let ideal = net.forward_batch(rows);
+    let drift = role.drift();
+    let ideal = role.predictor().forward_batch(rows);
     let previous = last_normal_before(rows.nrows(), Some(labels));
-    let mut state = StreamState::default();
+    let mut state = RoleState::new(model);
     let mut inputs = Vec::new();
     let mut classes = Vec::new();
     for (t, row) in rows.outer_iter().enumerate() {
@@ -525,7 +503,7 @@ pub const CALIBRATION_SHARE: f32 = 0.25;
 /// An unlabelled emphasis model: every row is taken as normal. The prediction net trains on the
 /// first rows; the residual spread comes from them too; the fault score is calibrated on the
 /// rest, stepping through them as a stream would.
-pub fn unsupervised_model(name: &str, kind: ModelKind, rows: ArrayView2<f32>, budget: &Budget) -> Result<Model, Error> {
+pub fn unsupervised_model(name: &str, rows: ArrayView2<f32>, budget: &Budget) -> Result<Model, Error> {
     let held_out = ((rows.nrows() as f32 * CALIBRATION_SHARE).round() as usize).max(2);
     if rows.nrows() < held_out + 3 {
         return Err(Error::Usage(format!("an unlabelled model needs at least {} rows", held_out + 3)));
@@ -534,23 +512,23 @@ pub fn unsupervised_model(name: &str, kind: ModelKind, rows: ArrayView2<f32>, bu
     let train = rows.slice(ndarray::s![..split, ..]);
     let predictor = fit_predictor(train, None, budget)?;
     let residual_spread = residual_spread(&predictor, train, None);
-    let role = Role::Emphasize { detector: None, residual_spread: Some(residual_spread), drift: None };
-    let mut model = trace_model(name, kind, rows, predictor, role, mean_background(train))?;
-    model.calibration = Calibration::from_normal(calibration_statistics(&model, rows, split)?);
-    model.validate()?;
-    Ok(model)
+    let role = |calibration| Emphasize::new(predictor.clone(), Judge::Calibrated(calibration), Some(residual_spread.clone()), None);
+    let uncalibrated = trace_model(name, rows, role(None)?, mean_background(train))?;
+    let calibration = Calibration::from_normal(calibration_statistics(&uncalibrated, rows, split)?);
+    let (name, input, _) = uncalibrated.into_parts();
+    Ok(Model::new(name, input, Role::Emphasize(role(calibration)?))?)
 }
 
 /// The difference statistic of rows `from..`, stepping through them as a stream that started
 /// at row `from − 1` (the model has no calibration yet, so every row feeds the expectation).
 fn calibration_statistics(model: &Model, rows: ArrayView2<f32>, from: usize) -> Result<Vec<f32>, Error> {
-    let Role::Emphasize { residual_spread, .. } = &model.role else { return Ok(Vec::new()) };
-    let mut state = step(model, &StreamState::default(), &rows.row(from - 1).to_vec())?.state;
+    let Role::Emphasize(role) = model.role() else { return Ok(Vec::new()) };
+    let mut state = step(model, &RoleState::new(model), &rows.row(from - 1).to_vec())?.state;
     let mut statistics = Vec::with_capacity(rows.nrows() - from);
     for row in rows.slice(ndarray::s![from.., ..]).outer_iter() {
         let s = step(model, &state, &row.to_vec())?;
         if let Some(d) = &s.result.difference {
-            statistics.push(difference_statistic(d, residual_spread.as_deref()));
+            statistics.push(difference_statistic(d, role.residual_spread()));
         }
         state = s.state;
     }

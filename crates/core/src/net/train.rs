@@ -1,6 +1,5 @@
-use std::io::IsTerminal;
+use std::sync::Arc;
 
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use ndarray::{Array2, ArrayView2, Axis};
 use rand::seq::SliceRandom;
 
@@ -41,12 +40,33 @@ impl<'a> Samples<'a> {
     }
 }
 
-/// Whether training draws a progress bar.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Progress {
-    /// A bar on stderr when stderr is a terminal, nothing otherwise.
-    Auto,
-    Hidden,
+/// How far a training run is: what [`fit`] tells its progress callback.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum TrainEvent {
+    /// Epoch `epoch` of at most `max_epochs` is done.
+    Epoch { epoch: usize, max_epochs: usize, train_loss: f32, validation_loss: f32 },
+    /// Training stopped (the last epoch ran, or early stopping).
+    Finished,
+}
+
+/// A callback told of each epoch, so that a caller can show progress (the core draws nothing).
+#[derive(Clone)]
+pub struct Progress(Arc<dyn Fn(TrainEvent) + Send + Sync>);
+
+impl Progress {
+    pub fn new(report: impl Fn(TrainEvent) + Send + Sync + 'static) -> Self {
+        Progress(Arc::new(report))
+    }
+
+    fn report(&self, event: TrainEvent) {
+        (self.0)(event)
+    }
+}
+
+impl std::fmt::Debug for Progress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Progress(..)")
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -61,7 +81,8 @@ pub struct TrainConfig {
     pub validation_fraction: f32,
     pub weight_decay: f32,
     pub seed: u64,
-    pub progress: Progress,
+    /// Told of each epoch; `None`: nobody is watching.
+    pub progress: Option<Progress>,
 }
 
 impl TrainConfig {
@@ -75,7 +96,7 @@ impl TrainConfig {
             validation_fraction: 0.2,
             weight_decay: 0.0,
             seed,
-            progress: Progress::Auto,
+            progress: None,
         }
     }
 
@@ -145,7 +166,6 @@ pub fn fit(
         return Err(NetError::NoSamples);
     }
 
-    let bar = progress_bar(config.progress, config.max_epochs);
     let mut optimizer = OptimizerState::new(config.optimizer, net);
     let mut best = (f32::INFINITY, net.clone(), 0usize);
     let mut report = TrainReport {
@@ -182,13 +202,16 @@ pub fn fit(
         if score < best.0 {
             best = (score, net.clone(), epoch);
         }
-        bar.set_message(format!("loss {train_loss:.4} valid {score:.4}"));
-        bar.inc(1);
+        if let Some(p) = &config.progress {
+            p.report(TrainEvent::Epoch { epoch, max_epochs: config.max_epochs, train_loss, validation_loss: score });
+        }
         if epoch - best.2 >= config.patience {
             break;
         }
     }
-    bar.finish_and_clear();
+    if let Some(p) = &config.progress {
+        p.report(TrainEvent::Finished);
+    }
     let (best_loss, best_net, best_epoch) = best;
     if best_epoch > 0 {
         *net = best_net;
@@ -205,15 +228,4 @@ fn gather(source: ArrayView2<f32>, rows: &[usize], buffer: Array2<f32>) -> Array
         dst.assign(&source.row(r));
     }
     out
-}
-
-fn progress_bar(progress: Progress, epochs: usize) -> ProgressBar {
-    if progress == Progress::Hidden || !std::io::stderr().is_terminal() {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::with_draw_target(Some(epochs as u64), ProgressDrawTarget::stderr());
-    if let Ok(style) = ProgressStyle::with_template("{bar:30} epoch {pos}/{len} {msg}") {
-        bar.set_style(style);
-    }
-    bar
 }

@@ -17,7 +17,7 @@ pub use layer::{Dense, Window};
 pub use loss::{softmax_in_place, Loss};
 pub use network::Network;
 pub use optim::Optimizer;
-pub use train::{fit, Progress, Samples, TrainConfig, TrainReport};
+pub use train::{fit, Progress, Samples, TrainConfig, TrainEvent, TrainReport};
 
 /// Errors of network construction and training.
 #[derive(Debug, thiserror::Error, PartialEq)]

@@ -16,18 +16,19 @@
 //! Both regions and both searches are drawn from the tracks before the frame, so neither target
 //! goes first. Measured in BENCHMARKS.md, `## Hand`.
 
-use super::saliency::{self, position};
-use super::step::{read, run_task};
-use super::{Avoid, Model, ModelError, Region, Role, Saliency, Step, StepResult, StreamState, Track};
+use super::saliency::check_track;
+use super::task::{Report, TaskOutput};
+use super::{Avoid, Input, ModelError, Region, StateError, Target, Track};
 
-/// A pair model's second target and the rules that join the two.
+/// Two saliency targets and the rules that join them. The first target's answer is the step's
+/// output; the partner's is reported beside it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Pair {
-    /// The model's own (first) target's salient region; its network is the model's task network.
-    pub first: Saliency,
-    /// The second target: a one-target saliency model of the same input shape.
-    pub partner: Model,
-    pub rule: PairRule,
+    first: Target,
+    partner: Target,
+    /// The name the partner was trained under (a model file holds it).
+    partner_name: String,
+    rule: PairRule,
 }
 
 /// The rules that join two tracks (pixels and frames).
@@ -97,9 +98,10 @@ impl Exchange {
     }
 }
 
-/// What a pair stream carries besides the first target's track.
-#[derive(Clone, Debug, Default, PartialEq)]
+/// What a pair stream carries to its next frame: both tracks and the rules' counters.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct PairState {
+    pub first: Option<Track>,
     pub partner: Option<Track>,
     /// Each target's pending exclusion find: first, partner.
     pub candidates: [Option<Candidate>; 2],
@@ -115,10 +117,18 @@ pub struct Candidate {
     pub frames: u32,
 }
 
-/// The partner's answer for one frame, beside the first target's in [`StepResult`].
+/// What a pair step reports besides the first target's answer (the step's output).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PairOutput {
+    /// Where the first target's track is after the frame.
+    pub track: Option<Track>,
+    pub partner: PartnerResult,
+}
+
+/// The partner's answer for one frame.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PartnerResult {
-    pub output: super::TaskOutput,
+    pub output: TaskOutput,
     /// Where the partner's track is after the frame.
     pub track: Option<Track>,
 }
@@ -170,152 +180,161 @@ impl PairRule {
 }
 
 impl Pair {
-    /// The partner's salient region (`None` only for a pair that does not validate).
-    pub fn partner_saliency(&self) -> Option<&Saliency> {
-        match &self.partner.role {
-            Role::Saliency(s) => Some(s),
-            _ => None,
-        }
+    pub fn new(first: Target, partner: Target, partner_name: impl Into<String>, rule: PairRule) -> Result<Self, ModelError> {
+        rule.validate()?;
+        Ok(Pair { first, partner, partner_name: partner_name.into(), rule })
     }
 
-    pub(super) fn validate(&self, model: &Model) -> Result<(), ModelError> {
-        self.first.validate()?;
-        self.rule.validate()?;
-        if self.partner_saliency().is_none() {
-            return Err(ModelError::Inconsistent("a pair's partner must be a one-target saliency model"));
+    pub fn first(&self) -> &Target {
+        &self.first
+    }
+
+    pub fn partner(&self) -> &Target {
+        &self.partner
+    }
+
+    pub fn partner_name(&self) -> &str {
+        &self.partner_name
+    }
+
+    pub fn rule(&self) -> &PairRule {
+        &self.rule
+    }
+
+    pub(super) fn check_inputs(&self, n: usize) -> Result<(), ModelError> {
+        self.first.check_inputs(n)?;
+        self.partner.check_inputs(n)
+    }
+
+    pub(super) fn check_state(&self, state: &PairState) -> Result<(), StateError> {
+        for t in state.first.iter().chain(&state.partner) {
+            check_track(t)?;
         }
-        if self.partner.shape != model.shape {
-            return Err(ModelError::Inconsistent("a pair's two targets must read the same input shape"));
+        if !state.candidates.iter().flatten().all(|c| c.x.is_finite() && c.y.is_finite()) {
+            return Err(StateError::NotFinite("a pending exclusion find"));
         }
-        self.partner.validate()
+        Ok(())
     }
 }
 
-/// What `model` finds in the whole `frame` once `other`'s plain circle (at `saliency`'s base
-/// radius) is moved to the background. `None` without a two-axis position readout.
-pub fn exclusion_search(model: &Model, saliency: &Saliency, frame: &[f32], other: &Track) -> Option<Sighting> {
-    excluding(model, frame, &saliency.circle(model.shape, &Track { radius: saliency.radius, ..*other }))
+/// What `target` finds in the whole `frame` once `other`'s plain circle (at the target's base
+/// radius) is moved to the background. `None` without a fit.
+pub fn exclusion_search(target: &Target, input: &Input, frame: &[f32], other: &Track) -> Option<Sighting> {
+    let saliency = target.saliency();
+    excluding(target, input.background(), frame, &saliency.circle(input.shape(), &Track { radius: saliency.radius, ..*other }))
 }
 
-/// What `model` finds in the whole `frame` once `circle` is moved to the background.
-fn excluding(model: &Model, frame: &[f32], circle: &Region) -> Option<Sighting> {
+/// What `target` finds in the whole `frame` once `circle` is moved to the background.
+fn excluding(target: &Target, background: &[f32], frame: &[f32], circle: &Region) -> Option<Sighting> {
     // Only the circle's bounding box changes.
     let (window, width) = (&circle.window, circle.window.cols.len());
     let mut excluded = frame.to_vec();
     if width > 0 {
         for (row, weights) in window.rows.clone().zip(circle.weights.chunks_exact(width)) {
             let first = row * window.width + window.cols.start;
-            let (xs, bs) = (&mut excluded[first..first + width], &model.background[first..first + width]);
+            let (xs, bs) = (&mut excluded[first..first + width], &background[first..first + width]);
             xs.iter_mut().zip(bs).zip(weights).for_each(|((x, &b), &m)| *x += m * (b - *x));
         }
     }
-    let output = read(model, run_task(model, &excluded).0);
-    match position(model, &output) {
+    let output = target.task().read(target.task().run(&excluded).0);
+    match target.position(&output) {
         (Some(fit_error), Some((x, y, peak))) => Some(Sighting { x, y, peak, fit_error }),
         _ => None,
     }
 }
 
-/// One frame of a pair model: both targets stepped through their regions, then each track's
-/// exclusion search. The result is the first target's, with the partner's beside it; the
-/// reported mask is the larger of the two regions' weights per input, the fault score the
-/// larger of the two.
-pub(super) fn step(model: &Model, pair: &Pair, state: &StreamState, frame: &[f32]) -> Step {
-    let Some(partner_saliency) = pair.partner_saliency() else {
-        return saliency::step(model, state, frame, &pair.first);
-    };
-    let rule = &pair.rule;
-    let previous = state.pair.as_deref().cloned().unwrap_or_default();
-    let mut before = [state.track, previous.partner];
-    let mut candidates = previous.candidates;
-    let mut crossed = rule.crossing(previous.crossed, before[0], before[1]);
-    if rule.exchange.swapped(crossed) {
-        before.swap(0, 1);
-        candidates = [None, None];
-        crossed = 0;
-    }
-    let shared = rule.shared_blob(before);
-    let avoid = rule.avoidances(before);
-    let targets: [(&Model, &Saliency); 2] = [(model, &pair.first), (&pair.partner, partner_saliency)];
-    // Each track's plain circle serves its own region (before the split) and, when the radius
-    // and core agree, the other target's exclusion search: built once (a fifth of the step).
-    let circles = [0, 1].map(|j| before[j].map(|t| targets[j].1.circle(model.shape, &t)));
-    let mut tracks = [None; 2];
-    let mut jumped = false;
-    // One target's step and search; the first target's runs first so that, on a new stream, the
-    // partner can start away from the first's new track.
-    let mut step_target = |k: usize| {
-        let (target, region) = targets[k];
-        let own = StreamState { track: before[k], ..StreamState::default() };
-        let seen = match (&circles[k], before[k], avoid[k]) {
-            (Some(c), Some(t), Some(a)) => Some(c.clone().avoiding(&t, &a)),
-            (c, _, _) => c.clone(),
-        };
-        let stepped = saliency::step_through(target, &own, frame, region, seen);
-        tracks[k] = stepped.state.track;
-        let exclusion = |other: &Track| match &circles[1 - k] {
-            Some(c) if before[1 - k] == Some(*other) && other.radius == region.radius && targets[1 - k].1.core == region.core => {
-                excluding(target, frame, c)
-            }
-            _ => exclusion_search(target, region, frame, other),
-        };
-        if before[k].is_none() {
-            // A new stream: the target with no track yet starts where its network finds it
-            // with the other target's circle moved to the background, so the two do not start
-            // on one blob.
-            if let Some(other) = before[1 - k].or(tracks[1 - k]) {
-                if let Some(f) = exclusion(&other) {
-                    tracks[k] = Some(Track { x: f.x, y: f.y, radius: region.radius });
+impl Pair {
+    /// One frame: both targets stepped through their regions, then each track's exclusion
+    /// search. The report is the first target's, widened to the partner's region (the mask the
+    /// larger of the two regions' weights per input) and with the larger of the two fault scores.
+    pub(super) fn step(&self, input: &Input, state: &PairState, frame: &[f32]) -> (Report, PairOutput, PairState) {
+        let rule = &self.rule;
+        let mut before = [state.first, state.partner];
+        let mut candidates = state.candidates;
+        let mut crossed = rule.crossing(state.crossed, before[0], before[1]);
+        if rule.exchange.swapped(crossed) {
+            before.swap(0, 1);
+            candidates = [None, None];
+            crossed = 0;
+        }
+        let shared = rule.shared_blob(before);
+        let avoid = rule.avoidances(before);
+        let targets = [&self.first, &self.partner];
+        // Each track's plain circle serves its own region (before the split) and, when the
+        // radius and core agree, the other target's exclusion search: built once.
+        let circles = [0, 1].map(|j| before[j].map(|t| targets[j].saliency().circle(input.shape(), &t)));
+        let mut tracks = [None; 2];
+        let mut jumped = false;
+        // One target's step and search; the first target's runs first so that, on a new stream,
+        // the partner can start away from the first's new track.
+        let mut step_target = |k: usize| {
+            let (target, region) = (targets[k], targets[k].saliency());
+            let seen = match (&circles[k], before[k], avoid[k]) {
+                (Some(c), Some(t), Some(a)) => Some(c.clone().avoiding(&t, &a)),
+                (c, _, _) => c.clone(),
+            };
+            let (report, next) = target.step_through(input, before[k].as_ref(), frame, seen);
+            tracks[k] = next;
+            let exclusion = |other: &Track| match &circles[1 - k] {
+                Some(c)
+                    if before[1 - k] == Some(*other)
+                        && other.radius == region.radius
+                        && targets[1 - k].saliency().core == region.core =>
+                {
+                    excluding(target, input.background(), frame, c)
+                }
+                _ => exclusion_search(target, input, frame, other),
+            };
+            if before[k].is_none() {
+                // A new stream: the target with no track yet starts where its network finds it
+                // with the other target's circle moved to the background, so the two do not
+                // start on one blob.
+                if let Some(other) = before[1 - k].or(tracks[1 - k]) {
+                    if let Some(f) = exclusion(&other) {
+                        tracks[k] = Some(Track { x: f.x, y: f.y, radius: region.radius });
+                    }
+                }
+            } else if let (Some(other), Some(local)) = (before[1 - k], target.position(&report.output).1) {
+                let found = exclusion(&other).filter(|f| {
+                    let apart = |x: f32, y: f32| (f.x - x).hypot(f.y - y) > rule.apart;
+                    f.fit_error < rule.exclusion_fit && f.peak > local.2 && apart(local.0, local.1) && apart(other.x, other.y)
+                });
+                candidates[k] = found.map(|f| match candidates[k] {
+                    Some(c) if (f.x - c.x).hypot(f.y - c.y) < rule.same_blob => Candidate { x: f.x, y: f.y, frames: c.frames + 1 },
+                    _ => Candidate { x: f.x, y: f.y, frames: 1 },
+                });
+                if let Some(c) = candidates[k].filter(|c| c.frames >= rule.exclusion_frames) {
+                    candidates[k] = None;
+                    jumped = true;
+                    tracks[k] = Some(Track { x: c.x, y: c.y, radius: region.radius });
                 }
             }
-        } else if let (Some(other), Some(local)) = (before[1 - k], position(target, &stepped.result.output).1) {
-            let found = exclusion(&other).filter(|f| {
-                let apart = |x: f32, y: f32| (f.x - x).hypot(f.y - y) > rule.apart;
-                f.fit_error < rule.exclusion_fit && f.peak > local.2 && apart(local.0, local.1) && apart(other.x, other.y)
-            });
-            candidates[k] = found.map(|f| match candidates[k] {
-                Some(c) if (f.x - c.x).hypot(f.y - c.y) < rule.same_blob => Candidate { x: f.x, y: f.y, frames: c.frames + 1 },
-                _ => Candidate { x: f.x, y: f.y, frames: 1 },
-            });
-            if let Some(c) = candidates[k].filter(|c| c.frames >= rule.exclusion_frames) {
-                candidates[k] = None;
-                jumped = true;
-                tracks[k] = Some(Track { x: c.x, y: c.y, radius: region.radius });
+            report
+        };
+        let mut first = step_target(0);
+        let partner = step_target(1);
+        if let [Some(f), Some(p)] = tracks {
+            if jumped && p.x > f.x {
+                if shared {
+                    // Two tracks on one blob cannot tell which of them the find belongs to: the
+                    // body prior can.
+                    tracks.swap(0, 1);
+                    candidates = [None, None];
+                } else {
+                    crossed = rule.exchange.jumped_across(crossed);
+                }
             }
         }
-        stepped.result
-    };
-    let mut first = step_target(0);
-    let partner = step_target(1);
-    if let [Some(f), Some(p)] = tracks {
-        if jumped && p.x > f.x {
-            if shared {
-                // Two tracks on one blob cannot tell which of them the find belongs to: the body
-                // prior can.
-                tracks.swap(0, 1);
-                candidates = [None, None];
-            } else {
-                crossed = rule.exchange.jumped_across(crossed);
-            }
-        }
-    }
-    merge_regions(&mut first, &partner, frame, &model.background);
-    first.fault_score = first.fault_score.max(partner.fault_score);
-    first.track = tracks[0];
-    first.partner = Some(Box::new(PartnerResult { output: partner.output, track: tracks[1] }));
-    Step {
-        result: first,
-        state: StreamState {
-            basis: None,
-            track: tracks[0],
-            pair: Some(Box::new(PairState { partner: tracks[1], candidates, crossed })),
-        },
+        merge_regions(&mut first, &partner, frame, input.background());
+        first.fault_score = first.fault_score.max(partner.fault_score);
+        let output = PairOutput { track: tracks[0], partner: PartnerResult { output: partner.output, track: tracks[1] } };
+        (first, output, PairState { first: tracks[0], partner: tracks[1], candidates, crossed })
     }
 }
 
 /// The first target's reported mask, filtered frame and difference, widened to what either
 /// region kept: the mask the larger weight per input.
-fn merge_regions(first: &mut StepResult, partner: &StepResult, frame: &[f32], background: &[f32]) {
+fn merge_regions(first: &mut Report, partner: &Report, frame: &[f32], background: &[f32]) {
     let (Some(mask), Some(other)) = (first.expectation.as_mut(), partner.expectation.as_ref()) else { return };
     mask.iter_mut().zip(other).for_each(|(m, &o)| *m = m.max(o));
     let filtered: Vec<f32> = frame.iter().zip(background).zip(mask.iter()).map(|((&x, &b), &m)| b + m * (x - b)).collect();

@@ -1,5 +1,9 @@
-use super::step::{calibrated, read, run_task};
-use super::{Axis, Model, ModelError, Readout, Shape, Step, StepResult, StreamState, TaskOutput};
+//! The saliency role: one target tracked through an a-priori expectation, a salient region
+//! around where it was last seen.
+
+use super::kernels::all_zero;
+use super::task::{Report, TaskNet};
+use super::{Axis, Calibration, Input, ModelError, Readout, Shape, StateError, TaskOutput};
 use crate::net::Window;
 
 /// The a-priori expectation: the target will be near where it was, and nearer is likelier.
@@ -227,101 +231,153 @@ impl Saliency {
     }
 }
 
-/// A-priori saliency around the last position. With no track yet the whole frame is seen.
-pub(super) fn step(model: &Model, state: &StreamState, frame: &[f32], saliency: &Saliency) -> Step {
-    let region = state.track.as_ref().map(|t| saliency.circle(model.shape, t));
-    step_through(model, state, frame, saliency, region)
+/// One target: its network (a two-axis position readout), its salient region, and the
+/// calibration of its fit error on clean frames (the fault score). The saliency role is one
+/// target; a pair ([`super::Pair`]) is two.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Target {
+    task: TaskNet,
+    saliency: Saliency,
+    calibration: Option<Calibration>,
 }
 
-/// [`step`] through a region already made for the state's track (`None` without a track).
-pub(super) fn step_through(
-    model: &Model,
-    state: &StreamState,
-    frame: &[f32],
-    saliency: &Saliency,
-    region: Option<Region>,
-) -> Step {
-    let (Some(track), Some(region)) = (state.track.as_ref(), region) else { return whole_frame(model, frame, saliency) };
-    let values = region.weighted(frame, &model.background);
-    let filtered = region.seen(&values, &model.background);
-    let units = run_window(model, &region, &values).unwrap_or_else(|| run_task(model, &filtered).0);
-    let output = read(model, units);
-    let (fit_error, estimate) = position(model, &output);
-    let difference: Vec<f32> = frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect();
-    let next = estimate.map(|(x, y, peak)| saliency.next_track(Some(track), x, y, peak)).or(state.track);
-    Step {
-        result: StepResult {
+/// What a saliency stream carries to its next frame: where the target was last seen (`None`
+/// before the first frame: the whole frame is seen).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SaliencyState {
+    pub track: Option<Track>,
+}
+
+/// A track a stream may steer its next region by: finite, with a positive radius.
+pub(super) fn check_track(t: &Track) -> Result<(), StateError> {
+    if ![t.x, t.y, t.radius].iter().all(|v| v.is_finite()) {
+        return Err(StateError::NotFinite("a track"));
+    }
+    if t.radius <= 0.0 {
+        return Err(StateError::Radius);
+    }
+    Ok(())
+}
+
+impl Target {
+    pub fn new(task: TaskNet, saliency: Saliency, calibration: Option<Calibration>) -> Result<Self, ModelError> {
+        task.check()?;
+        saliency.validate()?;
+        if !matches!(&task.readout, Readout::Gaussian { axes } if axes.len() == 2) {
+            return Err(ModelError::Inconsistent("the saliency roles need a task network with x and y axes"));
+        }
+        Ok(Target { task, saliency, calibration })
+    }
+
+    pub fn task(&self) -> &TaskNet {
+        &self.task
+    }
+
+    pub fn saliency(&self) -> &Saliency {
+        &self.saliency
+    }
+
+    pub fn calibration(&self) -> Option<&Calibration> {
+        self.calibration.as_ref()
+    }
+
+    pub(super) fn check_inputs(&self, n: usize) -> Result<(), ModelError> {
+        self.task.check_inputs(n)
+    }
+
+    pub(super) fn check_state(&self, state: &SaliencyState) -> Result<(), StateError> {
+        state.track.as_ref().map_or(Ok(()), check_track)
+    }
+
+    /// A-priori saliency around the last position; with no track yet the whole frame is seen.
+    /// Returns the report and where the track is after the frame.
+    pub(super) fn step(&self, input: &Input, track: Option<&Track>, frame: &[f32]) -> (Report, Option<Track>) {
+        let region = track.map(|t| self.saliency.circle(input.shape(), t));
+        self.step_through(input, track, frame, region)
+    }
+
+    /// [`Target::step`] through a region already made for `track` (`None` without a track).
+    pub(super) fn step_through(
+        &self,
+        input: &Input,
+        track: Option<&Track>,
+        frame: &[f32],
+        region: Option<Region>,
+    ) -> (Report, Option<Track>) {
+        let (Some(track), Some(region)) = (track, region) else { return self.whole_frame(input, frame) };
+        let background = input.background();
+        let values = region.weighted(frame, background);
+        let filtered = region.seen(&values, background);
+        let units = self.run_window(background, &region, &values).unwrap_or_else(|| self.task.run(&filtered).0);
+        let output = self.task.read(units);
+        let (fit_error, estimate) = self.position(&output);
+        let difference: Vec<f32> = frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect();
+        let next = estimate.map(|(x, y, peak)| self.saliency.next_track(Some(track), x, y, peak)).or(Some(*track));
+        let report = Report {
             output,
             expectation: Some(region.scatter(frame.len())),
             difference: Some(difference),
             filtered: Some(filtered),
-            fault_score: calibrated(model, fit_error),
-            track: next,
-            partner: None,
-        },
-        state: StreamState { track: next, ..StreamState::default() },
+            fault_score: self.calibrated(fit_error),
+        };
+        (report, next)
     }
-}
 
-/// The fit error (worse axis) and the estimate with its weaker axis's output peak, for a
-/// two-axis position readout.
-pub(super) fn position(model: &Model, output: &TaskOutput) -> (Option<f32>, Option<(f32, f32, f32)>) {
-    match (output, model.task.as_ref().map(|t| &t.readout)) {
-        (TaskOutput::Position { values, units, .. }, Some(Readout::Gaussian { axes })) if values.len() == 2 => {
-            (output.worst_fit_error(), Some((values[0], values[1], Saliency::weakest_peak(units, axes))))
+    /// The fit error (worse axis) and the estimate with its weaker axis's output peak.
+    pub(super) fn position(&self, output: &TaskOutput) -> (Option<f32>, Option<(f32, f32, f32)>) {
+        match (output, &self.task.readout) {
+            (TaskOutput::Position { values, units, .. }, Readout::Gaussian { axes }) if values.len() == 2 => {
+                (output.worst_fit_error(), Some((values[0], values[1], Saliency::weakest_peak(units, axes))))
+            }
+            _ => (None, None),
         }
-        _ => (None, None),
     }
-}
 
-/// Whether every value is 0: branch-free, so it vectorises (an early-exit scan over a 2 304-pixel
-/// background was a fifth of a step).
-#[multiversion::multiversion(targets("x86_64+avx512f", "x86_64+avx2", "x86_64+sse4.1"))]
-fn all_zero(values: &[f32]) -> bool {
-    values.iter().fold(true, |zero, &v| zero & (v == 0.0))
-}
+    /// The calibrated fit error: 0 without a calibration or a fit.
+    fn calibrated(&self, fit_error: Option<f32>) -> f32 {
+        match (&self.calibration, fit_error) {
+            (Some(c), Some(e)) => c.score(e),
+            _ => 0.0,
+        }
+    }
 
-/// The task network's output units for an input that is the background outside `region`'s box
-/// and `background + values` inside it: the first layer over the box only (about 19×19 of 48×48
-/// inputs at the hand's radius), starting from its pre-activation for the background. That is
-/// the bias when the background is 0, as it is for every a-priori model so far (no motion);
-/// another background costs one whole-input pass for it. `None` when the box does not fit the
-/// network (the caller runs the whole frame instead).
-fn run_window(model: &Model, region: &Region, values: &[f32]) -> Option<Vec<f32>> {
-    let mut layers = model.task.as_ref()?.net.layers().iter();
-    let first = layers.next()?;
-    let start = if all_zero(&model.background) { first.bias().to_vec() } else { first.pre_activation(&model.background) };
-    let hidden = first.forward_window(start, &region.window, values)?;
-    Some(layers.fold(hidden, |a, layer| layer.forward_vec(&a)))
-}
+    /// The task network's output units for an input that is the background outside `region`'s
+    /// box and `background + values` inside it: the first layer over the box only (about 19×19
+    /// of 48×48 inputs at the hand's radius), starting from its pre-activation for the
+    /// background. That is the bias when the background is 0, as it is for every a-priori model
+    /// so far (no motion); another background costs one whole-input pass for it. `None` when the
+    /// box does not fit the network (the caller runs the whole frame instead).
+    fn run_window(&self, background: &[f32], region: &Region, values: &[f32]) -> Option<Vec<f32>> {
+        let mut layers = self.task.net.layers().iter();
+        let first = layers.next()?;
+        let start = if all_zero(background) { first.bias().to_vec() } else { first.pre_activation(background) };
+        let hidden = first.forward_window(start, &region.window, values)?;
+        Some(layers.fold(hidden, |a, layer| layer.forward_vec(&a)))
+    }
 
-/// No track yet: the whole frame, untouched (`b + (x − b)`, as a mask of ones gives it); the
-/// estimate starts the track.
-fn whole_frame(model: &Model, frame: &[f32], saliency: &Saliency) -> Step {
-    let filtered: Vec<f32> = frame.iter().zip(&model.background).map(|(&x, &b)| b + (x - b)).collect();
-    let difference: Vec<f32> = frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect();
-    let (units, _) = run_task(model, &filtered);
-    let output = read(model, units);
-    let (fit_error, estimate) = position(model, &output);
-    let next = estimate.map(|(x, y, peak)| saliency.next_track(None, x, y, peak));
-    Step {
-        result: StepResult {
+    /// No track yet: the whole frame, untouched (`b + (x − b)`, as a mask of ones gives it); the
+    /// estimate starts the track.
+    fn whole_frame(&self, input: &Input, frame: &[f32]) -> (Report, Option<Track>) {
+        let filtered: Vec<f32> = frame.iter().zip(input.background()).map(|(&x, &b)| b + (x - b)).collect();
+        let difference: Vec<f32> = frame.iter().zip(&filtered).map(|(x, f)| (x - f).abs()).collect();
+        let (units, _) = self.task.run(&filtered);
+        let output = self.task.read(units);
+        let (fit_error, estimate) = self.position(&output);
+        let next = estimate.map(|(x, y, peak)| self.saliency.next_track(None, x, y, peak));
+        let report = Report {
             output,
             expectation: None,
             difference: Some(difference),
             filtered: Some(filtered),
-            fault_score: calibrated(model, fit_error),
-            track: next,
-            partner: None,
-        },
-        state: StreamState { track: next, ..StreamState::default() },
+            fault_score: self.calibrated(fit_error),
+        };
+        (report, next)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::filter::Role;
 
     /// The weight rule written plainly over every pixel.
     fn naive(s: &Saliency, shape: Shape, t: &Track) -> Vec<f32> {
@@ -340,44 +396,35 @@ mod tests {
             .collect()
     }
 
-    /// A 48×48 → 24 tanh → 2 × 48 logistic model with the saliency role, random weights.
-    fn model(background: Vec<f32>) -> Model {
-        use crate::filter::{Expectation, InputRange, ModelKind, TaskNet};
+    /// A 48×48 → 24 tanh → 2 × 48 logistic target, random weights, and its input.
+    fn target(background: Vec<f32>) -> (Target, Input) {
+        use crate::filter::InputRange;
         use crate::net::{Activation, Network};
         let axis = |name: &str| Axis { name: name.into(), units: 48, pixels: 48 };
         let net = Network::random(48 * 48, &[(24, Activation::Tanh), (96, Activation::Logistic)], 3);
-        let model = Model {
-            name: "t".into(),
-            kind: ModelKind::Hand,
-            shape: Shape::new(48, 48).expect("shape"),
-            range: InputRange::UNIT,
-            task: Some(TaskNet { net, hidden_layers: 1, readout: Readout::Gaussian { axes: vec![axis("x"), axis("y")] } }),
-            expectation: Expectation::APriori,
-            role: Role::Saliency(Saliency { radius: 9.0, max_radius: 24.0, growth: 3.0, lost_peak: 0.0, core: 0.4 }),
-            background,
-            calibration: None,
-        };
-        model.validate().expect("valid");
-        model
+        let task = TaskNet { net, hidden_layers: 1, readout: Readout::Gaussian { axes: vec![axis("x"), axis("y")] } };
+        let saliency = Saliency { radius: 9.0, max_radius: 24.0, growth: 3.0, lost_peak: 0.0, core: 0.4 };
+        let input = Input::new(Shape::new(48, 48).expect("shape"), InputRange::UNIT, background).expect("input");
+        (Target::new(task, saliency, None).expect("valid"), input)
     }
 
     #[test]
     fn the_box_only_pass_gives_the_whole_frame_forward() {
         let frame: Vec<f32> = (0..48 * 48).map(|i| ((i * 37 % 101) as f32 / 101.0) * 0.5).collect();
         for background in [vec![0.0; 48 * 48], (0..48 * 48).map(|i| (i as f32 * 0.3).sin() * 0.1).collect()] {
-            let model = model(background);
-            let Role::Saliency(s) = model.role else { panic!("saliency role") };
+            let (target, input) = target(background);
+            let (s, shape, background) = (target.saliency(), input.shape(), input.background());
             for (x, y, radius) in [(20.3, 17.8, 9.0), (0.0, 0.0, 9.0), (47.0, 47.0, 24.0), (-5.0, 60.0, 9.0), (24.5, 24.5, 0.5)] {
                 let t = Track { x, y, radius };
-                let region = s.circle(model.shape, &t);
-                let values = region.weighted(&frame, &model.background);
-                let fast = run_window(&model, &region, &values).expect("the box fits");
+                let region = s.circle(shape, &t);
+                let values = region.weighted(&frame, background);
+                let fast = target.run_window(background, &region, &values).expect("the box fits");
                 // The plain rule: every input through the mask, the whole network.
-                let mask = s.mask(model.shape, Some(&t));
+                let mask = s.mask(shape, Some(&t));
                 let filtered: Vec<f32> =
-                    frame.iter().zip(&model.background).zip(&mask).map(|((&x, &b), &m)| b + m * (x - b)).collect();
-                assert_eq!(region.seen(&values, &model.background), filtered);
-                let (units, _) = run_task(&model, &filtered);
+                    frame.iter().zip(background).zip(&mask).map(|((&x, &b), &m)| b + m * (x - b)).collect();
+                assert_eq!(region.seen(&values, background), filtered);
+                let (units, _) = target.task.run(&filtered);
                 for (a, b) in fast.iter().zip(&units) {
                     assert!((a - b).abs() < 1e-5, "track ({x}, {y}, r {radius}): {a} vs {b}");
                 }
@@ -447,7 +494,7 @@ mod tests {
 
     #[test]
     fn the_other_hands_blob_is_not_seen_while_its_track_is_on_it() {
-        let model = model(vec![0.0; 48 * 48]);
+        let (target, input) = target(vec![0.0; 48 * 48]);
         // Two blobs 8 px apart: within one plain circle.
         let frame: Vec<f32> = (0..48 * 48)
             .map(|i| {
@@ -456,13 +503,12 @@ mod tests {
                 blob(20.0, 20.0) + blob(28.0, 20.0)
             })
             .collect();
-        let state = StreamState { track: Some(Track { x: 20.0, y: 20.0, radius: 9.0 }), ..StreamState::default() };
+        let t = Track { x: 20.0, y: 20.0, radius: 9.0 };
         let seen = |avoid: Option<&Avoid>| {
-            let Role::Saliency(s) = &model.role else { panic!("saliency role") };
-            let t = state.track.expect("a track");
-            let region = avoid.map_or_else(|| s.circle(model.shape, &t), |a| s.circle(model.shape, &t).avoiding(&t, a));
-            let stepped = step_through(&model, &state, &frame, s, Some(region));
-            stepped.result.filtered.expect("saliency filters")
+            let (s, shape) = (target.saliency(), input.shape());
+            let region = avoid.map_or_else(|| s.circle(shape, &t), |a| s.circle(shape, &t).avoiding(&t, a));
+            let (report, _) = target.step_through(&input, Some(&t), &frame, Some(region));
+            report.filtered.expect("saliency filters")
         };
         let (plain, avoiding) = (seen(None), seen(Some(&Avoid { x: 28.0, y: 20.0, edge: 1.0 })));
         assert!(plain[20 * 48 + 26] > 0.0, "the plain circle reaches the other blob");
