@@ -1,30 +1,41 @@
 //! The expectation model: one step's semantics, and the model file format.
 
 use expectd::filter::{
-    expectation, step, Axis, Calibration, Expectation, FrameError, InputRange, Model, ModelKind, Readout, Role, Shape,
-    StreamState, Surprise, TaskNet, TaskOutput,
+    expectation, step, Axis, Calibration, Deemphasize, Expectation, FrameError, Input, InputRange, Learned, Model, Readout,
+    Role, RoleState, Shape, Surprise, TaskNet, TaskOutput,
 };
-use expectd::modelfile::{self, ModelFileError, FORMAT_VERSION, MAGIC};
+use expectd::modelfile::{self, ModelFile, ModelFileError, ModelKind, FORMAT_VERSION, MAGIC};
 use expectd::net::{Activation, Network};
+
+fn task() -> TaskNet {
+    TaskNet {
+        net: Network::random(6, &[(3, Activation::Tanh), (6, Activation::Logistic)], 1),
+        hidden_layers: 1,
+        readout: Readout::Gaussian { axes: vec![Axis { name: "x".into(), units: 6, pixels: 3 }] },
+    }
+}
+
+fn input() -> Input {
+    Input::new(Shape::new(2, 3).expect("shape"), InputRange::SIGNED, vec![0.0; 6]).expect("input")
+}
 
 /// A small de-emphasising model over a 2×3 frame.
 fn small_model(gain: f32) -> Model {
-    let net = Network::random(6, &[(3, Activation::Tanh), (6, Activation::Logistic)], 1);
     let head = Network::random(3, &[(6, Activation::Linear)], 2);
-    Model {
-        name: "small".into(),
-        kind: ModelKind::Lane,
-        shape: Shape::new(2, 3).expect("shape"),
-        range: InputRange::SIGNED,
-        task: Some(TaskNet {
-            net,
-            hidden_layers: 1,
-            readout: Readout::Gaussian { axes: vec![Axis { name: "x".into(), units: 6, pixels: 3 }] },
-        }),
-        expectation: Expectation::TaskHidden { head },
-        role: Role::Deemphasize { gain, surprise: Surprise::Last },
-        background: vec![0.0; 6],
-        calibration: Calibration::from_normal([0.1, 0.2, 0.3, 0.4]),
+    let learned =
+        Learned::new(task(), Expectation::TaskHidden { head }, Calibration::from_normal([0.1, 0.2, 0.3, 0.4])).expect("learned");
+    let role = Deemphasize::new(learned, gain, Surprise::Last).expect("gain");
+    Model::new("small", input(), Role::Deemphasize(role)).expect("model")
+}
+
+fn small_file(gain: f32) -> ModelFile {
+    ModelFile { kind: ModelKind::Lane, model: small_model(gain) }
+}
+
+fn calibration(model: &Model) -> &Calibration {
+    match model.role() {
+        Role::Deemphasize(d) => d.learned().calibration().expect("calibrated"),
+        _ => unreachable!("a de-emphasising model"),
     }
 }
 
@@ -33,7 +44,7 @@ const FRAME: [f32; 6] = [0.5, -0.5, 0.9, 0.0, 0.2, -0.8];
 #[test]
 fn first_frame_has_no_expectation_and_the_second_uses_the_first_prediction() {
     let model = small_model(2.0);
-    let first = step(&model, &StreamState::default(), &FRAME).expect("valid frame");
+    let first = step(&model, &RoleState::new(&model), &FRAME).expect("valid frame");
     assert!(first.result.expectation.is_none() && first.result.difference.is_none() && first.result.filtered.is_none());
     assert_eq!(first.result.fault_score, 0.0);
     let predicted = expectation(&model, &first.state).expect("a prediction for the next frame");
@@ -48,14 +59,14 @@ fn first_frame_has_no_expectation_and_the_second_uses_the_first_prediction() {
         assert!((filtered[i] - (FRAME[i] + pull * (0.0 - FRAME[i]))).abs() < 1e-6);
     }
     let mean = difference.iter().sum::<f32>() / 6.0;
-    assert_eq!(second.result.fault_score, model.calibration.as_ref().expect("calibrated").score(mean));
+    assert_eq!(second.result.fault_score, calibration(&model).score(mean));
     assert!(matches!(second.result.output, TaskOutput::Position { ref values, .. } if values.len() == 1));
 }
 
 #[test]
 fn step_is_pure_and_deterministic() {
     let model = small_model(2.0);
-    let state = step(&model, &StreamState::default(), &FRAME).expect("valid").state;
+    let state = step(&model, &RoleState::new(&model), &FRAME).expect("valid").state;
     let before = state.clone();
     let a = step(&model, &state, &FRAME).expect("valid");
     let b = step(&model, &state, &FRAME).expect("valid");
@@ -66,7 +77,7 @@ fn step_is_pure_and_deterministic() {
 #[test]
 fn zero_gain_leaves_the_input_unchanged() {
     let model = small_model(0.0);
-    let s1 = step(&model, &StreamState::default(), &FRAME).expect("valid");
+    let s1 = step(&model, &RoleState::new(&model), &FRAME).expect("valid");
     let s2 = step(&model, &s1.state, &FRAME).expect("valid");
     assert_eq!(s2.result.filtered.as_deref(), Some(&FRAME[..]));
 }
@@ -74,29 +85,29 @@ fn zero_gain_leaves_the_input_unchanged() {
 #[test]
 fn bad_frames_are_errors() {
     let model = small_model(1.0);
-    assert!(matches!(step(&model, &StreamState::default(), &FRAME[..5]), Err(FrameError::Length { expected: 6, got: 5, .. })));
+    assert!(matches!(step(&model, &RoleState::new(&model), &FRAME[..5]), Err(FrameError::Length { expected: 6, got: 5, .. })));
     let mut bad = FRAME;
     bad[3] = f32::NAN;
-    assert_eq!(step(&model, &StreamState::default(), &bad), Err(FrameError::NotFinite { index: 3 }));
+    assert_eq!(step(&model, &RoleState::new(&model), &bad), Err(FrameError::NotFinite { index: 3 }));
     bad[3] = f32::INFINITY;
-    assert_eq!(step(&model, &StreamState::default(), &bad), Err(FrameError::NotFinite { index: 3 }));
+    assert_eq!(step(&model, &RoleState::new(&model), &bad), Err(FrameError::NotFinite { index: 3 }));
 }
 
 #[test]
 fn model_files_round_trip_exactly() {
-    let model = small_model(1.5);
-    let bytes = modelfile::encode(&model).expect("encodes");
+    let file = small_file(1.5);
+    let bytes = modelfile::encode(&file).expect("encodes");
     assert_eq!(&bytes[..8], MAGIC);
-    assert_eq!(modelfile::decode(&bytes).expect("decodes"), model);
+    assert_eq!(modelfile::decode(&bytes).expect("decodes"), file);
     let dir = tempfile::tempdir().expect("tempdir");
     let path = dir.path().join("nested/small.model");
-    modelfile::save(&model, &path).expect("saves");
-    assert_eq!(modelfile::load(&path).expect("loads"), model);
+    modelfile::save(&file, &path).expect("saves");
+    assert_eq!(modelfile::load(&path).expect("loads"), file);
 }
 
 #[test]
 fn damaged_model_files_give_clear_errors_not_panics() {
-    let bytes = modelfile::encode(&small_model(1.5)).expect("encodes");
+    let bytes = modelfile::encode(&small_file(1.5)).expect("encodes");
     assert!(matches!(modelfile::decode(b"not a model"), Err(ModelFileError::BadMagic)));
 
     let mut newer = bytes.clone();
@@ -129,25 +140,29 @@ fn damaged_model_files_give_clear_errors_not_panics() {
 }
 
 #[test]
-fn inconsistent_models_are_refused() {
-    let mut model = small_model(1.0);
-    model.background().pop();
-    assert!(model.validate().is_err());
-    assert!(modelfile::encode(&model).is_err());
-    let mut model = small_model(1.0);
-    model.role = Role::Deemphasize { gain: f32::NAN, surprise: Surprise::Last };
-    assert!(model.validate().is_err());
-    let mut model = small_model(1.0);
-    model.expectation = Expectation::Predictor { net: Network::random(5, &[(6, Activation::Linear)], 1) };
-    assert!(model.validate().is_err());
+fn inconsistent_models_cannot_be_built() {
+    let narrow = Input::new(Shape::new(1, 5).expect("shape"), InputRange::SIGNED, vec![0.0; 5]).expect("input");
+    let (_, _, role) = small_model(1.0).into_parts();
+    assert!(matches!(Model::new("narrow", narrow, role), Err(expectd::filter::ModelError::Width { .. })));
+    assert!(Input::new(Shape::new(2, 3).expect("shape"), InputRange::SIGNED, vec![0.0; 5]).is_err(), "background width");
+    let head = || Expectation::TaskHidden { head: Network::random(3, &[(6, Activation::Linear)], 2) };
+    let learned = Learned::new(task(), head(), None).expect("learned");
+    assert!(Deemphasize::new(learned.clone(), f32::NAN, Surprise::Last).is_err());
+    assert!(Deemphasize::new(learned, -1.0, Surprise::Last).is_err());
+    let predictor = Expectation::Predictor { net: Network::random(5, &[(6, Activation::Linear)], 1) };
+    let learned = Learned::new(task(), predictor, None).expect("a predictor's width is the model's to check");
+    let role = Role::Deemphasize(Deemphasize::new(learned, 1.0, Surprise::Last).expect("gain"));
+    assert!(Model::new("small", input(), role).is_err(), "a predictor of 5 inputs for frames of 6");
+    let wide_head = Expectation::TaskHidden { head: Network::random(4, &[(6, Activation::Linear)], 2) };
+    assert!(Learned::new(task(), wide_head, None).is_err(), "a head that does not read the hidden width");
 }
 
 #[test]
 fn the_built_in_cross_model_file_loads() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/cross.model");
-    let model = modelfile::load(&path).expect("models/cross.model loads");
-    assert_eq!(model.kind, ModelKind::Cross);
-    assert_eq!(model.shape().len(), 100);
+    let file = modelfile::load(&path).expect("models/cross.model loads");
+    assert_eq!(file.kind, ModelKind::Cross);
+    assert_eq!(file.model.shape().len(), 100);
 }
 
 mod properties {
@@ -162,7 +177,7 @@ mod properties {
 
         #[test]
         fn corrupting_any_byte_of_a_model_file_is_an_error(index in 0usize..10_000, bit in 0u8..8) {
-            let bytes = modelfile::encode(&small_model(1.0)).expect("encodes");
+            let bytes = modelfile::encode(&small_file(1.0)).expect("encodes");
             let mut damaged = bytes.clone();
             let i = index % damaged.len();
             damaged[i] ^= 1 << bit;
@@ -172,7 +187,7 @@ mod properties {
         #[test]
         fn any_finite_frame_steps_to_finite_outputs(frame in proptest::collection::vec(-1e3f32..1e3, 6)) {
             let model = small_model(2.0);
-            let first = step(&model, &StreamState::default(), &frame).expect("valid length");
+            let first = step(&model, &RoleState::new(&model), &frame).expect("valid length");
             let second = step(&model, &first.state, &frame).expect("valid length");
             prop_assert!((0.0..=1.0).contains(&second.result.fault_score));
             prop_assert!(second.result.difference.iter().flatten().all(|v| v.is_finite()));
