@@ -5,7 +5,7 @@
 
 use std::time::Instant;
 
-use expectd::filter::{step, StreamState};
+use expectd::filter::{step, RoleState};
 
 const BLOCK: usize = 100;
 
@@ -14,9 +14,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let name = args.next().unwrap_or_else(|| "lane".into());
     let count: usize = args.next().map(|n| n.parse()).transpose()?.unwrap_or(10_000);
     let models = expectd::builtin::builtin_models()?;
-    let model = models.iter().find(|m| m.name() == name).ok_or("no such built-in model")?;
+    let model = &models.iter().find(|f| f.model.name() == name).ok_or("no such built-in model")?.model;
     let frame: Vec<f32> = (0..model.shape().len()).map(|i| ((i * 37 % 101) as f32 / 101.0) * 0.5).collect();
-    let mut state = StreamState::default();
+    let mut state = RoleState::new(model);
     let mut checksum = 0.0f32;
     let mut fastest = f64::INFINITY;
     for block in 0..count.div_ceil(BLOCK) {

@@ -2,7 +2,11 @@
 //! tracking both hands re-acquires by exclusion and exchanges swapped tracks, user frames load and
 //! score, the served model survives its file format.
 
-use expectd::filter::{exclusion_search, step, Exchange, Model, PairRule, PairState, Role, StreamState, TaskOutput, Track};
+use expectd::filter::{
+    exclusion_search, step, Exchange, Model, Pair, PairRule, PairState, Role, RoleOutput, RoleState, SaliencyState, TaskOutput,
+    Track,
+};
+use expectd::modelfile::{self, ModelFile, ModelKind};
 use expectd::report::write_grey_png;
 use expectd::tasks::hand::eval::{classify, judge, score, test_sequences, EvalSize, Found, Scored};
 use expectd::tasks::hand::scene::{generate, Hand, Motion, Sequence, SIDE};
@@ -19,7 +23,7 @@ fn expectation_beats_the_bare_network_for_both_hands() {
     let size = EvalSize { train: SMALL, test_sets: 4, test_frames: 300 };
     let tests = test_sequences(SEED, size);
     let models = Hand::BOTH.map(|hand| synthetic_model(hand, SMALL, SEED).expect("trains"));
-    let pair = pair_model(&models[1], &models[0]).expect("joins");
+    let pair = pair_model("hands", &models[1], &models[0]).expect("joins");
     // Frames on the target, per hand: one hand at a time, and both hands at once (the served pair).
     let single = |method| {
         let mut on = [0usize; 2];
@@ -54,10 +58,7 @@ fn expectation_beats_the_bare_network_for_both_hands() {
 /// earlier, whenever a lost track re-acquires its hand across the other).
 fn swapped_tracks_are_exchanged(pair: &Model, seq: &Sequence) {
     let Exchange::Depth { margin, depth, .. } = PAIR_RULE.exchange else { panic!("the served rule sums the crossing's depth") };
-    let mut pair = pair.clone();
-    if let Role::SaliencyPair(p) = &mut pair.role {
-        p.rule.exchange = Exchange::Depth { margin, depth, jump: 0 };
-    }
+    let pair = with_rule(pair, |rule| PairRule { exchange: Exchange::Depth { margin, depth, jump: 0 }, ..rule });
     assert!(seq.right[0].0 - seq.left[0].0 > margin + 6.0, "the test needs the hands well apart at the start");
     // When the exchange is due if the tracks follow the hands exactly: they lag a little, so the
     // windows keep a few frames' distance from it.
@@ -91,7 +92,8 @@ fn swapped_tracks_are_exchanged(pair: &Model, seq: &Sequence) {
 fn exclusion_finds_the_target_once_the_other_hand_is_gone(models: &[Model; 2], seq: &Sequence) {
     for (k, hand) in Hand::BOTH.into_iter().enumerate() {
         let model = &models[k];
-        let Role::Saliency(saliency) = &model.role else { panic!("a hand model has the saliency role") };
+        let Role::Saliency(own) = model.role() else { panic!("a hand model has the saliency role") };
+        let saliency = own.saliency();
         let data = Scored::synthetic(seq, hand);
         let (mut apart, mut excluded, mut whole) = (0, 0, 0);
         for (t, frame) in seq.frames.iter().enumerate() {
@@ -102,7 +104,7 @@ fn exclusion_finds_the_target_once_the_other_hand_is_gone(models: &[Model; 2], s
             apart += 1;
             let on_target = |search: Option<&Track>| {
                 let nowhere = Track { x: -100.0, y: -100.0, radius: saliency.radius };
-                let found = exclusion_search(model, saliency, frame, search.unwrap_or(&nowhere)).expect("a position readout");
+                let found = exclusion_search(own, model.input(), frame, search.unwrap_or(&nowhere)).expect("a position readout");
                 usize::from(classify((found.x, found.y), target, Some(other)) == Found::Target)
             };
             excluded += on_target(Some(&Track { x: other.0, y: other.1, radius: saliency.radius }));
@@ -135,13 +137,23 @@ fn a_jump_from_a_shared_blob_keeps_the_tracks_in_side_order(pair: &Model, seq: &
         }
         hits
     };
-    let mut unordered = pair.clone();
-    if let Role::SaliencyPair(p) = &mut unordered.role {
-        p.rule.shared = 0.0;
-    }
+    let unordered = with_rule(pair, |rule| PairRule { shared: 0.0, ..rule });
     let (with, without) = (on_both(pair), on_both(&unordered));
     eprintln!("frames 10..40 on the targets (left, right): side order {with:?}, without {without:?}");
     assert!(with.iter().all(|&n| n >= 27), "both tracks on their hands: {with:?}");
+}
+
+/// `pair` with its rule changed by `change`.
+fn with_rule(pair: &Model, change: impl FnOnce(PairRule) -> PairRule) -> Model {
+    let Role::Pair(p) = pair.role() else { panic!("a pair model") };
+    let changed = Pair::new(p.first().clone(), p.partner().clone(), p.partner_name(), change(*p.rule())).expect("a valid rule");
+    Model::new(pair.name(), pair.input().clone(), Role::Pair(Box::new(changed))).expect("the same input")
+}
+
+/// `model` through its file and back.
+fn through_its_file(model: &Model) -> (u16, Model) {
+    let bytes = modelfile::encode(&ModelFile { kind: ModelKind::Hand, model: model.clone() }).expect("encodes");
+    (u16::from_le_bytes([bytes[8], bytes[9]]), modelfile::decode(&bytes).expect("decodes").model)
 }
 
 #[test]
@@ -171,11 +183,11 @@ fn distance_rule_prefers_the_nearer_hand() {
 #[test]
 fn served_model_fades_the_circle_to_the_background_and_survives_its_file() {
     let model = synthetic_model(Hand::Right, TrainSize { sequences: 2, frames: 60, max_epochs: 3 }, 2).expect("trains");
-    let bytes = expectd::modelfile::encode(&model).expect("encodes");
-    assert_eq!(expectd::modelfile::decode(&bytes).expect("decodes"), model);
-    let Role::Saliency(saliency) = model.role else { panic!("hand model has the saliency role") };
+    assert_eq!(through_its_file(&model), (1, model.clone()));
+    let Role::Saliency(target) = model.role() else { panic!("hand model has the saliency role") };
+    let saliency = target.saliency();
     let frame = vec![0.5f32; SIDE * SIDE];
-    let state = StreamState { track: Some(Track { x: 10.0, y: 20.0, radius: saliency.radius }), ..StreamState::default() };
+    let state = RoleState::Saliency(SaliencyState { track: Some(Track { x: 10.0, y: 20.0, radius: saliency.radius }) });
     let stepped = step(&model, &state, &frame).expect("steps");
     let filtered = stepped.result.filtered.expect("saliency filters");
     assert_eq!(filtered[20 * SIDE + 10], 0.5, "the circle's centre is untouched");
@@ -183,26 +195,22 @@ fn served_model_fades_the_circle_to_the_background_and_survives_its_file() {
     assert!(rim > 0.0 && rim < 0.5, "between the core and the edge inputs fade to the background: {rim}");
     assert_eq!(filtered[40 * SIDE + 40], 0.0, "outside goes to the background");
     assert!(matches!(stepped.result.output, TaskOutput::Position { ref values, .. } if values.len() == 2));
-    assert!(stepped.state.track.is_some());
+    assert!(matches!(stepped.state, RoleState::Saliency(SaliencyState { track: Some(_) })));
+    assert!(matches!(stepped.result.role, RoleOutput::Saliency { track: Some(_) }));
 }
 
 #[test]
 fn the_served_pair_tracks_both_hands_and_survives_its_file() {
     let tiny = TrainSize { sequences: 2, frames: 60, max_epochs: 3 };
-    let pair = synthetic_pair(tiny, 2).expect("trains");
-    let bytes = expectd::modelfile::encode(&pair).expect("encodes");
-    assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), 6, "the served pair rule needs format version 6");
-    assert_eq!(expectd::modelfile::decode(&bytes).expect("decodes"), pair);
+    let pair = synthetic_pair("hands", tiny, 2).expect("trains");
+    assert_eq!(through_its_file(&pair), (6, pair.clone()), "the served pair rule needs format version 6");
     // The version-5 rule (frames in a row, no side order) is still written, and read, as version 5.
-    let mut older = pair.clone();
-    if let Role::SaliencyPair(p) = &mut older.role {
-        p.rule = PairRule { exchange: Exchange::Frames { by: 12.0, frames: 20 }, shared: 0.0, ..p.rule };
-    }
-    let old_bytes = expectd::modelfile::encode(&older).expect("encodes");
-    assert_eq!(u16::from_le_bytes([old_bytes[8], old_bytes[9]]), 5, "the previous rule fits version 5");
-    assert_eq!(expectd::modelfile::decode(&old_bytes).expect("decodes"), older);
-    let Role::SaliencyPair(p) = &pair.role else { panic!("the served hand model is a pair") };
-    assert_eq!(p.partner, synthetic_model(Hand::Left, tiny, 2).expect("trains"), "the partner is the left hand's model");
+    let older = with_rule(&pair, |rule| PairRule { exchange: Exchange::Frames { by: 12.0, frames: 20 }, shared: 0.0, ..rule });
+    assert_eq!(through_its_file(&older), (5, older.clone()), "the previous rule fits version 5");
+    let Role::Pair(p) = pair.role() else { panic!("the served hand model is a pair") };
+    let left = synthetic_model(Hand::Left, tiny, 2).expect("trains");
+    let Role::Saliency(left_target) = left.role() else { panic!("a hand model has the saliency role") };
+    assert_eq!((p.partner(), p.partner_name()), (left_target, left.name()), "the partner is the left hand's target");
     // Two blobs far apart, the tracks on them: each region keeps its own blob, the reply's mask
     // keeps both, and the state carries both tracks.
     let blob = |x: f32, y: f32, col: f32, row: f32| if (col - x).hypot(row - y) <= 3.0 { 0.8 } else { 0.0 };
@@ -212,25 +220,20 @@ fn the_served_pair_tracks_both_hands_and_survives_its_file() {
             blob(34.0, 30.0, col, row) + blob(12.0, 30.0, col, row)
         })
         .collect();
-    let track = |x, y| Some(Track { x, y, radius: p.first.radius });
-    let state = StreamState {
-        track: track(34.0, 30.0),
-        pair: Some(Box::new(PairState { partner: track(12.0, 30.0), ..PairState::default() })),
-        ..StreamState::default()
-    };
+    let track = |x, y| Some(Track { x, y, radius: p.first().saliency().radius });
+    let state = RoleState::Pair(PairState { first: track(34.0, 30.0), partner: track(12.0, 30.0), ..PairState::default() });
     let stepped = step(&pair, &state, &frame).expect("steps");
     let mask = stepped.result.expectation.as_deref().expect("the regions");
     assert_eq!((mask[30 * SIDE + 34], mask[30 * SIDE + 12], mask[5 * SIDE + 24]), (1.0, 1.0, 0.0));
-    let partner = stepped.result.partner.as_deref().expect("the partner's answer");
-    assert!(matches!(partner.output, TaskOutput::Position { ref values, .. } if values.len() == 2));
-    let after = stepped.state.pair.as_deref().expect("the pair state");
-    assert_eq!(after.partner, partner.track);
-    assert_eq!(stepped.state.track, stepped.result.track);
-    let (right, left) = (stepped.state.track.expect("a track"), after.partner.expect("a track"));
+    let RoleOutput::Pair(joint) = &stepped.result.role else { panic!("a pair's output") };
+    assert!(matches!(joint.partner.output, TaskOutput::Position { ref values, .. } if values.len() == 2));
+    let RoleState::Pair(after) = stepped.state else { panic!("the pair state") };
+    assert_eq!((after.first, after.partner), (joint.track, joint.partner.track));
+    let (right, left) = (after.first.expect("a track"), after.partner.expect("a track"));
     assert!(right.x > 24.0 && left.x < 24.0, "each track stays on its side: right {right:?}, left {left:?}");
     // A new stream: the two tracks start on different blobs.
-    let fresh = step(&pair, &StreamState::default(), &frame).expect("steps");
-    let (a, b) = (fresh.state.track.expect("a track"), fresh.state.pair.and_then(|p| p.partner).expect("a track"));
+    let fresh = step(&pair, &RoleState::new(&pair), &frame).expect("steps");
+    let RoleState::Pair(PairState { first: Some(a), partner: Some(b), .. }) = fresh.state else { panic!("both tracks") };
     assert!((a.x - b.x).hypot(a.y - b.y) > 6.0, "the partner starts away from the first track: {a:?} {b:?}");
 }
 

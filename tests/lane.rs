@@ -2,7 +2,8 @@
 
 use std::path::{Path, PathBuf};
 
-use expectd::filter::{step, Role, StreamState, Surprise};
+use expectd::filter::{step, Model, Role, RoleState, Surprise};
+use expectd::modelfile::{self, ModelFile, ModelKind};
 use expectd::tasks::filter_frames::filter_folder;
 use expectd::tasks::lane::data::{self, LaneSequence};
 use expectd::tasks::lane::eval::{run_seed, run_user, Size};
@@ -15,6 +16,21 @@ const SHORT: Size = Size { train_sequences: 16, valid_sequences: 5, test_sequenc
 
 /// Attention must beat the baseline by at least 10% on the short seeds' mean error.
 const MARGIN: f32 = 0.9;
+
+/// The basis width a de-emphasising stream state holds.
+fn basis_len(state: &RoleState) -> Option<usize> {
+    match state {
+        RoleState::Deemphasize(s) => s.basis.as_ref().map(|b| b.len()),
+        _ => None,
+    }
+}
+
+fn surprise(model: &Model) -> Option<Surprise> {
+    match model.role() {
+        Role::Deemphasize(d) => Some(d.surprise()),
+        _ => None,
+    }
+}
 
 fn repo_file(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
@@ -69,13 +85,14 @@ fn attention_beats_the_unfiltered_baseline_on_short_seeds() {
 #[test]
 fn the_built_in_lane_model_measures_surprise_against_the_last_two_frames() {
     let models = expectd::builtin::builtin_models().expect("built-in models");
-    let lane = models.iter().find(|m| m.name() == "lane").expect("a built-in lane model");
-    assert_eq!(lane.role, Role::Deemphasize { gain: GAIN, surprise: SURPRISE });
+    let lane = &models.iter().find(|f| f.model.name() == "lane").expect("a built-in lane model").model;
+    let Role::Deemphasize(role) = lane.role() else { panic!("lane de-emphasises") };
+    assert_eq!((role.gain(), role.surprise()), (GAIN, SURPRISE));
     let frames = road::generate(&Scene::test(), 1, 3, 7).remove(0).frames;
-    let mut state = StreamState::default();
+    let mut state = RoleState::new(lane);
     for frame in &frames {
         let next = step(lane, &state, frame).expect("valid frame");
-        assert_eq!(next.state.basis.as_ref().map(|b| b.len()), Some(2 * HIDDEN));
+        assert_eq!(basis_len(&next.state), Some(2 * HIDDEN));
         state = next.state;
     }
 }
@@ -88,7 +105,8 @@ fn the_same_seed_trains_the_same_model() {
     let a = train(&train_set, &valid, &recipe, 3).expect("train");
     let b = train(&train_set, &valid, &recipe, 3).expect("train");
     assert_eq!(a.model, b.model);
-    assert!(a.model.calibration.is_some());
+    let Role::Deemphasize(role) = a.model.role() else { panic!("lane de-emphasises") };
+    assert!(role.learned().calibration().is_some());
 }
 
 #[test]
@@ -97,21 +115,21 @@ fn the_papers_one_frame_rule_can_still_be_trained_and_keeps_the_first_file_versi
     let valid = road::generate(&Scene::training(), 2, 20, 6);
     let short = |rule: SurpriseRule| Recipe { max_rounds: 2, epochs: 5, ..rule.recipe() };
     let one = train(&train_set, &valid, &short(SurpriseRule::OneFrame), 3).expect("train").model;
-    assert!(matches!(one.role, Role::Deemphasize { surprise: Surprise::Last, .. }));
+    assert_eq!(surprise(&one), Some(Surprise::Last));
     let two = train(&train_set, &valid, &short(SurpriseRule::TwoFrames), 3).expect("train").model;
-    assert!(matches!(two.role, Role::Deemphasize { surprise: Surprise::LastTwo { .. }, .. }));
+    assert!(matches!(surprise(&two), Some(Surprise::LastTwo { .. })));
     // A one-frame model is written as format version 1 (readable by older expectd), the two-frame
     // one needs version 2; both read back as they were.
     for (model, version) in [(&one, 1u16), (&two, 2)] {
-        let bytes = expectd::modelfile::encode(model).expect("encode");
+        let bytes = modelfile::encode(&ModelFile { kind: ModelKind::Lane, model: model.clone() }).expect("encode");
         assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), version);
-        assert_eq!(&expectd::modelfile::decode(&bytes).expect("decode"), model);
+        assert_eq!(&modelfile::decode(&bytes).expect("decode").model, model);
     }
     // One frame through each: the one-frame state holds one frame's hidden units, the other two.
     let frame = &train_set[0].frames[0];
     let widths = [&one, &two].map(|m| {
-        let first = step(m, &StreamState::default(), frame).expect("step").state;
-        step(m, &first, frame).expect("step").state.basis.map(|b| b.len())
+        let first = step(m, &RoleState::new(m), frame).expect("step").state;
+        basis_len(&step(m, &first, frame).expect("step").state)
     });
     assert_eq!(widths, [Some(HIDDEN), Some(2 * HIDDEN)]);
 }
@@ -153,7 +171,7 @@ fn a_folder_without_labels_is_an_error_for_training() {
 
 #[test]
 fn filter_writes_a_triptych_and_a_csv_row_per_frame_matching_the_step_function() {
-    let model = expectd::modelfile::load(&repo_file("models/lane.model")).expect("committed lane model");
+    let model = modelfile::load(&repo_file("models/lane.model")).expect("committed lane model").model;
     let dir = tempfile::tempdir().expect("tempdir");
     let seqs = road::generate(&Scene::test(), 2, 12, 77);
     write_folder(&dir.path().join("in"), &seqs);
@@ -173,7 +191,7 @@ fn filter_writes_a_triptych_and_a_csv_row_per_frame_matching_the_step_function()
 
     // The CSV's positions are the step function's on the same (decoded) frames.
     let loaded = data::load(&dir.path().join("in")).expect("reload");
-    let mut state = StreamState::default();
+    let mut state = RoleState::new(&model);
     for (row, frame) in rows.iter().skip(12).zip(&loaded[1].frames) {
         let next = step(&model, &state, frame).expect("step");
         state = next.state;
@@ -186,7 +204,7 @@ fn filter_writes_a_triptych_and_a_csv_row_per_frame_matching_the_step_function()
 
 #[test]
 fn filter_runs_other_image_models_too() {
-    let model = expectd::modelfile::load(&repo_file("models/cross.model")).expect("committed cross model");
+    let model = modelfile::load(&repo_file("models/cross.model")).expect("committed cross model").model;
     let dir = tempfile::tempdir().expect("tempdir");
     let frames = dir.path().join("frames");
     std::fs::create_dir_all(&frames).expect("mkdir");

@@ -1,8 +1,8 @@
 //! The expectation model: one step's semantics, and the model file format.
 
 use expectd::filter::{
-    expectation, step, Axis, Calibration, Deemphasize, Expectation, FrameError, Input, InputRange, Learned, Model, Readout,
-    Role, RoleState, Shape, Surprise, TaskNet, TaskOutput,
+    expectation, step, Axis, Calibration, Deemphasize, Expectation, FrameError, Input, InputRange, Learned, Model, Readout, Role,
+    RoleState, Shape, Surprise, TaskNet, TaskOutput,
 };
 use expectd::modelfile::{self, ModelFile, ModelFileError, ModelKind, FORMAT_VERSION, MAGIC};
 use expectd::net::{Activation, Network};

@@ -1,6 +1,6 @@
 //! The network: gradients against finite differences, XOR, determinism, freezing.
 
-use expectd::net::{fit, Activation, Loss, NetError, Network, Optimizer, Progress, Samples, TrainConfig};
+use expectd::net::{fit, Activation, Loss, NetError, Network, Optimizer, Samples, TrainConfig};
 use ndarray::{array, Array2};
 
 const ACTIVATIONS: [Activation; 3] = [Activation::Tanh, Activation::Logistic, Activation::Linear];
@@ -68,7 +68,7 @@ fn xor_config(optimizer: Optimizer, seed: u64) -> TrainConfig {
         max_epochs: 3000,
         patience: 3000,
         validation_fraction: 0.0,
-        progress: Progress::Hidden,
+        progress: None,
         ..TrainConfig::new(Loss::MeanSquared, seed)
     }
 }

@@ -95,10 +95,11 @@ async fn seq_retries_replay_older_seqs_conflict_and_gaps_drop_the_expectation() 
     assert!(after["expectation"].is_array());
 
     // A stream is bound to its first model until deleted.
-    let mut other = cross();
-    other.name() = "cross2".into();
+    let (_, input, role) = cross().into_parts();
+    let other = expectd::filter::Model::new("cross2", input, role).expect("model");
     let dir = tempfile::tempdir().expect("temp dir");
-    expectd::modelfile::save(&other, &dir.path().join("cross2.model")).expect("save");
+    let file = expectd::modelfile::ModelFile { kind: expectd::modelfile::ModelKind::Cross, model: other };
+    expectd::modelfile::save(&file, &dir.path().join("cross2.model")).expect("save");
     server.stop().await.expect("stop");
     let server = TestServer::start(expectd::server::ServerConfig { models_dir: Some(dir.path().into()), ..config() }).await;
     let names: Vec<String> = server.get("/v1/models").await.json()["models"]
@@ -448,17 +449,17 @@ async fn the_openapi_contract_matches_the_router() {
 async fn every_builtin_model_answers_with_its_readout() {
     use expectd::filter::{Readout, Role};
     let server = TestServer::start(config()).await;
-    for model in expectd::builtin::builtin_models().expect("built-in models") {
+    for model in expectd::builtin::builtin_models().expect("built-in models").into_iter().map(|f| f.model) {
         let n = model.shape().len();
         let values: Vec<f32> =
             (0..n).map(|i| model.range().low + (model.range().high - model.range().low) * ((i * 7) % 13) as f32 / 12.0).collect();
         let stream = format!("generic-{}", model.name());
         for seq in 0..2 {
-            let reply = server.frame(&stream, &model.name(), Some(seq), &values).await;
+            let reply = server.frame(&stream, model.name(), Some(seq), &values).await;
             assert_eq!(reply.status, StatusCode::OK, "{}: {:?}", model.name(), reply.body);
             let r = reply.json();
             let output = &r["output"];
-            match (model.task.as_ref().map(|t| &t.readout), &model.role) {
+            match (model.task().map(|t| &t.readout), model.role()) {
                 (Some(Readout::Classes { labels }), _) => {
                     assert!(output["label"].as_str().is_some_and(|l| labels.iter().any(|x| x == l)), "{output}");
                 }
@@ -468,7 +469,7 @@ async fn every_builtin_model_answers_with_its_readout() {
                     }
                     assert!(output["units"].is_array());
                 }
-                (None, Role::Emphasize { detector: Some(_), .. }) => {
+                (None, Role::Emphasize(e)) if e.detector().is_some() => {
                     assert!(output["fault"].is_boolean(), "{output}");
                 }
                 _ => {}

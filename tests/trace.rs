@@ -3,7 +3,6 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-use expectd::filter::ModelKind;
 use expectd::tasks::wafer::eval::run_stream;
 use expectd::tasks::wafer::generator::generate;
 use expectd::tasks::wafer::train::{fit_predictor, unsupervised_model, Budget};
@@ -34,8 +33,7 @@ fn stationary_stream(rows: usize, seed: u64) -> ndarray::Array2<f32> {
 fn unlabelled_fault_score_alarms_on_about_a_fraction_a_of_normal_rows() {
     let stream = stationary_stream(5000, 7);
     let train = stream.slice(ndarray::s![..2000, ..]);
-    let model =
-        unsupervised_model("trace", ModelKind::Trace, train, &Budget { max_epochs: 60, ..Budget::new(7) }).expect("model");
+    let model = unsupervised_model("trace", train, &Budget { max_epochs: 60, ..Budget::new(7) }).expect("model");
     // Later normal rows of the same process.
     let test = stream.slice(ndarray::s![2000.., ..]);
     for a in [0.05f32, 0.2] {

@@ -1,7 +1,7 @@
 //! The wafer task end to end on a short generated run.
 
-use expectd::filter::{step, Role, StreamState, TaskOutput};
-use expectd::modelfile;
+use expectd::filter::{step, Detector, DetectorLayout, Judge, Model, Role, RoleState, TaskOutput};
+use expectd::modelfile::{self, ModelFile, ModelKind};
 use expectd::net::{softmax_in_place, Activation, Network};
 use expectd::tasks::wafer::eval::{generated, run_stream};
 use expectd::tasks::wafer::generator::{generate, FAULT_TYPES, TRACE_LEN};
@@ -33,24 +33,23 @@ fn a_wafer_model_round_trips_and_types_faults_through_the_step() {
     let budget = small_budget(4);
     let predictor = fit_predictor(run.traces.view(), Some(&run.labels), &budget).expect("predictor");
     let types = FAULT_TYPES.iter().map(|s| s.to_string()).collect();
-    let model =
-        supervised_model("wafer", expectd::filter::ModelKind::Wafer, predictor, run.traces.view(), &run.labels, types, &budget)
-            .expect("model");
+    let model = supervised_model("wafer", predictor, run.traces.view(), &run.labels, types, &budget).expect("model");
     // A generated wafer model carries its chamber's drift direction, its detector reads the
     // difference across it (one input more), and the file keeps both.
-    let Role::Emphasize { drift: Some(drift), detector: Some(detector), .. } = &model.role else { panic!("no drift") };
+    let Role::Emphasize(role) = model.role() else { panic!("a wafer model emphasises") };
+    let (Some(drift), Some(detector)) = (role.drift(), role.detector()) else { panic!("no drift") };
     assert_eq!(drift.len(), TRACE_LEN);
-    assert_eq!(detector.net.input_len(), 3 * TRACE_LEN + 1);
-    let bytes = modelfile::encode(&model).expect("encode");
+    assert_eq!((detector.net.input_len(), detector.layout), (3 * TRACE_LEN + 1, DetectorLayout::AcrossDrift));
+    let bytes = encode(&model);
     assert_eq!(version(&bytes), 4, "an across-drift detector needs format version 4");
     let decoded = modelfile::decode(&bytes).expect("decode");
-    assert_eq!(decoded, model);
+    assert_eq!(decoded.model, model);
     let mut old_header = bytes.clone();
     old_header[8..10].copy_from_slice(&3u16.to_le_bytes());
     assert!(modelfile::decode(&old_header).is_err(), "a version-3 header cannot hold an across-drift detector");
 
     // The first trace of a stream is scored against the background; later ones carry an expectation.
-    let first = step(&model, &StreamState::default(), run.traces.row(0).as_slice().expect("row")).expect("step");
+    let first = step(&model, &RoleState::new(&model), run.traces.row(0).as_slice().expect("row")).expect("step");
     assert!(first.result.expectation.is_none());
     assert!(expectd::filter::expectation(&model, &first.state).is_some_and(|e| e.len() == TRACE_LEN));
     let second = step(&model, &first.state, run.traces.row(1).as_slice().expect("row")).expect("step");
@@ -85,8 +84,7 @@ fn a_wafer_model_round_trips_and_types_faults_through_the_step() {
 
     // Set to flag 5% of the good validation wafers, it does so (give or take the feed policy).
     let validation = generate(800, 5);
-    let mut operated = model.clone();
-    set_for_stream(&mut operated, validation.traces.view(), &validation.labels, 0.05).expect("operating point");
+    let operated = set_for_stream(model.clone(), validation.traces.view(), &validation.labels, 0.05).expect("operating point");
     let verdicts = run_stream(&operated, validation.traces.view(), 0.0).expect("stream");
     let normal: Vec<bool> =
         verdicts.iter().zip(&validation.labels).filter(|(_, l)| l.is_none()).map(|(v, _)| v.flagged).collect();
@@ -95,20 +93,29 @@ fn a_wafer_model_round_trips_and_types_faults_through_the_step() {
 
     // A version-3 wafer model (a detector of 3n inputs beside its drift direction) still loads
     // and reads the plain [expected, actual, |difference|].
-    let mut older = model.clone();
-    if let Role::Emphasize { detector: Some(d), .. } = &mut older.role {
-        d.net = Network::random(3 * TRACE_LEN, &[(8, Activation::Tanh), (5, Activation::Linear)], 7);
-    }
-    let bytes = modelfile::encode(&older).expect("encode");
+    let net = Network::random(3 * TRACE_LEN, &[(8, Activation::Tanh), (5, Activation::Linear)], 7);
+    let plain = Detector { net, layout: DetectorLayout::Plain, ..detector.clone() };
+    let older = Model::new(
+        model.name(),
+        model.input().clone(),
+        Role::Emphasize(role.clone().with_judge(Judge::Detector(plain)).expect("plain")),
+    )
+    .expect("model");
+    let bytes = encode(&older);
     assert_eq!(version(&bytes), 3);
-    let older = modelfile::decode(&bytes).expect("decode");
+    let older = modelfile::decode(&bytes).expect("decode").model;
     let s = step(&older, &first.state, run.traces.row(1).as_slice().expect("row")).expect("step");
-    let Role::Emphasize { detector: Some(d), .. } = &older.role else { panic!("no detector") };
+    let Role::Emphasize(role) = older.role() else { panic!("a wafer model emphasises") };
+    let d = role.detector().expect("a detector");
     let plain: Vec<f32> = [expected.clone(), run.traces.row(1).to_vec(), difference].concat();
     let mut logits = d.net.forward_vec(&plain);
     softmax_in_place(&mut logits);
     assert!(matches!(&s.result.output, TaskOutput::Fault { probabilities, .. }
         if probabilities.iter().zip(&logits).all(|(a, b)| (a - b).abs() < 1e-6)));
+}
+
+fn encode(model: &Model) -> Vec<u8> {
+    modelfile::encode(&ModelFile { kind: ModelKind::Wafer, model: model.clone() }).expect("encode")
 }
 
 fn version(bytes: &[u8]) -> u16 {

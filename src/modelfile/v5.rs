@@ -69,7 +69,9 @@ impl<R, P: Into<PairRule>> Pair<R, P> {
             return Err(ModelError::Inconsistent("a pair's two targets must be of one kind").into());
         }
         if partner.input() != outer.input {
-            return Err(ModelError::Inconsistent("a pair's two targets must read the same input (shape, range, background)").into());
+            return Err(
+                ModelError::Inconsistent("a pair's two targets must read the same input (shape, range, background)").into()
+            );
         }
         let (name, _, role) = partner.into_parts();
         let filter::Role::Saliency(partner) = role else {

@@ -347,7 +347,9 @@ impl<'a> From<&'a CatalogModel> for ModelWire<'a> {
             (Some(Readout::Gaussian { axes }), _) => {
                 ReadoutWire::Positions { axes: axes.iter().map(|a| a.name.as_str()).collect() }
             }
-            (None, Role::Emphasize(e)) => e.detector().map_or(ReadoutWire::None, |d| ReadoutWire::Fault { fault_types: &d.fault_types }),
+            (None, Role::Emphasize(e)) => {
+                e.detector().map_or(ReadoutWire::None, |d| ReadoutWire::Fault { fault_types: &d.fault_types })
+            }
             (None, _) => ReadoutWire::None,
         };
         ModelWire {

@@ -111,7 +111,9 @@ fn state_from(role: &Role, basis: Option<Box<[f32]>>, track: Option<TrackV2>, pa
         Role::Deemphasize(_) => RoleState::Deemphasize(learned(basis)?),
         Role::Observe(_) => RoleState::Observe(learned(basis)?),
         Role::Emphasize(_) => RoleState::Emphasize(EmphasizeState { fed: learned(basis)?.basis }),
-        Role::Saliency(_) if basis.is_none() && pair.is_none() => RoleState::Saliency(SaliencyState { track: track.map(track_from) }),
+        Role::Saliency(_) if basis.is_none() && pair.is_none() => {
+            RoleState::Saliency(SaliencyState { track: track.map(track_from) })
+        }
         Role::Pair(_) if basis.is_none() => {
             let pair = pair.unwrap_or_default();
             RoleState::Pair(PairState {

@@ -6,7 +6,7 @@ use std::net::SocketAddr;
 use std::time::Duration;
 
 use bytes::Bytes;
-use expectd::filter::{self, Model, StepResult, StreamState};
+use expectd::filter::{self, Model, RoleState, StepResult};
 use expectd::server::{run, ServerConfig, ServerError};
 use http_body_util::{BodyExt, Full};
 use hyper::{HeaderMap, Method, Request, StatusCode};
@@ -123,7 +123,8 @@ pub fn config() -> ServerConfig {
 }
 
 pub fn cross() -> Model {
-    expectd::builtin::builtin_models().expect("built-in models").into_iter().find(|m| m.name() == "cross").expect("cross model")
+    let models = expectd::builtin::builtin_models().expect("built-in models");
+    models.into_iter().map(|f| f.model).find(|m| m.name() == "cross").expect("cross model")
 }
 
 /// A deterministic cross-sized frame in [0, 1].
@@ -145,7 +146,7 @@ pub fn hands_frame(i: usize) -> Vec<f32> {
 
 /// The pure step run over `frames` in order: what a stream must reply.
 pub fn expected_results(model: &Model, frames: &[Vec<f32>]) -> Vec<StepResult> {
-    let mut state = StreamState::default();
+    let mut state = RoleState::new(model);
     frames
         .iter()
         .map(|f| {

@@ -6,8 +6,8 @@ use rand::Rng;
 use super::scene::{self, Hand, Motion, HAND_RADIUS, MAX_STEP, SIDE};
 use crate::filter::readout::gaussian_target;
 use crate::filter::{
-    step, Axis, Calibration, Input, InputRange, Model, Readout, Role, RoleState, Saliency, Shape, Target, TaskNet,
-    TaskOutput, Track,
+    step, Axis, Calibration, Input, InputRange, Model, Readout, Role, RoleState, Saliency, Shape, Target, TaskNet, TaskOutput,
+    Track,
 };
 use crate::net::{fit, rng_from_seed, Activation, Network, Optimizer, Samples, TrainConfig};
 use crate::Error;

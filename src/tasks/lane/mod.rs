@@ -18,8 +18,8 @@ use serde_json::json;
 
 use super::SeedRange;
 use crate::filter::Surprise;
-use crate::report::print_json;
 use crate::modelfile::{ModelFile, ModelKind};
+use crate::report::print_json;
 use crate::Error;
 use eval::{generated_training, run_seed, run_user, Comparison, Size};
 

@@ -152,8 +152,7 @@ pub fn compare(
         Ok(c)
     };
     let predictor = fit_predictor(rows, Some(labels), budget)?;
-    let expectation =
-        at_operating_point(supervised_model(name, predictor, rows, labels, fault_types.to_vec(), budget)?)?;
+    let expectation = at_operating_point(supervised_model(name, predictor, rows, labels, fault_types.to_vec(), budget)?)?;
     let (test_rows, truth) = test;
     let mut methods = BTreeMap::new();
     let expectation_judged = judged(&run_stream(&expectation, test_rows, 0.0)?);

@@ -336,8 +336,7 @@ pub fn train(args: &TrainArgs) -> Result<(), Error> {
     let run = generator::generate(args.wafers, args.seed);
     let budget = Budget::new(args.seed);
     let predictor = train::fit_predictor(run.traces.view(), Some(&run.labels), &budget)?;
-    let model =
-        train::supervised_model("wafer", predictor, run.traces.view(), &run.labels, eval::fault_type_names(), &budget)?;
+    let model = train::supervised_model("wafer", predictor, run.traces.view(), &run.labels, eval::fault_type_names(), &budget)?;
     let validation = eval::validation_run(args.seed);
     let model = operating_point::set_for_stream(model, validation.traces.view(), &validation.labels, FALSE_ALARM)?;
     crate::modelfile::save(&ModelFile { kind: ModelKind::Wafer, model }, &args.out)?;

@@ -213,11 +213,7 @@ pub fn nab(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
         if probation < 8 || keys.len() != rows.nrows() {
             continue;
         }
-        let model = unsupervised_model(
-            name,
-            rows.slice_axis(Axis(0), (..probation).into()),
-            &args.nets.trace_budget(args.seed),
-        )?;
+        let model = unsupervised_model(name, rows.slice_axis(Axis(0), (..probation).into()), &args.nets.trace_budget(args.seed))?;
         let flagged: Vec<bool> = run_stream(&model, rows.view(), a)?.iter().map(|v| v.flagged).collect();
         let clip = |s: &str| s.chars().take(19).collect::<String>();
         let spans: Vec<(String, String)> = spans

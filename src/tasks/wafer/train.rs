@@ -512,7 +512,8 @@ pub fn unsupervised_model(name: &str, rows: ArrayView2<f32>, budget: &Budget) ->
     let train = rows.slice(ndarray::s![..split, ..]);
     let predictor = fit_predictor(train, None, budget)?;
     let residual_spread = residual_spread(&predictor, train, None);
-    let role = |calibration| Emphasize::new(predictor.clone(), Judge::Calibrated(calibration), Some(residual_spread.clone()), None);
+    let role =
+        |calibration| Emphasize::new(predictor.clone(), Judge::Calibrated(calibration), Some(residual_spread.clone()), None);
     let uncalibrated = trace_model(name, rows, role(None)?, mean_background(train))?;
     let calibration = Calibration::from_normal(calibration_statistics(&uncalibrated, rows, split)?);
     let (name, input, _) = uncalibrated.into_parts();

@@ -5,8 +5,8 @@
 use super::learned::LearnedState;
 use super::task::{Report, TaskNet, TaskOutput};
 use super::{
-    Deemphasize, Emphasize, EmphasizeState, Input, InputRange, ModelError, Observe, Pair, PairOutput, PairState,
-    SaliencyState, Shape, StateError, Target, Track,
+    Deemphasize, Emphasize, EmphasizeState, Input, InputRange, ModelError, Observe, Pair, PairOutput, PairState, SaliencyState,
+    Shape, StateError, Target, Track,
 };
 
 /// A trained expectation model. Immutable once built ([`Model::new`] checks every part against
@@ -53,7 +53,9 @@ pub enum RoleOutput {
     Emphasize,
     /// Where the track is after this frame (what the next frame's region is centred on; the
     /// output's position is the network's fit through this frame's region).
-    Saliency { track: Option<Track> },
+    Saliency {
+        track: Option<Track>,
+    },
     Pair(PairOutput),
 }
 

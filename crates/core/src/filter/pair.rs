@@ -300,7 +300,9 @@ impl Pair {
                     f.fit_error < rule.exclusion_fit && f.peak > local.2 && apart(local.0, local.1) && apart(other.x, other.y)
                 });
                 candidates[k] = found.map(|f| match candidates[k] {
-                    Some(c) if (f.x - c.x).hypot(f.y - c.y) < rule.same_blob => Candidate { x: f.x, y: f.y, frames: c.frames + 1 },
+                    Some(c) if (f.x - c.x).hypot(f.y - c.y) < rule.same_blob => {
+                        Candidate { x: f.x, y: f.y, frames: c.frames + 1 }
+                    }
                     _ => Candidate { x: f.x, y: f.y, frames: 1 },
                 });
                 if let Some(c) = candidates[k].filter(|c| c.frames >= rule.exclusion_frames) {

@@ -421,8 +421,7 @@ mod tests {
                 let fast = target.run_window(background, &region, &values).expect("the box fits");
                 // The plain rule: every input through the mask, the whole network.
                 let mask = s.mask(shape, Some(&t));
-                let filtered: Vec<f32> =
-                    frame.iter().zip(background).zip(&mask).map(|((&x, &b), &m)| b + m * (x - b)).collect();
+                let filtered: Vec<f32> = frame.iter().zip(background).zip(&mask).map(|((&x, &b), &m)| b + m * (x - b)).collect();
                 assert_eq!(region.seen(&values, background), filtered);
                 let (units, _) = target.task.run(&filtered);
                 for (a, b) in fast.iter().zip(&units) {
