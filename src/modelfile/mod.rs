@@ -120,6 +120,9 @@ pub fn encode(file: &ModelFile) -> Result<Vec<u8>, ModelFileError> {
     Ok(out)
 }
 
+/// A format version's reader of a body: the model and the kind the body names.
+type Reader = fn(&[u8]) -> Result<(ModelKind, Model), ModelFileError>;
+
 /// A bounds-checked reader over the header.
 struct Cursor<'a>(&'a [u8]);
 
@@ -146,7 +149,7 @@ pub fn decode(bytes: &[u8]) -> Result<ModelFile, ModelFileError> {
         return Err(ModelFileError::BadMagic);
     }
     let version = u16::from_le_bytes(cur.array("version")?);
-    let read: fn(&[u8]) -> Result<(ModelKind, Model), ModelFileError> = match version {
+    let read: Reader = match version {
         v1::VERSION => |body| v1::read(body, v1::role),
         v2::VERSION => |body| v1::read(body, v2::role),
         v3::VERSION => |body| v1::read(body, v3::role),

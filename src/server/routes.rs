@@ -68,7 +68,7 @@ pub fn process(
     let reply = FrameReply { stream: id.as_str(), model: &model.model, processed: &processed, fields };
     let json = reply.to_json().map_err(|_| ApiError::Internal)?;
     if !processed.replayed {
-        app.metrics.frame(&model.model.name(), transport, processed.result.fault_score);
+        app.metrics.frame(model.model.name(), transport, processed.result.fault_score);
     }
     Ok(json)
 }

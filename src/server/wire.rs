@@ -353,7 +353,7 @@ impl<'a> From<&'a CatalogModel> for ModelWire<'a> {
             (None, _) => ReadoutWire::None,
         };
         ModelWire {
-            name: &m.name(),
+            name: m.name(),
             kind: c.kind.name(),
             input: InputWire {
                 rows: m.shape().rows(),

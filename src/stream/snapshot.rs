@@ -132,7 +132,7 @@ impl<'a> StreamV3<'a> {
         let (basis, track, pair) = fields_of(&s.prev);
         let base = StreamV2 {
             id: Cow::Borrowed(id.as_str()),
-            model: Cow::Borrowed(&s.model.model.name()),
+            model: Cow::Borrowed(s.model.model.name()),
             model_version: Cow::Borrowed(&s.model.version),
             last_seq: s.last_seq,
             frames_seen: s.frames_seen,
