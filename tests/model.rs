@@ -194,3 +194,162 @@ mod properties {
         }
     }
 }
+
+/// Model files of every supported version, written before the roles became types (commit
+/// 1638674): each must load to the model it was made from, and today's writer must give back its
+/// bytes.
+mod fixtures {
+    use super::*;
+    use expectd::filter::{Detector, DetectorLayout, Emphasize, Exchange, Judge, Observe, Pair, PairRule, Saliency, Target};
+
+    fn net(inputs: usize, layers: &[(usize, Activation)], seed: u64) -> Network {
+        Network::random(inputs, layers, seed)
+    }
+
+    fn calibration(values: &[f32]) -> Option<Calibration> {
+        Some(Calibration::from_normal(values.iter().copied()).expect("values"))
+    }
+
+    fn file(kind: ModelKind, name: &str, input: Input, role: Role) -> ModelFile {
+        ModelFile { kind, model: Model::new(name, input, role).expect("a valid model") }
+    }
+
+    fn lane_input() -> Input {
+        Input::new(Shape::new(2, 3).expect("shape"), InputRange::SIGNED, vec![0.0, 0.1, -0.1, 0.2, 0.0, -0.2]).expect("input")
+    }
+
+    fn lane(name: &str, expectation: Expectation, gain: f32, surprise: Surprise) -> ModelFile {
+        let task = TaskNet {
+            net: net(6, &[(3, Activation::Tanh), (6, Activation::Logistic)], 1),
+            hidden_layers: 1,
+            readout: Readout::Gaussian { axes: vec![Axis { name: "x".into(), units: 6, pixels: 3 }] },
+        };
+        let learned = Learned::new(task, expectation, calibration(&[0.1, 0.2, 0.3, 0.4])).expect("learned");
+        let role = Deemphasize::new(learned, gain, surprise).expect("de-emphasis");
+        file(ModelKind::Lane, name, lane_input(), Role::Deemphasize(role))
+    }
+
+    const SPREAD: [f32; 5] = [0.1, 0.2, 0.3, 0.4, 0.5];
+    const DRIFT: [f32; 5] = [-0.16709203, 0.32160702, -0.4519142, 0.5482065, -0.60323495];
+
+    fn trace(kind: ModelKind, name: &str, judge: Judge, drift: Option<&[f32]>) -> ModelFile {
+        let input =
+            Input::new(Shape::new(1, 5).expect("shape"), InputRange { low: -2.5, high: 3.0 }, vec![0.1, 0.2, 0.3, 0.2, 0.1])
+                .expect("input");
+        let predictor = net(5, &[(2, Activation::Linear), (5, Activation::Linear)], 6);
+        let role = Emphasize::new(predictor, judge, Some(SPREAD.to_vec()), drift.map(<[f32]>::to_vec)).expect("emphasis");
+        file(kind, name, input, Role::Emphasize(role))
+    }
+
+    fn detector(layout: DetectorLayout) -> Judge {
+        let inputs = if layout == DetectorLayout::AcrossDrift { 16 } else { 15 };
+        let net = net(inputs, &[(4, Activation::Tanh), (3, Activation::Linear)], 7);
+        Judge::Detector(Detector { net, fault_types: vec!["arc".into(), "sag".into()], layout })
+    }
+
+    fn hand_input() -> Input {
+        Input::new(Shape::new(4, 5).expect("shape"), InputRange::UNIT, vec![0.0; 20]).expect("input")
+    }
+
+    fn target(seed: u64, lost_peak: f32) -> Target {
+        let axis = |name: &str, n| Axis { name: name.into(), units: n, pixels: n };
+        let task = TaskNet {
+            net: net(20, &[(3, Activation::Tanh), (9, Activation::Logistic)], seed),
+            hidden_layers: 1,
+            readout: Readout::Gaussian { axes: vec![axis("x", 5), axis("y", 4)] },
+        };
+        let saliency = Saliency { radius: 1.5, core: 0.4, max_radius: 2.5, growth: 0.5, lost_peak };
+        Target::new(task, saliency, calibration(&[0.01, 0.02, 0.04])).expect("target")
+    }
+
+    fn pair(name: &str, exchange: Exchange, shared: f32) -> ModelFile {
+        let rule = PairRule { edge: 1.0, same_blob: 1.0, exclusion_fit: 0.1, apart: 1.5, exclusion_frames: 2, exchange, shared };
+        let pair = Pair::new(target(11, 0.2), target(12, 0.3), "partner", rule).expect("pair");
+        file(ModelKind::Hand, name, hand_input(), Role::Pair(Box::new(pair)))
+    }
+
+    /// Each fixture's file name, format version and the model it was made from.
+    fn made_from() -> Vec<(&'static str, u16, ModelFile)> {
+        let head = || Expectation::TaskHidden { head: net(3, &[(6, Activation::Linear)], 2) };
+        let predictor = Expectation::Predictor { net: net(6, &[(6, Activation::Linear)], 3) };
+        let calibrated = || Judge::Calibrated(calibration(&[0.2, 1.0, 3.0]));
+        let observe = {
+            let task = TaskNet {
+                net: net(6, &[(4, Activation::Tanh), (3, Activation::Linear)], 4),
+                hidden_layers: 1,
+                readout: Readout::Classes { labels: vec!["a".into(), "b".into(), "c".into()] },
+            };
+            let head = Expectation::TaskHidden { head: net(4, &[(6, Activation::Linear)], 5) };
+            let learned = Learned::new(task, head, calibration(&[0.05, 0.5])).expect("learned");
+            let input = Input::new(Shape::new(2, 3).expect("shape"), InputRange::UNIT, vec![0.5; 6]).expect("input");
+            file(ModelKind::Cross, "v1-observe", input, Role::Observe(Observe::new(learned)))
+        };
+        vec![
+            ("v1-deemphasize", 1, lane("v1-deemphasize", head(), 1.5, Surprise::Last)),
+            ("v1-deemphasize-predictor", 1, lane("v1-deemphasize-predictor", predictor, 0.5, Surprise::Last)),
+            ("v1-observe", 1, observe),
+            ("v1-emphasize-calibrated", 1, trace(ModelKind::Trace, "v1-emphasize-calibrated", calibrated(), None)),
+            ("v1-emphasize-detector", 1, trace(ModelKind::Trace, "v1-emphasize-detector", detector(DetectorLayout::Plain), None)),
+            ("v1-saliency", 1, file(ModelKind::Hand, "v1-saliency", hand_input(), Role::Saliency(target(10, 0.25)))),
+            ("v2-deemphasize-last-two", 2, lane("v2-deemphasize-last-two", head(), 2.0, Surprise::LastTwo { darker: 2.0 })),
+            (
+                "v3-emphasize-drift-calibrated",
+                3,
+                trace(ModelKind::Trace, "v3-emphasize-drift-calibrated", calibrated(), Some(&DRIFT)),
+            ),
+            (
+                "v3-emphasize-drift",
+                3,
+                trace(ModelKind::Trace, "v3-emphasize-drift", detector(DetectorLayout::Plain), Some(&DRIFT)),
+            ),
+            (
+                "v4-emphasize-across-drift",
+                4,
+                trace(ModelKind::Wafer, "wafer-v4", detector(DetectorLayout::AcrossDrift), Some(&DRIFT)),
+            ),
+            ("v5-pair", 5, pair("v5-pair", Exchange::Frames { by: 1.0, frames: 3 }, 0.0)),
+            ("v6-pair", 6, pair("v6-pair", Exchange::Depth { margin: 0.5, depth: 4, jump: 2 }, 1.0)),
+        ]
+    }
+
+    fn fixture(name: &str) -> Vec<u8> {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models").join(format!("{name}.model"));
+        std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+    }
+
+    #[test]
+    fn every_fixture_loads_to_the_model_it_was_made_from_and_is_written_back_byte_for_byte() {
+        let all = made_from();
+        assert_eq!(
+            all.iter().map(|(_, v, _)| *v).collect::<std::collections::BTreeSet<_>>(),
+            (1..=FORMAT_VERSION).collect(),
+            "a fixture of every supported version"
+        );
+        for (name, version, want) in all {
+            let bytes = fixture(name);
+            assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), version, "{name}");
+            assert_eq!(modelfile::decode(&bytes).unwrap_or_else(|e| panic!("{name}: {e}")), want, "{name}");
+            assert!(modelfile::encode(&want).expect("encodes") == bytes, "{name}: today's writer changed the bytes");
+        }
+    }
+
+    #[test]
+    fn an_unknown_version_is_a_clear_error() {
+        let bytes = fixture("v1-observe");
+        for found in [0, FORMAT_VERSION + 1, u16::MAX] {
+            let mut other = bytes.clone();
+            other[8..10].copy_from_slice(&found.to_le_bytes());
+            let err = modelfile::decode(&other).expect_err("an unknown version");
+            assert!(matches!(err, ModelFileError::Version { found: f } if f == found), "{err}");
+            assert!(err.to_string().contains(&format!("version {found} is not supported")), "{err}");
+        }
+    }
+
+    #[test]
+    fn a_version_3_header_refuses_an_across_drift_detector_that_version_4_reads() {
+        let mut bytes = fixture("v4-emphasize-across-drift");
+        bytes[8..10].copy_from_slice(&3u16.to_le_bytes());
+        let err = modelfile::decode(&bytes).expect_err("version 3 reads the plain layout only");
+        assert!(matches!(err, ModelFileError::Invalid(expectd::filter::ModelError::Width { .. })), "{err}");
+    }
+}

@@ -176,3 +176,43 @@ fn frames_of_one_stream_posted_from_many_threads_are_all_stepped_once_in_some_or
     });
     assert_eq!(store.summary(&s).map(|x| (x.frames_seen, x.last_seq)), Some((200, 199)));
 }
+
+/// A snapshot written before the roles became types (`tests/fixtures/streams-v3.snap`, commit
+/// 1638674: one stream per built-in model, four frames each) restores every stream to the state
+/// it was saved in: its last frame, stepped again from the restored state, gives the fault score
+/// it gave then, and the tracks are the saved ones.
+#[test]
+fn a_snapshot_from_before_the_role_types_restores_every_stream_as_it_was() {
+    use crate::filter::{PairState, SaliencyState, Track};
+    let catalog = catalog();
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/streams-v3.snap");
+    let store = store(10);
+    assert_eq!(store.load_snapshot(&path, &catalog).expect("load"), SnapshotLoad { restored: 5, dropped: 0 });
+    // The fault scores of the saved streams' last frames, as the file holds them.
+    for (name, score) in
+        [("s-lane", 0.99655175), ("s-wafer", 0.99999833), ("s-cross", 1.0), ("s-hands", 0.79555553), ("s-hand", 0.64)]
+    {
+        let last = store.last_frame(&id(name)).expect("restored");
+        assert_eq!(last.result.fault_score, score, "{name}");
+        assert_eq!(store.summary(&id(name)).map(|s| (s.last_seq, s.frames_seen, s.last_fault_score)), Some((4, 4, score)));
+        // A fresh stream's first frame has none: this one comes from the restored basis or track.
+        assert!(last.result.expectation.is_some(), "{name}: an expectation from the restored state");
+    }
+    let right = Track { x: 18.070997, y: 26.217852, radius: 9.0 };
+    let saved = [
+        ("s-hand", RoleState::Saliency(SaliencyState { track: Some(right) })),
+        (
+            "s-hands",
+            RoleState::Pair(PairState {
+                first: Some(right),
+                partner: Some(Track { x: 31.667814, y: 21.77791, radius: 9.0 }),
+                candidates: [None, None],
+                crossed: 21,
+            }),
+        ),
+    ];
+    for (name, state) in saved {
+        let last = store.last_frame(&id(name)).expect("restored");
+        assert_eq!(filter::step(&last.model.model, &state, &last.frame).expect("steps").result, last.result, "{name}");
+    }
+}
