@@ -1,6 +1,6 @@
 //! The network: gradients against finite differences, XOR, determinism, freezing.
 
-use expectd::net::{fit, Activation, Loss, NetError, Network, Optimizer, Samples, TrainConfig};
+use expectd::net::{fit, Activation, Loss, NetError, Network, Optimizer, Progress, Samples, TrainConfig, TrainEvent};
 use ndarray::{array, Array2};
 
 const ACTIVATIONS: [Activation; 3] = [Activation::Tanh, Activation::Logistic, Activation::Linear];
@@ -112,6 +112,30 @@ fn frozen_layers_do_not_change_but_the_rest_trains() {
     fit(&mut net, Samples::new(x.view(), t.view()), None, &config).expect("trains");
     assert_eq!(net.layers()[0], before.layers()[0]);
     assert_ne!(net.layers()[1].weights(), before.layers()[1].weights());
+}
+
+#[test]
+fn training_tells_its_progress_callback_each_epoch_and_the_end_and_trains_the_same() {
+    let (x, t) = xor();
+    let events = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let seen = events.clone();
+    let progress = Progress::new(move |event| seen.lock().expect("not poisoned").push(event));
+    let train = |progress| {
+        let mut net = Network::random(2, &[(3, Activation::Tanh), (1, Activation::Linear)], 4);
+        let config = TrainConfig { max_epochs: 30, patience: 10, progress, ..xor_config(Optimizer::adam(0.05), 4) };
+        let report = fit(&mut net, Samples::new(x.view(), t.view()), None, &config).expect("trains");
+        (net, report)
+    };
+    let (watched, report) = train(Some(progress));
+    assert_eq!(train(None).0, watched, "a callback changes nothing");
+    let events = events.lock().expect("not poisoned").clone();
+    assert_eq!(events.len(), report.epochs_run + 1);
+    for (i, event) in events[..report.epochs_run].iter().enumerate() {
+        let TrainEvent::Epoch { epoch, max_epochs, train_loss, validation_loss } = *event else { panic!("{event:?}") };
+        assert_eq!((epoch, max_epochs), (i + 1, 30));
+        assert_eq!((train_loss, validation_loss), (report.train_losses[i], report.validation_losses[i]));
+    }
+    assert_eq!(events.last(), Some(&TrainEvent::Finished));
 }
 
 #[test]
