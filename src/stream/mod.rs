@@ -13,6 +13,7 @@
 //! - Lock order: a shard, then a stream; never the reverse.
 
 mod catalog;
+mod seq;
 mod snapshot;
 
 pub use catalog::{Catalog, CatalogModel};
@@ -24,6 +25,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant, SystemTime};
 
 use crate::filter::{self, FrameError, StepResult, StreamState};
+use seq::Decision;
 
 /// Number of independently locked parts of the stream map.
 pub const SHARDS: usize = 64;
@@ -180,6 +182,44 @@ impl Stream {
         self.replay().map(|s| s.state).unwrap_or_default()
     }
 
+    /// One more frame: the seq rules decide, then the frame is replayed, refused or stepped.
+    /// A refused or failed frame leaves the stream as it was.
+    fn submit(&mut self, model: &CatalogModel, requested: Option<u64>, frame: &[f32]) -> Result<Processed, StreamError> {
+        if self.model.model.name != model.model.name {
+            return Err(StreamError::ModelConflict { bound: self.model.model.name.clone(), requested: model.model.name.clone() });
+        }
+        match seq::decide(self.last_seq, requested) {
+            Decision::Replay => {
+                Ok(Processed { seq: self.last_seq, gap: self.gap, replayed: true, result: self.replay()?.result })
+            }
+            Decision::Stale { seq } => Err(StreamError::StaleSeq { seq, last: self.last_seq }),
+            Decision::Step { seq, gap } => self.step(model, seq, gap, frame),
+        }
+    }
+
+    /// Steps the frame from the stream's next state, or from a fresh one after a gap.
+    fn step(&mut self, model: &CatalogModel, seq: u64, gap: bool, frame: &[f32]) -> Result<Processed, StreamError> {
+        let fresh = StreamState::default();
+        if !gap && self.next.is_none() {
+            self.next = Some(self.recompute_next());
+        }
+        let from = if gap { &fresh } else { self.next.as_ref().unwrap_or(&fresh) };
+        let step = filter::step(&model.model, from, frame)?;
+        self.prev = if gap { fresh } else { self.next.take().unwrap_or_default() };
+        // Same model, so the same length (step checked it); reuse the allocation.
+        match self.last_frame.len() == frame.len() {
+            true => self.last_frame.copy_from_slice(frame),
+            false => self.last_frame = frame.into(),
+        }
+        self.next = Some(step.state);
+        self.gap = gap;
+        self.last_seq = seq;
+        self.frames_seen += 1;
+        self.last_seen = SystemTime::now();
+        self.last_fault_score = step.result.fault_score;
+        Ok(Processed { seq, gap, replayed: false, result: step.result })
+    }
+
     fn summary(&self, id: &StreamId) -> StreamSummary {
         StreamSummary {
             id: id.clone(),
@@ -286,7 +326,7 @@ impl Store {
             return None;
         }
         let step = first.take()?;
-        let seq = seq.unwrap_or(0);
+        let seq = seq::first(seq);
         let stream = Stream {
             model: model.clone(),
             last_seq: seq,
@@ -334,46 +374,11 @@ impl Store {
             }
             let _pending = Pending(&slot.pending);
             let mut state = lock(&slot.state);
-            let stream = match &mut *state {
+            match &mut *state {
+                SlotState::Live(stream) => return stream.submit(model, seq, frame),
+                // Deleted or evicted while this frame waited: look it up again.
                 SlotState::Gone => continue,
-                SlotState::Live(stream) => stream,
-            };
-            if stream.model.model.name != model.model.name {
-                return Err(StreamError::ModelConflict {
-                    bound: stream.model.model.name.clone(),
-                    requested: model.model.name.clone(),
-                });
             }
-            let following = stream.last_seq.checked_add(1);
-            let seq = match (seq, following) {
-                (Some(s), _) if s == stream.last_seq => {
-                    return Ok(Processed { seq: s, gap: stream.gap, replayed: true, result: stream.replay()?.result });
-                }
-                (Some(s), _) if s < stream.last_seq => return Err(StreamError::StaleSeq { seq: s, last: stream.last_seq }),
-                (Some(s), _) => s,
-                (None, Some(next)) => next,
-                (None, None) => return Err(StreamError::StaleSeq { seq: stream.last_seq, last: stream.last_seq }),
-            };
-            let gap = Some(seq) != following;
-            let fresh = StreamState::default();
-            if !gap && stream.next.is_none() {
-                stream.next = Some(stream.recompute_next());
-            }
-            let from = if gap { &fresh } else { stream.next.as_ref().unwrap_or(&fresh) };
-            let step = filter::step(&model.model, from, frame)?;
-            stream.prev = if gap { fresh } else { stream.next.take().unwrap_or_default() };
-            // Same model, so the same length (step checked it); reuse the allocation.
-            match stream.last_frame.len() == frame.len() {
-                true => stream.last_frame.copy_from_slice(frame),
-                false => stream.last_frame = frame.into(),
-            }
-            stream.next = Some(step.state);
-            stream.gap = gap;
-            stream.last_seq = seq;
-            stream.frames_seen += 1;
-            stream.last_seen = SystemTime::now();
-            stream.last_fault_score = step.result.fault_score;
-            return Ok(Processed { seq, gap, replayed: false, result: step.result });
         }
     }
 
