@@ -4,7 +4,7 @@ use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use expectd::filter::{step, StreamState};
-use expectd::server::wire::{Fields, FrameReply, FrameRequest};
+use expectd::server::codec::{Fields, FrameReply, FrameRequest};
 use expectd::stream::Processed;
 
 fn bench_wire(c: &mut Criterion) {

@@ -1,10 +1,22 @@
 //! The command line: `expectd <command>`. Parsing lives here; the work lives in the modules
-//! each command names.
+//! each command names, and so do their errors: [`Error`] only wraps them.
 
 use clap::{Parser, Subcommand};
 
+use crate::loadgen::{self, LoadError};
+use crate::server::{self, ServerError};
 use crate::tasks::{cross, filter_frames, hand, lane, score, wafer};
-use crate::{loadgen, server, Error};
+
+/// What a command can fail with: the error of the module that ran it.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error(transparent)]
+    Task(#[from] crate::Error),
+    #[error(transparent)]
+    Server(#[from] ServerError),
+    #[error(transparent)]
+    Load(#[from] LoadError),
+}
 
 #[derive(Debug, Parser)]
 #[command(name = "expectd", version, about = "Filters live data streams with learned expectations")]
@@ -55,18 +67,19 @@ pub enum TrainCommand {
 
 pub fn run(cli: Cli) -> Result<(), Error> {
     match cli.command {
-        Command::Eval(EvalCommand::Cross(args)) => cross::eval(&args),
-        Command::Eval(EvalCommand::Lane(args)) => lane::eval(&args),
-        Command::Eval(EvalCommand::Wafer(args)) => wafer::eval(&args),
-        Command::Eval(EvalCommand::Hand(args)) => hand::eval(&args),
-        Command::Train(TrainCommand::Cross(args)) => cross::train(&args),
-        Command::Train(TrainCommand::Lane(args)) => lane::train(&args),
-        Command::Train(TrainCommand::Wafer(args)) => wafer::train(&args),
-        Command::Train(TrainCommand::Trace(args)) => wafer::train_trace(&args),
-        Command::Train(TrainCommand::Hand(args)) => hand::train(&args),
-        Command::Filter(args) => filter_frames::run(&args),
-        Command::Score(args) => score::run(&args),
-        Command::Serve(args) => server::serve(&args),
-        Command::Loadgen(args) => loadgen::run(&args),
+        Command::Eval(EvalCommand::Cross(args)) => cross::eval(&args)?,
+        Command::Eval(EvalCommand::Lane(args)) => lane::eval(&args)?,
+        Command::Eval(EvalCommand::Wafer(args)) => wafer::eval(&args)?,
+        Command::Eval(EvalCommand::Hand(args)) => hand::eval(&args)?,
+        Command::Train(TrainCommand::Cross(args)) => cross::train(&args)?,
+        Command::Train(TrainCommand::Lane(args)) => lane::train(&args)?,
+        Command::Train(TrainCommand::Wafer(args)) => wafer::train(&args)?,
+        Command::Train(TrainCommand::Trace(args)) => wafer::train_trace(&args)?,
+        Command::Train(TrainCommand::Hand(args)) => hand::train(&args)?,
+        Command::Filter(args) => filter_frames::run(&args)?,
+        Command::Score(args) => score::run(&args)?,
+        Command::Serve(args) => server::serve(&args)?,
+        Command::Loadgen(args) => loadgen::run(&args)?,
     }
+    Ok(())
 }

@@ -1,8 +1,9 @@
-//! The error type of the command-line front end: each library module's typed error, wrapped.
+//! The error of the tasks (training, evaluation, scoring, filtering a folder) and of `report`:
+//! each library module's typed error they meet, wrapped, plus usage and output errors. It wraps
+//! only modules below the tasks; the command line's own error (`cli::Error`) wraps this one.
 
 use crate::dataset::DatasetError;
 use crate::filter::{FrameError, ModelError};
-use crate::loadgen::LoadError;
 use crate::modelfile::ModelFileError;
 use crate::net::NetError;
 
@@ -18,16 +19,10 @@ pub enum Error {
     Frame(#[from] FrameError),
     #[error(transparent)]
     Dataset(#[from] DatasetError),
-    #[error(transparent)]
-    Server(#[from] crate::server::ServerError),
-    #[error(transparent)]
-    Load(#[from] LoadError),
     #[error("cannot write {path}: {source}")]
     Output { path: String, source: std::io::Error },
     #[error("{0}")]
     Usage(String),
-    #[error("{0} is not built yet")]
-    NotBuilt(&'static str),
 }
 
 impl Error {

@@ -19,7 +19,6 @@ use tokio::net::TcpStream;
 use tokio_tungstenite::tungstenite::Message;
 
 use crate::net::rng_from_seed;
-use crate::Error;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Transport {
@@ -93,6 +92,8 @@ pub enum LoadError {
     Connect { addr: SocketAddr, message: String },
     #[error("cannot read the server's memory: {0}")]
     Memory(String),
+    #[error("cannot start the client runtime: {0}")]
+    Runtime(std::io::Error),
 }
 
 /// What one worker saw.
@@ -139,21 +140,21 @@ impl Budget {
     }
 }
 
-pub fn run(args: &LoadgenArgs) -> Result<(), Error> {
+pub fn run(args: &LoadgenArgs) -> Result<(), LoadError> {
     if !args.addr.ip().is_loopback() {
-        return Err(LoadError::NotLoopback(args.addr).into());
+        return Err(LoadError::NotLoopback(args.addr));
     }
     if args.streams == 0 || args.connections == 0 || args.window == 0 || args.frame_len == 0 {
-        return Err(LoadError::Args("streams, connections, window and frame length must be positive").into());
+        return Err(LoadError::Args("streams, connections, window and frame length must be positive"));
     }
     if !(args.duration > 0.0 && args.duration <= 600.0) {
-        return Err(LoadError::Args("--duration must be in (0, 600] seconds").into());
+        return Err(LoadError::Args("--duration must be in (0, 600] seconds"));
     }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(args.threads.max(1))
         .enable_all()
         .build()
-        .map_err(|e| Error::output(std::path::Path::new("tokio runtime"), e))?;
+        .map_err(LoadError::Runtime)?;
     runtime.block_on(drive(args))
 }
 
@@ -174,7 +175,7 @@ fn frame_bodies(args: &LoadgenArgs) -> Vec<Bytes> {
         .collect()
 }
 
-async fn drive(args: &LoadgenArgs) -> Result<(), Error> {
+async fn drive(args: &LoadgenArgs) -> Result<(), LoadError> {
     let bodies = frame_bodies(args);
     let rss_before = args.server_pid.map(resident_bytes).transpose()?;
     let started = Instant::now();
@@ -212,7 +213,7 @@ async fn drive(args: &LoadgenArgs) -> Result<(), Error> {
     let elapsed = started.elapsed().as_secs_f64();
     if total.frames == 0 {
         if let Some(e) = first_error {
-            return Err(e.into());
+            return Err(e);
         }
     }
     let rss_after = args.server_pid.map(resident_bytes).transpose()?;

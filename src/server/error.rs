@@ -4,6 +4,7 @@
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 
+use super::codec::UnknownField;
 use super::wire::ErrorBody;
 use crate::filter::FrameError;
 use crate::stream::StreamError;
@@ -25,6 +26,8 @@ pub enum ApiError {
     MalformedJson(String),
     #[error("bad query: {0}")]
     BadQuery(String),
+    #[error("bad query: {0}")]
+    UnknownField(#[from] UnknownField),
     #[error("bad path: {0}")]
     BadPath(String),
     #[error("unsupported content type {0:?}; send application/json, application/octet-stream, image/png or image/jpeg")]
@@ -54,49 +57,45 @@ pub enum ApiError {
 }
 
 impl ApiError {
-    /// The stable, machine-readable name of the case.
-    pub fn code(&self) -> &'static str {
+    /// The stable, machine-readable name of the case (the `code` enum of `proto/openapi.yaml`)
+    /// and its HTTP status, side by side so that neither can be added without the other.
+    fn code_and_status(&self) -> (&'static str, StatusCode) {
+        use StatusCode as S;
         match self {
-            ApiError::Stream(e) => match e {
-                StreamError::BadId { .. } => "bad_stream_name",
-                StreamError::ModelConflict { .. } => "model_conflict",
-                StreamError::StaleSeq { .. } => "stale_seq",
-                StreamError::Frame(FrameError::Length { .. }) => "shape_mismatch",
-                StreamError::Frame(FrameError::NotFinite { .. }) => "not_finite",
-                StreamError::Busy => "overloaded",
-            },
-            ApiError::UnknownModel(_) => "unknown_model",
-            ApiError::ModelRequired => "model_required",
-            ApiError::BinaryLength { .. } => "shape_mismatch",
-            ApiError::MalformedJson(_) => "malformed_json",
-            ApiError::BadQuery(_) => "bad_query",
-            ApiError::BadPath(_) => "bad_path",
-            ApiError::UnsupportedMediaType(_) => "unsupported_media_type",
-            ApiError::BadImage(_) => "bad_image",
-            ApiError::BodyTooLarge { .. } => "body_too_large",
-            ApiError::BadBody(_) => "bad_body",
-            ApiError::StreamNotFound(_) => "stream_not_found",
-            ApiError::LayerUnavailable { .. } => "layer_unavailable",
-            ApiError::NotFound(_) => "not_found",
-            ApiError::MethodNotAllowed => "method_not_allowed",
-            ApiError::NotWebSocket => "not_websocket",
-            ApiError::Overloaded => "overloaded",
-            ApiError::NotReady(_) => "not_ready",
-            ApiError::Internal => "internal",
+            ApiError::Stream(StreamError::BadId { .. }) => ("bad_stream_name", S::BAD_REQUEST),
+            ApiError::Stream(StreamError::ModelConflict { .. }) => ("model_conflict", S::CONFLICT),
+            ApiError::Stream(StreamError::StaleSeq { .. }) => ("stale_seq", S::CONFLICT),
+            ApiError::Stream(StreamError::Frame(FrameError::Length { .. })) => ("shape_mismatch", S::BAD_REQUEST),
+            ApiError::Stream(StreamError::Frame(FrameError::NotFinite { .. })) => ("not_finite", S::BAD_REQUEST),
+            ApiError::Stream(StreamError::Busy) => ("overloaded", S::SERVICE_UNAVAILABLE),
+            ApiError::UnknownModel(_) => ("unknown_model", S::NOT_FOUND),
+            ApiError::ModelRequired => ("model_required", S::BAD_REQUEST),
+            ApiError::BinaryLength { .. } => ("shape_mismatch", S::BAD_REQUEST),
+            ApiError::MalformedJson(_) => ("malformed_json", S::BAD_REQUEST),
+            ApiError::BadQuery(_) | ApiError::UnknownField(_) => ("bad_query", S::BAD_REQUEST),
+            ApiError::BadPath(_) => ("bad_path", S::BAD_REQUEST),
+            ApiError::UnsupportedMediaType(_) => ("unsupported_media_type", S::UNSUPPORTED_MEDIA_TYPE),
+            ApiError::BadImage(_) => ("bad_image", S::BAD_REQUEST),
+            ApiError::BodyTooLarge { .. } => ("body_too_large", S::PAYLOAD_TOO_LARGE),
+            ApiError::BadBody(_) => ("bad_body", S::BAD_REQUEST),
+            ApiError::StreamNotFound(_) => ("stream_not_found", S::NOT_FOUND),
+            ApiError::LayerUnavailable { .. } => ("layer_unavailable", S::NOT_FOUND),
+            ApiError::NotFound(_) => ("not_found", S::NOT_FOUND),
+            ApiError::MethodNotAllowed => ("method_not_allowed", S::METHOD_NOT_ALLOWED),
+            ApiError::NotWebSocket => ("not_websocket", S::BAD_REQUEST),
+            ApiError::Overloaded => ("overloaded", S::SERVICE_UNAVAILABLE),
+            ApiError::NotReady(_) => ("not_ready", S::SERVICE_UNAVAILABLE),
+            ApiError::Internal => ("internal", S::INTERNAL_SERVER_ERROR),
         }
     }
 
+    /// The stable, machine-readable name of the case.
+    pub fn code(&self) -> &'static str {
+        self.code_and_status().0
+    }
+
     pub fn status(&self) -> StatusCode {
-        match self.code() {
-            "model_conflict" | "stale_seq" => StatusCode::CONFLICT,
-            "unknown_model" | "stream_not_found" | "layer_unavailable" | "not_found" => StatusCode::NOT_FOUND,
-            "unsupported_media_type" => StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            "body_too_large" => StatusCode::PAYLOAD_TOO_LARGE,
-            "method_not_allowed" => StatusCode::METHOD_NOT_ALLOWED,
-            "overloaded" | "not_ready" => StatusCode::SERVICE_UNAVAILABLE,
-            "internal" => StatusCode::INTERNAL_SERVER_ERROR,
-            _ => StatusCode::BAD_REQUEST,
-        }
+        self.code_and_status().1
     }
 
     /// The JSON body, also sent as a WebSocket message.
@@ -116,5 +115,69 @@ impl IntoResponse for ApiError {
             response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(RETRY_AFTER_SECONDS));
         }
         response
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeSet;
+
+    use super::*;
+
+    /// One of each case.
+    fn cases() -> Vec<ApiError> {
+        let stream = |e: StreamError| ApiError::Stream(e);
+        vec![
+            stream(StreamError::BadId { len: 0 }),
+            stream(StreamError::ModelConflict { bound: "a".into(), requested: "b".into() }),
+            stream(StreamError::StaleSeq { seq: 1, last: 2 }),
+            stream(StreamError::Frame(FrameError::Length { model: "m".into(), expected: 2, got: 1 })),
+            stream(StreamError::Frame(FrameError::NotFinite { index: 0 })),
+            stream(StreamError::Busy),
+            ApiError::UnknownModel("m".into()),
+            ApiError::ModelRequired,
+            ApiError::BinaryLength { model: "m".into(), expected: 2, bytes: 1 },
+            ApiError::MalformedJson("x".into()),
+            ApiError::BadQuery("x".into()),
+            ApiError::UnknownField(UnknownField("x".into())),
+            ApiError::BadPath("x".into()),
+            ApiError::UnsupportedMediaType("x".into()),
+            ApiError::BadImage("x".into()),
+            ApiError::BodyTooLarge { limit: 1 },
+            ApiError::BadBody("x".into()),
+            ApiError::StreamNotFound("s".into()),
+            ApiError::LayerUnavailable { stream: "s".into(), layer: "input" },
+            ApiError::NotFound("/x".into()),
+            ApiError::MethodNotAllowed,
+            ApiError::NotWebSocket,
+            ApiError::Overloaded,
+            ApiError::NotReady("x"),
+            ApiError::Internal,
+        ]
+    }
+
+    #[test]
+    fn the_codes_are_exactly_those_of_the_contract() {
+        let spec: serde_yaml::Value =
+            serde_yaml::from_str(include_str!("../../proto/openapi.yaml")).expect("openapi.yaml is YAML");
+        let documented: BTreeSet<&str> = spec["components"]["schemas"]["Error"]["properties"]["error"]["properties"]["code"]
+            ["enum"]
+            .as_sequence()
+            .expect("the error codes")
+            .iter()
+            .filter_map(|c| c.as_str())
+            .collect();
+        let used: BTreeSet<&str> = cases().iter().map(ApiError::code).collect();
+        assert_eq!(used, documented);
+    }
+
+    #[test]
+    fn statuses_are_errors_and_a_503_asks_to_retry() {
+        for case in cases() {
+            let status = case.status();
+            assert!(status.is_client_error() || status.is_server_error(), "{}: {status}", case.code());
+            let response = case.into_response();
+            assert_eq!(response.headers().contains_key(header::RETRY_AFTER), status == StatusCode::SERVICE_UNAVAILABLE);
+        }
     }
 }

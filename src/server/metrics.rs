@@ -4,16 +4,10 @@
 
 use std::collections::HashMap;
 use std::sync::atomic::Ordering;
-use std::sync::Arc;
-use std::time::Instant;
 
-use axum::extract::{MatchedPath, Request, State};
-use axum::middleware::Next;
-use axum::response::Response;
 use metrics::{Counter, Gauge, Histogram, Key, Label, Metadata, Recorder};
 use metrics_exporter_prometheus::{PrometheusBuilder, PrometheusHandle, PrometheusRecorder};
 
-use super::App;
 use crate::stream::{Catalog, Store};
 
 /// A frame whose fault score reaches this counts as a fault alarm.
@@ -120,7 +114,7 @@ impl Metrics {
         &self.ws_connections
     }
 
-    fn request(&self, route: &str, method: &str, status: u16, seconds: f64) {
+    pub fn request(&self, route: &str, method: &str, status: u16, seconds: f64) {
         let labels = vec![
             Label::new("route", route.to_owned()),
             Label::new("method", method.to_owned()),
@@ -137,21 +131,4 @@ impl Metrics {
         self.evicted_capacity.absolute(store.counters().evicted_capacity.load(Ordering::Relaxed));
         self.handle.render()
     }
-}
-
-/// Times every matched request, labelled by its route template.
-pub async fn track(State(app): State<Arc<App>>, request: Request, next: Next) -> Response {
-    let start = Instant::now();
-    let route = request.extensions().get::<MatchedPath>().map(|p| p.as_str().to_owned());
-    let method = request.method().clone();
-    let response = next.run(request).await;
-    let route = route.as_deref().unwrap_or("unmatched");
-    let (status, seconds) = (response.status(), start.elapsed().as_secs_f64());
-    app.metrics.request(route, method.as_str(), status.as_u16(), seconds);
-    if status == axum::http::StatusCode::INTERNAL_SERVER_ERROR {
-        tracing::warn!(route, %method, status = status.as_u16(), seconds, "Request failed.");
-    } else {
-        tracing::trace!(route, %method, status = status.as_u16(), seconds, "Request.");
-    }
-    response
 }

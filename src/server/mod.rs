@@ -4,14 +4,22 @@
 //!
 //! `run(listener, config, shutdown)` takes its listener and shutdown signal as arguments, so
 //! tests run the real server in-process on `127.0.0.1:0`.
+//!
+//! The modules, each using only those above it: `codec` (a frame body decoded, a reply
+//! encoded), `wire` (the other JSON messages), `metrics`; `error` (the one `ApiError` → HTTP
+//! mapping); `app` (the state handlers share); `frame` (one frame, whichever transport), `extract`
+//! (checked path and query), `view`; `ws` and `routes` (the transports). This file only
+//! configures and runs them.
 
+mod app;
+pub mod codec;
 mod error;
-mod floats;
-mod frame_json;
+mod extract;
+mod frame;
 mod metrics;
 mod routes;
 mod view;
-pub mod wire;
+mod wire;
 mod ws;
 
 pub use error::{ApiError, RETRY_AFTER_SECONDS};
@@ -23,16 +31,14 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
-use axum::extract::DefaultBodyLimit;
-use axum::routing::{get, post};
-use axum::Router;
 use tokio::net::TcpListener;
 use tokio::sync::{watch, Semaphore};
-use tower_http::catch_panic::CatchPanicLayer;
 use tracing::{error, info, warn};
 
+use crate::builtin;
+use crate::modelfile::ModelFileError;
 use crate::stream::{Catalog, SnapshotError, Store, StoreConfig};
-use crate::{builtin, modelfile::ModelFileError, Error};
+use app::{stopped, App};
 
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8080";
 pub const DEFAULT_MAX_STREAMS: usize = 100_000;
@@ -153,39 +159,6 @@ pub enum ServerError {
     Config,
 }
 
-/// What every handler shares.
-pub struct App {
-    catalog: Catalog,
-    store: Store,
-    metrics: metrics::Metrics,
-    max_body: usize,
-    inflight: Semaphore,
-    /// Becomes `true` when shutdown begins.
-    shutdown: watch::Receiver<bool>,
-}
-
-fn router(app: Arc<App>) -> Router {
-    Router::new()
-        .route("/v1/streams/{stream}/frames", post(routes::post_frame))
-        .route("/v1/streams/{stream}/ws", get(ws::upgrade))
-        .route("/v1/streams/{stream}/view.png", get(routes::view))
-        .route("/v1/streams/{stream}", get(routes::get_stream).delete(routes::delete_stream))
-        .route("/v1/streams", get(routes::list_streams))
-        .route("/v1/models", get(routes::models))
-        .route("/healthz", get(routes::healthz))
-        .route("/readyz", get(routes::readyz))
-        .route("/metrics", get(routes::metrics))
-        .route_layer(axum::middleware::from_fn_with_state(app.clone(), metrics::track))
-        .fallback(routes::not_found)
-        .method_not_allowed_fallback(routes::method_not_allowed)
-        .layer(DefaultBodyLimit::max(app.max_body))
-        .layer(CatchPanicLayer::custom(|_| {
-            error!("Handler panicked.");
-            axum::response::IntoResponse::into_response(ApiError::Internal)
-        }))
-        .with_state(app)
-}
-
 /// Serves on `listener` until `shutdown` resolves, then lets in-flight requests finish (up to
 /// the grace period), closes WebSockets and writes the snapshot.
 pub async fn run(
@@ -221,7 +194,7 @@ pub async fn run(
         _ => None,
     };
 
-    let server = axum::serve(listener, router(app)).with_graceful_shutdown(stopped(stopping.clone())).into_future();
+    let server = axum::serve(listener, routes::router(app)).with_graceful_shutdown(stopped(stopping.clone())).into_future();
     tokio::pin!(server);
     tokio::select! {
         result = &mut server => {
@@ -288,11 +261,6 @@ async fn write_snapshot(store: Store, path: PathBuf) -> Result<usize, ServerErro
         .map_err(ServerError::from)
 }
 
-/// Resolves once shutdown has begun.
-pub(crate) async fn stopped(mut stopping: watch::Receiver<bool>) {
-    let _ = stopping.wait_for(|s| *s).await;
-}
-
 /// Resolves on SIGINT or SIGTERM.
 pub async fn shutdown_signal() {
     let interrupt = tokio::signal::ctrl_c();
@@ -327,7 +295,7 @@ fn init_tracing(format: LogFormat) {
 }
 
 /// `expectd serve`.
-pub fn serve(args: &ServeArgs) -> Result<(), Error> {
+pub fn serve(args: &ServeArgs) -> Result<(), ServerError> {
     init_tracing(args.log_format);
     let mut runtime = tokio::runtime::Builder::new_multi_thread();
     if let Some(workers) = args.workers.filter(|&w| w > 0) {
@@ -339,6 +307,5 @@ pub fn serve(args: &ServeArgs) -> Result<(), Error> {
             .await
             .map_err(|source| ServerError::Io { what: format!("binding {}", args.addr), source })?;
         run(listener, ServerConfig::from(args), shutdown_signal()).await
-    })?;
-    Ok(())
+    })
 }

@@ -1,89 +1,72 @@
-//! The HTTP handlers, and the frame path shared with the WebSocket.
+//! The HTTP surface: the router, its handlers and the request-timing middleware. Frames go to
+//! [`super::frame::process`], as the WebSocket's do.
 
 use std::sync::Arc;
+use std::time::Instant;
 
 use axum::body::Bytes;
-use axum::extract::rejection::{BytesRejection, PathRejection, QueryRejection};
-use axum::extract::{Path, Query, State};
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode, Uri};
+use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::Router;
+use tower_http::catch_panic::CatchPanicLayer;
+use tracing::error;
 
+use super::app::App;
+use super::codec::Fields;
 use super::error::ApiError;
+use super::extract::{QueryOf, StreamPath};
+use super::frame::{json_request, process, resolve_model, FrameBody};
 use super::metrics::Transport;
 use super::view::{self, Layer};
-use super::wire::{
-    Fields, FrameQuery, FrameReply, FrameRequest, ModelList, ModelWire, PageQuery, StreamPage, StreamWire, ViewQuery,
-};
-use super::App;
-use crate::dataset::{decode_image, image_to_input};
-use crate::stream::{CatalogModel, StreamId};
+use super::wire::{FrameQuery, ModelList, ModelWire, PageQuery, StreamPage, StreamWire, ViewQuery};
+use super::ws;
 
 /// Most streams one page of `GET /v1/streams` returns.
 pub const MAX_PAGE: usize = 1000;
 const DEFAULT_PAGE: usize = 100;
 
-/// A frame as it arrived, before it is made into the model's input.
-pub enum FrameBody<'a> {
-    Values(Vec<f32>),
-    /// Little-endian f32.
-    Binary(&'a [u8]),
-    /// PNG or JPEG.
-    Image(&'a [u8]),
+/// Every route of `proto/openapi.yaml`; anything else is `not_found` or `method_not_allowed`.
+pub fn router(app: Arc<App>) -> Router {
+    Router::new()
+        .route("/v1/streams/{stream}/frames", post(post_frame))
+        .route("/v1/streams/{stream}/ws", get(ws::upgrade))
+        .route("/v1/streams/{stream}/view.png", get(view_png))
+        .route("/v1/streams/{stream}", get(get_stream).delete(delete_stream))
+        .route("/v1/streams", get(list_streams))
+        .route("/v1/models", get(models))
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(metrics))
+        .route_layer(axum::middleware::from_fn_with_state(app.clone(), track))
+        .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(DefaultBodyLimit::max(app.max_body))
+        .layer(CatchPanicLayer::custom(|_| {
+            error!("Handler panicked.");
+            ApiError::Internal.into_response()
+        }))
+        .with_state(app)
 }
 
-/// One frame of one stream, from whichever transport: resolves the model, decodes the frame,
-/// steps the stream and encodes the reply. Counts the frame; callers count rejections.
-pub fn process(
-    app: &App,
-    id: &StreamId,
-    model: Option<&Arc<CatalogModel>>,
-    seq: Option<u64>,
-    body: FrameBody<'_>,
-    fields: Fields,
-    transport: Transport,
-) -> Result<String, ApiError> {
-    let model = match model {
-        Some(m) => m.clone(),
-        None => app.store.model_of(id).ok_or(ApiError::ModelRequired)?,
-    };
-    let shape = model.model.shape;
-    let values = match body {
-        FrameBody::Values(v) => v,
-        FrameBody::Binary(bytes) => {
-            if bytes.len() != shape.len() * 4 {
-                return Err(ApiError::BinaryLength {
-                    model: model.model.name.clone(),
-                    expected: shape.len(),
-                    bytes: bytes.len(),
-                });
-            }
-            bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
-        }
-        FrameBody::Image(bytes) => {
-            let img = decode_image(bytes, "request body").map_err(|e| ApiError::BadImage(e.to_string()))?;
-            image_to_input(&img, shape, model.model.range)
-        }
-    };
-    let processed = app.store.submit(id, &model, seq, &values)?;
-    let reply = FrameReply { stream: id.as_str(), model: &model.model, processed: &processed, fields };
-    let json = reply.to_json().map_err(|_| ApiError::Internal)?;
-    if !processed.replayed {
-        app.metrics.frame(&model.model.name, transport, processed.result.fault_score);
+/// Times every matched request, labelled by its route template.
+async fn track(State(app): State<Arc<App>>, request: Request, next: Next) -> Response {
+    let start = Instant::now();
+    let route = request.extensions().get::<MatchedPath>().map(|p| p.as_str().to_owned());
+    let method = request.method().clone();
+    let response = next.run(request).await;
+    let route = route.as_deref().unwrap_or("unmatched");
+    let (status, seconds) = (response.status(), start.elapsed().as_secs_f64());
+    app.metrics.request(route, method.as_str(), status.as_u16(), seconds);
+    if status == StatusCode::INTERNAL_SERVER_ERROR {
+        tracing::warn!(route, %method, status = status.as_u16(), seconds, "Request failed.");
+    } else {
+        tracing::trace!(route, %method, status = status.as_u16(), seconds, "Request.");
     }
-    Ok(json)
-}
-
-pub fn resolve_model(app: &App, name: Option<&str>) -> Result<Option<Arc<CatalogModel>>, ApiError> {
-    name.map(|n| app.catalog.get(n).cloned().ok_or_else(|| ApiError::UnknownModel(n.to_string()))).transpose()
-}
-
-pub fn stream_id(path: Result<Path<String>, PathRejection>) -> Result<StreamId, ApiError> {
-    let Path(name) = path.map_err(|e| ApiError::BadPath(e.body_text()))?;
-    Ok(StreamId::parse(&name)?)
-}
-
-pub fn query<T>(query: Result<Query<T>, QueryRejection>) -> Result<T, ApiError> {
-    query.map(|Query(q)| q).map_err(|e| ApiError::BadQuery(e.body_text()))
+    response
 }
 
 fn json(body: String) -> Response {
@@ -94,22 +77,25 @@ fn to_json<T: serde::Serialize>(value: &T) -> Result<Response, ApiError> {
     serde_json::to_string(value).map(json).map_err(|_| ApiError::Internal)
 }
 
-pub async fn post_frame(
+/// The request parts of a frame, taken as results: `frame_request` checks them in its own
+/// order (overload first), and every rejection is counted.
+type FrameParts = (Result<StreamPath, ApiError>, Result<QueryOf<FrameQuery>, ApiError>, HeaderMap, Result<Bytes, BytesRejection>);
+
+async fn post_frame(
     State(app): State<Arc<App>>,
-    path: Result<Path<String>, PathRejection>,
-    query_params: Result<Query<FrameQuery>, QueryRejection>,
+    path: Result<StreamPath, ApiError>,
+    query: Result<QueryOf<FrameQuery>, ApiError>,
     headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
     let image = headers.get(header::CONTENT_TYPE).is_some_and(|v| v.as_bytes().starts_with(b"image/"));
+    let parts = (path, query, headers, body);
     let outcome = if image {
         // Decoding an image can take milliseconds: keep it off the threads serving other streams.
         let worker = app.clone();
-        tokio::task::spawn_blocking(move || frame_request(&worker, path, query_params, &headers, body))
-            .await
-            .unwrap_or(Err(ApiError::Internal))
+        tokio::task::spawn_blocking(move || frame_request(&worker, parts)).await.unwrap_or(Err(ApiError::Internal))
     } else {
-        frame_request(&app, path, query_params, &headers, body)
+        frame_request(&app, parts)
     };
     if let Err(e) = &outcome {
         app.metrics.rejected(e.code());
@@ -117,16 +103,10 @@ pub async fn post_frame(
     outcome.map(json)
 }
 
-fn frame_request(
-    app: &App,
-    path: Result<Path<String>, PathRejection>,
-    query_params: Result<Query<FrameQuery>, QueryRejection>,
-    headers: &HeaderMap,
-    body: Result<Bytes, BytesRejection>,
-) -> Result<String, ApiError> {
-    let _permit = app.inflight.try_acquire().map_err(|_| ApiError::Overloaded)?;
-    let id = stream_id(path)?;
-    let q = query(query_params)?;
+fn frame_request(app: &App, (path, query, headers, body): FrameParts) -> Result<String, ApiError> {
+    let _permit = app.admit()?;
+    let StreamPath(id) = path?;
+    let QueryOf(q) = query?;
     let fields = Fields::parse(q.fields.as_deref())?;
     let body = body.map_err(|e| match e {
         BytesRejection::FailedToBufferBody(_) if e.status() == StatusCode::PAYLOAD_TOO_LARGE => {
@@ -138,7 +118,7 @@ fn frame_request(
     let media = content_type.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
     let (model, seq, body) = match media.as_str() {
         "application/json" => {
-            let request = FrameRequest::from_json(&body).map_err(|e| ApiError::MalformedJson(e.to_string()))?;
+            let request = json_request(&body)?;
             (request.model.or(q.model), request.seq.or(q.seq), FrameBody::Values(request.frame))
         }
         "application/octet-stream" => (q.model, q.seq, FrameBody::Binary(&body)),
@@ -149,14 +129,12 @@ fn frame_request(
     process(app, &id, model.as_ref(), seq, body, fields, Transport::Http)
 }
 
-pub async fn get_stream(State(app): State<Arc<App>>, path: Result<Path<String>, PathRejection>) -> Result<Response, ApiError> {
-    let id = stream_id(path)?;
+async fn get_stream(State(app): State<Arc<App>>, StreamPath(id): StreamPath) -> Result<Response, ApiError> {
     let summary = app.store.summary(&id).ok_or_else(|| ApiError::StreamNotFound(id.as_str().to_string()))?;
     to_json(&StreamWire::from(&summary))
 }
 
-pub async fn delete_stream(State(app): State<Arc<App>>, path: Result<Path<String>, PathRejection>) -> Result<Response, ApiError> {
-    let id = stream_id(path)?;
+async fn delete_stream(State(app): State<Arc<App>>, StreamPath(id): StreamPath) -> Result<Response, ApiError> {
     if app.store.delete(&id) {
         Ok(StatusCode::NO_CONTENT.into_response())
     } else {
@@ -164,11 +142,7 @@ pub async fn delete_stream(State(app): State<Arc<App>>, path: Result<Path<String
     }
 }
 
-pub async fn list_streams(
-    State(app): State<Arc<App>>,
-    query_params: Result<Query<PageQuery>, QueryRejection>,
-) -> Result<Response, ApiError> {
-    let q = query(query_params)?;
+async fn list_streams(State(app): State<Arc<App>>, QueryOf(q): QueryOf<PageQuery>) -> Result<Response, ApiError> {
     let limit = q.limit.unwrap_or(DEFAULT_PAGE);
     if limit == 0 || limit > MAX_PAGE {
         return Err(ApiError::BadQuery(format!("limit must be 1 to {MAX_PAGE}")));
@@ -178,28 +152,27 @@ pub async fn list_streams(
     to_json(&StreamPage { streams: page.iter().map(StreamWire::from).collect(), next })
 }
 
-pub async fn view(
+async fn view_png(
     State(app): State<Arc<App>>,
-    path: Result<Path<String>, PathRejection>,
-    query_params: Result<Query<ViewQuery>, QueryRejection>,
+    StreamPath(id): StreamPath,
+    QueryOf(q): QueryOf<ViewQuery>,
 ) -> Result<Response, ApiError> {
-    let id = stream_id(path)?;
-    let layer = Layer::parse(query(query_params)?.layer.as_deref())?;
+    let layer = Layer::parse(q.layer.as_deref())?;
     let last = app.store.last_frame(&id).ok_or_else(|| ApiError::StreamNotFound(id.as_str().to_string()))?;
     let png = view::render(&last, layer)
         .ok_or_else(|| ApiError::LayerUnavailable { stream: id.as_str().to_string(), layer: layer.name() })?;
     Ok(([(header::CONTENT_TYPE, HeaderValue::from_static("image/png"))], png).into_response())
 }
 
-pub async fn models(State(app): State<Arc<App>>) -> Result<Response, ApiError> {
+async fn models(State(app): State<Arc<App>>) -> Result<Response, ApiError> {
     to_json(&ModelList { models: app.catalog.iter().map(|m| ModelWire::from(m.as_ref())).collect() })
 }
 
-pub async fn healthz() -> Response {
+async fn healthz() -> Response {
     json(r#"{"status":"ok"}"#.to_string())
 }
 
-pub async fn readyz(State(app): State<Arc<App>>) -> Result<Response, ApiError> {
+async fn readyz(State(app): State<Arc<App>>) -> Result<Response, ApiError> {
     if *app.shutdown.borrow() {
         return Err(ApiError::NotReady("shutting down"));
     }
@@ -212,15 +185,15 @@ pub async fn readyz(State(app): State<Arc<App>>) -> Result<Response, ApiError> {
     to_json(&serde_json::json!({"status": "ready", "models": app.catalog.len(), "streams": app.store.len()}))
 }
 
-pub async fn metrics(State(app): State<Arc<App>>) -> Response {
+async fn metrics(State(app): State<Arc<App>>) -> Response {
     let text = app.metrics.render(&app.store);
     ([(header::CONTENT_TYPE, HeaderValue::from_static("text/plain; version=0.0.4"))], text).into_response()
 }
 
-pub async fn not_found(uri: Uri) -> ApiError {
+async fn not_found(uri: Uri) -> ApiError {
     ApiError::NotFound(uri.path().to_string())
 }
 
-pub async fn method_not_allowed() -> ApiError {
+async fn method_not_allowed() -> ApiError {
     ApiError::MethodNotAllowed
 }

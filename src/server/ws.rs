@@ -5,21 +5,23 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use axum::extract::rejection::{PathRejection, QueryRejection};
+use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use axum::response::Response;
 use futures_util::{FutureExt, SinkExt, StreamExt};
 
+use super::app::{stopped, App};
+use super::codec::Fields;
 use super::error::ApiError;
+use super::extract::{QueryOf, StreamPath};
+use super::frame::{json_request, process, resolve_model, FrameBody};
 use super::metrics::Transport;
-use super::routes::{process, query, resolve_model, stream_id, FrameBody};
-use super::wire::{Fields, FrameQuery, FrameRequest};
-use super::App;
+use super::wire::FrameQuery;
 use crate::stream::{CatalogModel, StreamId};
 
-/// tungstenite zero-fills its read buffer's spare room before every read; its 128 KiB default
-/// made that a tenth of the profile for small frames.
+/// tungstenite zero-fills its read buffer's spare room before every read: a buffer far larger
+/// than a frame (its default is 128 KiB) costs that on every message.
 const READ_BUFFER: usize = 32 * 1024;
 
 /// WebSocket close code "going away", sent when the server shuts down.
@@ -27,12 +29,10 @@ const GOING_AWAY: u16 = 1001;
 
 pub async fn upgrade(
     State(app): State<Arc<App>>,
-    path: Result<Path<String>, PathRejection>,
-    query_params: Result<Query<FrameQuery>, QueryRejection>,
-    ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
+    StreamPath(id): StreamPath,
+    QueryOf(q): QueryOf<FrameQuery>,
+    ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
-    let id = stream_id(path)?;
-    let q = query(query_params)?;
     let fields = Fields::parse(q.fields.as_deref())?;
     let model = resolve_model(&app, q.model.as_deref())?;
     let ws = ws.map_err(|_| ApiError::NotWebSocket)?;
@@ -66,7 +66,7 @@ async fn session(app: Arc<App>, id: StreamId, model: Option<Arc<CatalogModel>>, 
     'socket: loop {
         let first = tokio::select! {
             message = incoming.next() => message,
-            _ = super::stopped(app.shutdown.clone()) => {
+            _ = stopped(app.shutdown.clone()) => {
                 let close = CloseFrame { code: GOING_AWAY, reason: "server shutting down".into() };
                 let _ = sink.send(Message::Close(Some(close))).await;
                 break;
@@ -115,8 +115,7 @@ impl Session {
 
     fn reply(&self, payload: &[u8], text: bool) -> Result<String, ApiError> {
         let app = &self.app;
-        // Socket frames share the HTTP frames' in-flight bound.
-        let _permit = app.inflight.try_acquire().map_err(|_| ApiError::Overloaded)?;
+        let _permit = app.admit()?;
         if !text {
             return process(
                 app,
@@ -128,7 +127,7 @@ impl Session {
                 Transport::WebSocket,
             );
         }
-        let request = FrameRequest::from_json(payload).map_err(|e| ApiError::MalformedJson(e.to_string()))?;
+        let request = json_request(payload)?;
         let model = match request.model.as_deref() {
             Some(name) => resolve_model(app, Some(name))?,
             None => self.model.clone(),

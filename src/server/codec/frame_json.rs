@@ -1,18 +1,57 @@
-//! JSON frame bodies in their plain shape, read without serde's generic machinery.
+//! JSON frame bodies: `{"model":..,"seq":..,"frame":[numbers]}`, the body of a POST and a
+//! WebSocket text message.
 //!
-//! A frame body is `{"model":..,"seq":..,"frame":[numbers]}`, and decoding it through serde_json
-//! took ~13 µs for a lane frame: as long as the rest of a trimmed reply's work. [`read_plain`]
-//! reads the shape clients send (keys without escapes, each once; numbers of ≤ 19 digits whose
-//! power of ten, fraction and exponent together, is within 10^±22) and gives up on anything
-//! else, which then goes to serde_json: so every body decodes to exactly what serde_json makes
-//! of it, errors included. Numbers are converted as serde_json converts them (significand as
-//! f64, times or divided by the f64 power of ten, then f32), so the fast path changes no bit of
-//! any frame (`tests` compare it with serde_json).
+//! serde_json's generic path costs about as much as the rest of a trimmed reply's work
+//! (`benches/wire.rs` times both). [`read_plain`] reads the shape clients send (keys without escapes, each
+//! once; numbers of ≤ 19 digits whose power of ten, fraction and exponent together, is within
+//! 10^±22) and gives up on anything else, which then goes to serde_json: so every body decodes to
+//! exactly what serde_json makes of it, errors included. Numbers are converted as serde_json
+//! converts them (significand as f64, times or divided by the f64 power of ten, then f32), so the
+//! fast path changes no bit of any frame (`tests` compare it with serde_json).
 
-use super::wire::{FrameRequest, FRAME_CAPACITY};
+use serde::Deserialize;
+
+/// A JSON frame: the body of a POST and a WebSocket text message.
+#[derive(Debug, Deserialize)]
+pub struct FrameRequest {
+    pub model: Option<String>,
+    pub seq: Option<u64>,
+    #[serde(deserialize_with = "frame_values")]
+    pub frame: Vec<f32>,
+}
+
+impl FrameRequest {
+    /// A JSON body: read directly when it has the plain shape clients send, else by serde_json
+    /// (the same result either way).
+    pub fn from_json(body: &[u8]) -> Result<FrameRequest, serde_json::Error> {
+        read_plain(body).map_or_else(|| serde_json::from_slice(body), Ok)
+    }
+}
+
+/// Room for a lane frame (960 values) from the start: a JSON array does not say its length,
+/// and growing from empty reallocated ten times per frame.
+const FRAME_CAPACITY: usize = 1024;
+
+fn frame_values<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<Vec<f32>, D::Error> {
+    struct Values;
+    impl<'de> serde::de::Visitor<'de> for Values {
+        type Value = Vec<f32>;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("an array of numbers")
+        }
+        fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Vec<f32>, A::Error> {
+            let mut values = Vec::with_capacity(seq.size_hint().unwrap_or(FRAME_CAPACITY).min(FRAME_CAPACITY));
+            while let Some(value) = seq.next_element()? {
+                values.push(value);
+            }
+            Ok(values)
+        }
+    }
+    deserializer.deserialize_seq(Values)
+}
 
 /// The request, or `None` where the body is not in the plain shape (serde_json decides then).
-pub fn read_plain(body: &[u8]) -> Option<FrameRequest> {
+fn read_plain(body: &[u8]) -> Option<FrameRequest> {
     let mut c = Cursor { text: body, at: 0 };
     let (mut model, mut seq, mut frame) = (None, None, None);
     c.skip_space();

@@ -1,0 +1,73 @@
+//! One frame of one stream, whichever transport brought it: the model resolved, the body made
+//! into the model's input, the stream stepped, the reply encoded. HTTP (`routes`) and the
+//! WebSocket (`ws`) differ only in how they read a request and send the reply.
+
+use std::sync::Arc;
+
+use super::app::App;
+use super::codec::{Fields, FrameReply, FrameRequest};
+use super::error::ApiError;
+use super::metrics::Transport;
+use crate::dataset::{decode_image, image_to_input};
+use crate::stream::{CatalogModel, StreamId};
+
+/// A frame as it arrived, before it is made into the model's input.
+pub enum FrameBody<'a> {
+    Values(Vec<f32>),
+    /// Little-endian f32.
+    Binary(&'a [u8]),
+    /// PNG or JPEG.
+    Image(&'a [u8]),
+}
+
+/// A JSON frame body (a POST's or a WebSocket text message).
+pub fn json_request(body: &[u8]) -> Result<FrameRequest, ApiError> {
+    FrameRequest::from_json(body).map_err(|e| ApiError::MalformedJson(e.to_string()))
+}
+
+/// The catalogue's model of that name, if a name is given.
+pub fn resolve_model(app: &App, name: Option<&str>) -> Result<Option<Arc<CatalogModel>>, ApiError> {
+    name.map(|n| app.catalog.get(n).cloned().ok_or_else(|| ApiError::UnknownModel(n.to_string()))).transpose()
+}
+
+/// Steps stream `id` with the frame and returns the reply's JSON. Without a `model`, the
+/// stream's own; a new stream must name one. Counts the stepped frame; callers count rejections.
+pub fn process(
+    app: &App,
+    id: &StreamId,
+    model: Option<&Arc<CatalogModel>>,
+    seq: Option<u64>,
+    body: FrameBody<'_>,
+    fields: Fields,
+    transport: Transport,
+) -> Result<String, ApiError> {
+    let model = match model {
+        Some(m) => m.clone(),
+        None => app.store.model_of(id).ok_or(ApiError::ModelRequired)?,
+    };
+    let shape = model.model.shape;
+    let values = match body {
+        FrameBody::Values(v) => v,
+        FrameBody::Binary(bytes) => {
+            if bytes.len() != shape.len() * 4 {
+                return Err(ApiError::BinaryLength {
+                    model: model.model.name.clone(),
+                    expected: shape.len(),
+                    bytes: bytes.len(),
+                });
+            }
+            bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+        }
+        FrameBody::Image(bytes) => {
+            let img = decode_image(bytes, "request body").map_err(|e| ApiError::BadImage(e.to_string()))?;
+            image_to_input(&img, shape, model.model.range)
+        }
+    };
+    let processed = app.store.submit(id, &model, seq, &values)?;
+    let reply = FrameReply { stream: id.as_str(), model: &model.model, processed: &processed, fields };
+    let json = reply.to_json().map_err(|_| ApiError::Internal)?;
+    if !processed.replayed {
+        app.metrics.frame(&model.model.name, transport, processed.result.fault_score);
+    }
+    Ok(json)
+}
