@@ -1,12 +1,10 @@
 //! Bounded state and continuity: LRU eviction, idle TTL, snapshots on shutdown and on a timer,
 //! and a restarted server continuing every stream.
 
-mod server_common;
-
 use std::time::Duration;
 
+use crate::common::*;
 use hyper::StatusCode;
-use server_common::*;
 
 #[tokio::test]
 async fn past_max_streams_the_least_recently_used_is_evicted_and_counted() {

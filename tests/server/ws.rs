@@ -1,11 +1,9 @@
 //! The WebSocket route of the real server: ordering under a burst, errors on the socket, and
 //! shutdown.
 
-mod server_common;
-
+use crate::common::*;
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{json, Value};
-use server_common::*;
 use tokio_tungstenite::tungstenite::Message;
 
 type Socket = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;

@@ -1,5 +1,4 @@
 //! The real server on 127.0.0.1:0, in-process, and a small HTTP client for it.
-#![allow(dead_code)]
 
 use std::collections::HashMap;
 use std::net::SocketAddr;

@@ -1,14 +1,12 @@
 //! The HTTP routes of the real server: every route, every content type, seq semantics, bad
 //! input, serial order under concurrency, metrics, and the OpenAPI contract.
 
-mod server_common;
-
 use std::collections::BTreeSet;
 
+use crate::common::*;
 use bytes::Bytes;
 use hyper::{Method, StatusCode};
 use serde_json::{json, Value};
-use server_common::*;
 
 fn binary(frame: &[f32]) -> Vec<u8> {
     frame.iter().flat_map(|v| v.to_le_bytes()).collect()
