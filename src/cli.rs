@@ -11,7 +11,7 @@ use crate::tasks::{cross, filter_frames, hand, lane, score, wafer};
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     #[error(transparent)]
-    Task(#[from] crate::Error),
+    Task(#[from] crate::tasks::TaskError),
     #[error(transparent)]
     Server(#[from] ServerError),
     #[error(transparent)]

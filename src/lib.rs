@@ -9,7 +9,6 @@
 pub mod builtin;
 pub mod cli;
 pub mod dataset;
-pub mod error;
 pub mod loadgen;
 pub mod modelfile;
 pub mod progress;
@@ -18,5 +17,4 @@ pub mod server;
 pub mod stream;
 pub mod tasks;
 
-pub use error::Error;
 pub use expectd_core::{filter, net};

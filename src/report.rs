@@ -2,8 +2,6 @@
 
 use std::path::Path;
 
-use crate::Error;
-
 /// Prints `value` as one line of JSON.
 pub fn print_json(value: &serde_json::Value) {
     println!("{value}");
@@ -18,11 +16,25 @@ pub fn grey_image(values: &[f32], rows: usize, cols: usize, scale: u32) -> image
     })
 }
 
+/// A file (or stdout) that could not be written.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot write {path}: {source}")]
+pub struct OutputError {
+    pub path: String,
+    pub source: std::io::Error,
+}
+
+impl OutputError {
+    pub fn new(path: &Path, source: std::io::Error) -> Self {
+        OutputError { path: path.display().to_string(), source }
+    }
+}
+
 /// Writes [`grey_image`] as a PNG file.
-pub fn write_grey_png(path: &Path, values: &[f32], rows: usize, cols: usize, scale: u32) -> Result<(), Error> {
+pub fn write_grey_png(path: &Path, values: &[f32], rows: usize, cols: usize, scale: u32) -> Result<(), OutputError> {
     let img = grey_image(values, rows, cols, scale);
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| Error::output(dir, e))?;
+        std::fs::create_dir_all(dir).map_err(|e| OutputError::new(dir, e))?;
     }
-    img.save(path).map_err(|e| Error::output(path, std::io::Error::other(e)))
+    img.save(path).map_err(|e| OutputError::new(path, std::io::Error::other(e)))
 }

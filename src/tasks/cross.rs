@@ -26,7 +26,7 @@ use crate::filter::{
 use crate::modelfile::{ModelFile, ModelKind};
 use crate::net::{fit, rng_from_seed, Activation, Loss, Network, Optimizer, Samples, TrainConfig};
 use crate::report::{print_json, write_grey_png};
-use crate::Error;
+use crate::tasks::TaskError;
 
 pub const SIDE: usize = 10;
 pub const PIXELS: usize = SIDE * SIDE;
@@ -138,7 +138,7 @@ fn config(loss: Loss, seed: u64) -> TrainConfig {
 
 /// The modified IRRE: task network on task error, then a reconstruction head on its frozen
 /// hidden units.
-pub fn train_modified_irre(data: &CrossData, seed: u64) -> Result<(TaskNet, Network), Error> {
+pub fn train_modified_irre(data: &CrossData, seed: u64) -> Result<(TaskNet, Network), TaskError> {
     let mut net = Network::random(PIXELS, &[(HIDDEN, Activation::Tanh), (PLACES.len(), Activation::Linear)], seed);
     let targets = data.one_hot();
     fit(&mut net, Samples::new(data.images.view(), targets.view()), None, &config(Loss::SoftmaxCrossEntropy, seed))?;
@@ -153,7 +153,7 @@ pub fn train_modified_irre(data: &CrossData, seed: u64) -> Result<(TaskNet, Netw
 
 /// IRRE: one hidden layer trained on task and reconstruction error together (outputs are
 /// `[one-hot place, reconstruction]`, squared error over all of them).
-fn train_irre(data: &CrossData, seed: u64) -> Result<Network, Error> {
+fn train_irre(data: &CrossData, seed: u64) -> Result<Network, TaskError> {
     let mut net = Network::random(PIXELS, &[(HIDDEN, Activation::Tanh), (PLACES.len() + PIXELS, Activation::Linear)], seed);
     let mut targets = Array2::zeros((data.images.nrows(), PLACES.len() + PIXELS));
     targets.slice_mut(s![.., ..PLACES.len()]).assign(&data.one_hot());
@@ -163,7 +163,7 @@ fn train_irre(data: &CrossData, seed: u64) -> Result<Network, Error> {
 }
 
 /// A plain autoencoder with the same hidden width.
-fn train_autoencoder(data: &CrossData, seed: u64) -> Result<Network, Error> {
+fn train_autoencoder(data: &CrossData, seed: u64) -> Result<Network, TaskError> {
     let mut net = Network::random(PIXELS, &[(HIDDEN, Activation::Tanh), (PIXELS, Activation::Linear)], seed);
     fit(&mut net, Samples::new(data.images.view(), data.images.view()), None, &config(Loss::MeanSquared, seed))?;
     Ok(net)
@@ -255,7 +255,7 @@ pub struct CrossReport {
 }
 
 /// Both variants end to end.
-pub fn run(seed: u64, samples: usize) -> Result<CrossReport, Error> {
+pub fn run(seed: u64, samples: usize) -> Result<CrossReport, TaskError> {
     let held_out = (samples / 4).max(50);
     let plain = {
         let (train, test) = (CrossData::generate(samples, false, seed), CrossData::generate(held_out, false, seed ^ 0x7e57));
@@ -281,9 +281,9 @@ pub fn run(seed: u64, samples: usize) -> Result<CrossReport, Error> {
     Ok(CrossReport { seed, plain, modified_irre, irre, autoencoder })
 }
 
-pub fn eval(args: &EvalArgs) -> Result<(), Error> {
+pub fn eval(args: &EvalArgs) -> Result<(), TaskError> {
     if args.samples < 20 {
-        return Err(Error::Usage("--samples must be at least 20".into()));
+        return Err(TaskError::argument("--samples", "at least 20"));
     }
     let r = run(args.seed, args.samples)?;
     if let Some(dir) = &args.out {
@@ -354,7 +354,7 @@ fn print_map(attended: &[bool]) {
 
 /// A servable cross model: reconstruction head as the expectation, observe role, fault score
 /// calibrated on the held-out mean difference.
-pub fn build_model(seed: u64) -> Result<Model, Error> {
+pub fn build_model(seed: u64) -> Result<Model, TaskError> {
     let train = CrossData::generate(2000, false, seed);
     let valid = CrossData::generate(500, false, seed ^ 0x7e57);
     let (task, head) = train_modified_irre(&train, seed)?;
@@ -368,7 +368,7 @@ pub fn build_model(seed: u64) -> Result<Model, Error> {
     Ok(Model::new("cross", input, Role::Observe(Observe::new(learned)))?)
 }
 
-pub fn train(args: &TrainArgs) -> Result<(), Error> {
+pub fn train(args: &TrainArgs) -> Result<(), TaskError> {
     let model = build_model(args.seed)?;
     crate::modelfile::save(&ModelFile { kind: ModelKind::Cross, model }, &args.out)?;
     eprintln!("wrote {}", args.out.display());

@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 
 use crate::dataset::load_frames;
 use crate::filter::{step, Model, Readout, Role, RoleState, StepResult, TaskOutput};
-use crate::report::write_grey_png;
-use crate::Error;
+use crate::report::{write_grey_png, OutputError};
+use crate::tasks::TaskError;
 
 #[derive(Debug, clap::Args)]
 pub struct FilterArgs {
@@ -36,7 +36,7 @@ pub struct FilterSummary {
     pub mean_difference: f32,
 }
 
-pub fn run(args: &FilterArgs) -> Result<(), Error> {
+pub fn run(args: &FilterArgs) -> Result<(), TaskError> {
     let model = crate::modelfile::load(&args.model)?.model;
     let summary = filter_folder(&model, &args.frames, &args.out, args.scale)?;
     eprintln!(
@@ -53,13 +53,9 @@ pub fn run(args: &FilterArgs) -> Result<(), Error> {
 
 /// Runs every sequence under `frames` through `model` from a fresh stream state, writing one
 /// picture per frame (same relative path, `.png`) and `output.csv` under `out`.
-pub fn filter_folder(model: &Model, frames: &Path, out: &Path, scale: u32) -> Result<FilterSummary, Error> {
+pub fn filter_folder(model: &Model, frames: &Path, out: &Path, scale: u32) -> Result<FilterSummary, TaskError> {
     if model.shape().rows() < 2 {
-        return Err(Error::Usage(format!(
-            "model {} reads {}-long traces, not images: use `expectd score` for it",
-            model.name(),
-            model.shape().len()
-        )));
+        return Err(TaskError::NotImages { model: model.name().to_string(), len: model.shape().len() });
     }
     let set = load_frames(frames, model.shape(), model.range(), &[])?;
     let mut csv = String::new();
@@ -89,9 +85,9 @@ pub fn filter_folder(model: &Model, frames: &Path, out: &Path, scale: u32) -> Re
             count += 1;
         }
     }
-    std::fs::create_dir_all(out).map_err(|e| Error::output(out, e))?;
+    std::fs::create_dir_all(out).map_err(|e| OutputError::new(out, e))?;
     let csv_path = out.join("output.csv");
-    std::fs::write(&csv_path, csv).map_err(|e| Error::output(&csv_path, e))?;
+    std::fs::write(&csv_path, csv).map_err(|e| OutputError::new(&csv_path, e))?;
     Ok(FilterSummary {
         frames: count,
         sequences: set.sequences.len(),

@@ -7,7 +7,8 @@ pub mod lane;
 pub mod score;
 pub mod wafer;
 
-use crate::Error;
+mod error;
+pub use error::TaskError;
 
 /// The generated seeds an evaluation runs: `--seeds K` from `--first-seed` on.
 #[derive(Clone, Copy, Debug, clap::Args)]
@@ -23,9 +24,9 @@ pub struct SeedRange {
 
 impl SeedRange {
     /// The seeds in order; a usage error when there are none or they overflow.
-    pub fn list(&self) -> Result<Vec<u64>, Error> {
+    pub fn list(&self) -> Result<Vec<u64>, TaskError> {
         let last = self.seeds.checked_sub(1).and_then(|n| self.first_seed.checked_add(n));
-        let last = last.ok_or_else(|| Error::Usage("--seeds must be at least 1 and the range must fit in u64".into()))?;
+        let last = last.ok_or_else(|| TaskError::argument("--seeds", "at least 1, with the range within u64"))?;
         Ok((self.first_seed..=last).collect())
     }
 

@@ -9,9 +9,10 @@ use serde_json::json;
 
 use crate::dataset::read_table;
 use crate::filter::Role;
+use crate::report::OutputError;
 use crate::tasks::wafer::eval::run_stream;
 use crate::tasks::wafer::{rows_array, TableArgs};
-use crate::Error;
+use crate::tasks::TaskError;
 
 #[derive(Debug, clap::Args)]
 pub struct ScoreArgs {
@@ -30,20 +31,15 @@ pub struct ScoreArgs {
     pub csv: bool,
 }
 
-pub fn run(args: &ScoreArgs) -> Result<(), Error> {
+pub fn run(args: &ScoreArgs) -> Result<(), TaskError> {
     if !(0.0..=1.0).contains(&args.false_alarm) {
-        return Err(Error::Usage("--false-alarm must be in [0, 1]".into()));
+        return Err(TaskError::argument("--false-alarm", "in [0, 1]"));
     }
     let model = crate::modelfile::load(&args.model)?.model;
     let table = read_table(&args.table.data, &args.table.layout())?;
     if table.width() != model.shape().len() {
-        return Err(Error::Usage(format!(
-            "{} has rows of {} values; model {} takes {}",
-            args.table.data.display(),
-            table.width(),
-            model.name(),
-            model.shape().len()
-        )));
+        let what = format!("the rows of {} (for model {})", args.table.data.display(), model.name());
+        return Err(TaskError::Width { what, expected: model.shape().len(), got: table.width() });
     }
     let rows = rows_array(&table)?;
     let verdicts = run_stream(&model, rows.view(), args.false_alarm)?;
@@ -53,7 +49,7 @@ pub fn run(args: &ScoreArgs) -> Result<(), Error> {
     };
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
-    let write_err = |e: std::io::Error| Error::output(std::path::Path::new("stdout"), e);
+    let write_err = |e: std::io::Error| OutputError::new(std::path::Path::new("stdout"), e);
     if args.csv {
         writeln!(out, "row,key,label,fault_score,flagged,fault_type").map_err(write_err)?;
     }
@@ -72,5 +68,5 @@ pub fn run(args: &ScoreArgs) -> Result<(), Error> {
             writeln!(out, "{i:>6} {key} {label} {:.4} {mark} {fault_type}", v.fault_score).map_err(write_err)?;
         }
     }
-    out.flush().map_err(write_err)
+    Ok(out.flush().map_err(write_err)?)
 }

@@ -13,7 +13,7 @@ use super::scene::{self, Hand, Motion, Sequence, HAND_RADIUS};
 use super::track::{pair_model, track, track_both, Estimate, Method};
 use super::train::{synthetic_model, TrainSize};
 use crate::filter::{Model, Role, Saliency, Target};
-use crate::Error;
+use crate::tasks::TaskError;
 
 pub const ON_HAND: f32 = 2.0 * HAND_RADIUS;
 /// Hands closer than this (centre to centre) share a salient circle.
@@ -165,7 +165,7 @@ impl<'a> Scored<'a> {
 }
 
 /// Runs `method` over `data` for target `hand`: counts and the re-acquisition record.
-pub fn score(model: &Model, method: Method, data: &Scored, hand: Hand) -> Result<(Counts, Reacquisition), Error> {
+pub fn score(model: &Model, method: Method, data: &Scored, hand: Hand) -> Result<(Counts, Reacquisition), TaskError> {
     let Some(&start) = data.target.first() else { return Ok(Default::default()) };
     let estimates = track(model, method, data.frames, start)?;
     Ok(judge(model, &estimates, data, hand))
@@ -264,7 +264,7 @@ impl Row {
 
     /// Both hands' estimates over `seq`: `models` the left and right hands', `pair` the two
     /// joined ([`pair_model`]).
-    fn track(self, models: [&Model; 2], pair: &Model, seq: &Sequence) -> Result<[Vec<Estimate>; 2], Error> {
+    fn track(self, models: [&Model; 2], pair: &Model, seq: &Sequence) -> Result<[Vec<Estimate>; 2], TaskError> {
         let starts = [seq.left.first().copied().unwrap_or_default(), seq.right.first().copied().unwrap_or_default()];
         if self.joint {
             return Ok(track_both(pair, &seq.frames, starts)?);
@@ -274,7 +274,7 @@ impl Row {
 }
 
 /// Trains both hands' networks on each seed and scores every row on hard test sequences.
-pub fn run(seeds: &[u64], size: EvalSize) -> Result<HandReport, Error> {
+pub fn run(seeds: &[u64], size: EvalSize) -> Result<HandReport, TaskError> {
     let mut report = HandReport { seeds: seeds.to_vec(), ..Default::default() };
     for &seed in seeds {
         let tests = test_sequences(seed, size);
@@ -321,7 +321,7 @@ pub fn run(seeds: &[u64], size: EvalSize) -> Result<HandReport, Error> {
 }
 
 /// The same model with the circle never widening: what re-acquisition is measured against.
-fn without_widening(model: &Model) -> Result<Model, Error> {
+fn without_widening(model: &Model) -> Result<Model, TaskError> {
     let Role::Saliency(t) = model.role() else { return Ok(model.clone()) };
     let fixed = Target::new(t.task().clone(), Saliency { growth: 0.0, ..*t.saliency() }, t.calibration().cloned())?;
     Ok(Model::new(model.name(), model.input().clone(), Role::Saliency(fixed))?)

@@ -30,7 +30,7 @@ use super::SeedRange;
 use crate::filter::Model;
 use crate::modelfile::{ModelFile, ModelKind};
 use crate::report::{print_json, write_grey_png};
-use crate::Error;
+use crate::tasks::TaskError;
 use eval::{distance_rule, methods_json, print_counts, EvalSize};
 use scene::Hand;
 use train::TrainSize;
@@ -83,11 +83,11 @@ pub struct TrainArgs {
     pub hand: String,
 }
 
-fn parse_hand(name: &str) -> Result<Hand, Error> {
-    Hand::from_name(name).ok_or_else(|| Error::Usage(format!("--hand must be left or right, not {name:?}")))
+fn parse_hand(name: &str) -> Result<Hand, TaskError> {
+    Hand::from_name(name).ok_or_else(|| TaskError::argument("--hand", format!("left or right, not {name:?}")))
 }
 
-pub fn eval(args: &EvalArgs) -> Result<(), Error> {
+pub fn eval(args: &EvalArgs) -> Result<(), TaskError> {
     if let (Some(train), Some(test)) = (&args.train, &args.test) {
         let hand = parse_hand(&args.hand)?;
         let report = user::run(train, test, hand, args.raw, args.seed, args.epochs.max(1))?;
@@ -114,7 +114,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
         return Ok(());
     }
     if args.test_sets == 0 || args.test_frames < 2 {
-        return Err(Error::Usage("--test-sets must be positive and --test-frames at least 2".into()));
+        return Err(TaskError::argument("--test-sets and --test-frames", "positive and at least 2"));
     }
     let seeds = args.range.list()?;
     let size = EvalSize { train: TrainSize::FULL, test_sets: args.test_sets, test_frames: args.test_frames };
@@ -130,7 +130,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
     Ok(())
 }
 
-pub fn train(args: &TrainArgs) -> Result<(), Error> {
+pub fn train(args: &TrainArgs) -> Result<(), TaskError> {
     let (model, tracks) = if args.hand == "both" {
         (train::synthetic_pair("hands", TrainSize::FULL, args.seed)?, "both hands, the right one first".to_string())
     } else {
@@ -144,7 +144,7 @@ pub fn train(args: &TrainArgs) -> Result<(), Error> {
 }
 
 /// Every fourth of the first 40 frames of seed 1's first training and test sequences.
-fn write_examples(dir: &std::path::Path, seeds: &[u64], size: EvalSize) -> Result<(), Error> {
+fn write_examples(dir: &std::path::Path, seeds: &[u64], size: EvalSize) -> Result<(), TaskError> {
     let seed = seeds.first().copied().unwrap_or(1);
     let simple = scene::generate(scene::Motion::Only(Hand::Right), 40, seed);
     let hard = eval::test_sequences(seed, EvalSize { test_sets: 1, ..size });

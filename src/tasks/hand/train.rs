@@ -10,7 +10,7 @@ use crate::filter::{
     Track,
 };
 use crate::net::{fit, rng_from_seed, Activation, Network, Optimizer, Samples, TrainConfig};
-use crate::Error;
+use crate::tasks::TaskError;
 
 const HIDDEN: usize = 24;
 /// Share of clean (training-like) frames on which the network's output may count as "no
@@ -45,15 +45,15 @@ pub struct Examples {
 }
 
 impl Examples {
-    pub fn from_rows(rows: Vec<Vec<f32>>, positions: Vec<(f32, f32)>) -> Result<Self, Error> {
+    pub fn from_rows(rows: Vec<Vec<f32>>, positions: Vec<(f32, f32)>) -> Result<Self, TaskError> {
         let n = rows.len();
         let inputs = Array2::from_shape_vec((n, scene::PIXELS), rows.concat())
-            .map_err(|_| Error::Usage("training frames do not all have 48x48 values".into()))?;
+            .map_err(|_| TaskError::Ragged { what: "training frames" })?;
         Ok(Examples { inputs, positions })
     }
 
     /// Simple sequences in which only `hand` moves.
-    pub fn simple(hand: Hand, size: TrainSize, seed: u64) -> Result<Self, Error> {
+    pub fn simple(hand: Hand, size: TrainSize, seed: u64) -> Result<Self, TaskError> {
         let (mut rows, mut positions) = (Vec::new(), Vec::new());
         for k in 0..size.sequences {
             let seq = scene::generate(Motion::Only(hand), size.frames, seed.wrapping_mul(7919).wrapping_add(k as u64));
@@ -68,7 +68,7 @@ impl Examples {
     /// background is 0, so masking is a product): the network learns to place a hand the region's
     /// falloff has partly faded. The whole frames stay, so the bare network (method 1) is trained
     /// as before.
-    fn with_masked_copies(&self, seed: u64) -> Result<Self, Error> {
+    fn with_masked_copies(&self, seed: u64) -> Result<Self, TaskError> {
         let shape = Shape::new(SIDE, SIDE)?;
         let region = saliency(0.0);
         let mut rng = rng_from_seed(seed ^ 0x6d61_736b);
@@ -103,7 +103,7 @@ pub fn readout() -> Readout {
 
 /// Input → tanh hidden → logistic x and y units, on squared error to the Gaussian targets, over
 /// `examples` and their masked copies.
-pub fn train_task(examples: &Examples, max_epochs: usize, seed: u64) -> Result<TaskNet, Error> {
+pub fn train_task(examples: &Examples, max_epochs: usize, seed: u64) -> Result<TaskNet, TaskError> {
     let examples = examples.with_masked_copies(seed)?;
     let mut net = Network::random(scene::PIXELS, &[(HIDDEN, Activation::Tanh), (2 * SIDE, Activation::Logistic)], seed);
     let targets = examples.targets();
@@ -135,7 +135,7 @@ pub fn saliency(lost_peak: f32) -> Saliency {
 
 /// For each frame seen whole (no salient region): the worse axis's fit error and the weaker
 /// axis's output peak.
-pub fn fit_quality(model: &Model, frames: impl IntoIterator<Item = Vec<f32>>) -> Result<(Vec<f32>, Vec<f32>), Error> {
+pub fn fit_quality(model: &Model, frames: impl IntoIterator<Item = Vec<f32>>) -> Result<(Vec<f32>, Vec<f32>), TaskError> {
     let (mut errors, mut peaks) = (Vec::new(), Vec::new());
     let axes = match model.task().map(|t| &t.readout) {
         Some(Readout::Gaussian { axes }) => axes.clone(),
@@ -154,13 +154,13 @@ pub fn fit_quality(model: &Model, frames: impl IntoIterator<Item = Vec<f32>>) ->
 /// A servable model around `task`: a-priori saliency, background 0 (no motion), the fit error
 /// calibrated on `clean` frames (the fault score), whose output peaks' [`LOST_RATE`] low tail
 /// sets the re-acquisition threshold.
-pub fn build_model(name: &str, task: TaskNet, clean: impl IntoIterator<Item = Vec<f32>>) -> Result<Model, Error> {
+pub fn build_model(name: &str, task: TaskNet, clean: impl IntoIterator<Item = Vec<f32>>) -> Result<Model, TaskError> {
     let input = Input::new(Shape::new(SIDE, SIDE)?, InputRange::UNIT, vec![0.0; scene::PIXELS])?;
     // The whole-frame fit (no track yet) does not depend on the region or the calibration.
     let unset = Model::new(name, input.clone(), Role::Saliency(Target::new(task.clone(), saliency(0.0), None)?))?;
     let (errors, mut peaks) = fit_quality(&unset, clean)?;
-    let calibration = Calibration::from_normal(errors)
-        .ok_or_else(|| Error::Usage("no frame gave a finite fit error to calibrate on".into()))?;
+    let calibration =
+        Calibration::from_normal(errors).ok_or(TaskError::Degenerate("no frame gave a finite fit error to calibrate on"))?;
     peaks.retain(|p| p.is_finite());
     peaks.sort_by(f32::total_cmp);
     let lost_peak = peaks.get((LOST_RATE * peaks.len() as f32) as usize).copied().unwrap_or(0.0);
@@ -169,7 +169,7 @@ pub fn build_model(name: &str, task: TaskNet, clean: impl IntoIterator<Item = Ve
 
 /// Trains the network for `hand` on simple sequences from `seed` and calibrates it on others.
 /// The model is named `hand-<hand>`.
-pub fn synthetic_model(hand: Hand, size: TrainSize, seed: u64) -> Result<Model, Error> {
+pub fn synthetic_model(hand: Hand, size: TrainSize, seed: u64) -> Result<Model, TaskError> {
     let examples = Examples::simple(hand, size, seed)?;
     let task = train_task(&examples, size.max_epochs, seed)?;
     let check = TrainSize { sequences: size.sequences.div_ceil(4), ..size };
@@ -179,7 +179,7 @@ pub fn synthetic_model(hand: Hand, size: TrainSize, seed: u64) -> Result<Model, 
 
 /// Both hands' models for `seed`, joined as the served pair named `name` (`track::pair_model`,
 /// the right hand first).
-pub fn synthetic_pair(name: &str, size: TrainSize, seed: u64) -> Result<Model, Error> {
+pub fn synthetic_pair(name: &str, size: TrainSize, seed: u64) -> Result<Model, TaskError> {
     let right = synthetic_model(Hand::Right, size, seed)?;
     let left = synthetic_model(Hand::Left, size, seed)?;
     Ok(super::track::pair_model(name, &right, &left)?)

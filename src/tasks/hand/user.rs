@@ -10,7 +10,7 @@ use super::track::Method;
 use super::train::{build_model, train_task, Examples};
 use crate::dataset::{load_frames, FrameSet};
 use crate::filter::{InputRange, Model, Shape};
-use crate::Error;
+use crate::tasks::TaskError;
 
 /// One labelled run of frames: inputs, target and (optional) other hand in pixels.
 pub struct Labelled {
@@ -27,7 +27,7 @@ fn to_pixels(fraction: f32) -> f32 {
 /// Loads `dir` as 48×48 inputs in [0, 1]. With `raw`, frames are camera images and are turned
 /// into differences of consecutive frames (the first frame of each sequence is dropped).
 /// Frames without a full `x,y` label end a labelled run; runs of one frame are skipped.
-pub fn load(dir: &Path, raw: bool) -> Result<Vec<Labelled>, Error> {
+pub fn load(dir: &Path, raw: bool) -> Result<Vec<Labelled>, TaskError> {
     let shape = Shape::new(SIDE, SIDE)?;
     let set: FrameSet = load_frames(dir, shape, InputRange::UNIT, &["x", "y", "other_x?", "other_y?"])?;
     let mut runs = Vec::new();
@@ -65,7 +65,7 @@ fn push_run(runs: &mut Vec<Labelled>, run: &mut Labelled) {
 /// Trains on `train`'s labelled frames (calibrating the fit error on its last fifth), scores
 /// each method on `test`'s runs for the user's target `hand`. One network, so the expectation
 /// methods track that hand alone (both hands at once needs both hands' labels to train on).
-pub fn run(train: &Path, test: &Path, hand: Hand, raw: bool, seed: u64, max_epochs: usize) -> Result<UserReport, Error> {
+pub fn run(train: &Path, test: &Path, hand: Hand, raw: bool, seed: u64, max_epochs: usize) -> Result<UserReport, TaskError> {
     let train_runs = load(train, raw)?;
     let test_runs = load(test, raw)?;
     let (mut rows, mut positions) = (Vec::new(), Vec::new());
@@ -74,10 +74,12 @@ pub fn run(train: &Path, test: &Path, hand: Hand, raw: bool, seed: u64, max_epoc
         positions.extend_from_slice(&run.target);
     }
     if rows.len() < 10 {
-        return Err(Error::Usage(format!("{} has {} labelled frames; at least 10 are needed", train.display(), rows.len())));
+        let what = format!("labelled frames in {}", train.display());
+        return Err(TaskError::TooFew { what, need: 10, got: rows.len() });
     }
     if test_runs.is_empty() {
-        return Err(Error::Usage(format!("{} has no run of two or more labelled frames", test.display())));
+        let what = format!("runs of two or more labelled frames in {}", test.display());
+        return Err(TaskError::TooFew { what, need: 1, got: 0 });
     }
     let clean: Vec<Vec<f32>> = rows[rows.len() * 4 / 5..].to_vec();
     let task = train_task(&Examples::from_rows(rows, positions)?, max_epochs, seed)?;

@@ -8,7 +8,7 @@ use super::data::{self, LaneSequence};
 use super::model::mean_abs_error;
 use super::road::{generate, Distractor, Scene};
 use super::train::{train, Recipe, Trained};
-use crate::Error;
+use crate::tasks::TaskError;
 
 /// How much data one generated seed uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -58,14 +58,14 @@ pub struct Pair {
 
 /// Trains both models on the same data and seed: `attention`, and the same recipe without
 /// filtering as the baseline.
-pub fn train_pair(train_set: &[LaneSequence], valid: &[LaneSequence], attention: &Recipe, seed: u64) -> Result<Pair, Error> {
+pub fn train_pair(train_set: &[LaneSequence], valid: &[LaneSequence], attention: &Recipe, seed: u64) -> Result<Pair, TaskError> {
     let baseline = train(train_set, valid, &Recipe { gain: 0.0, ..attention.clone() }, seed)?;
     let start = Instant::now();
     let attention = train(train_set, valid, attention, seed)?;
     Ok(Pair { baseline, attention, attention_seconds: start.elapsed().as_secs_f64() })
 }
 
-pub fn compare(pair: &Pair, test: &[LaneSequence]) -> Result<Comparison, Error> {
+pub fn compare(pair: &Pair, test: &[LaneSequence]) -> Result<Comparison, TaskError> {
     Ok(Comparison {
         baseline: mean_abs_error(&pair.baseline.model, test)?.0,
         attention: mean_abs_error(&pair.attention.model, test)?.0,
@@ -97,7 +97,7 @@ pub fn generated_training(seed: u64, size: Size) -> (Vec<LaneSequence>, Vec<Lane
     )
 }
 
-pub fn run_seed(seed: u64, size: Size, recipe: &Recipe) -> Result<SeedReport, Error> {
+pub fn run_seed(seed: u64, size: Size, recipe: &Recipe) -> Result<SeedReport, TaskError> {
     let (train_set, valid) = generated_training(seed, size);
     let pair = train_pair(&train_set, &valid, recipe, seed)?;
     let test = |scene: &Scene| generate(scene, size.test_sequences, size.frames, data_seed(seed, 3));
@@ -119,7 +119,7 @@ pub fn run_seed(seed: u64, size: Size, recipe: &Recipe) -> Result<SeedReport, Er
 
 /// User data: both models trained on `train_dir` (its last fifth of every sequence validates),
 /// scored on `test_dir`. Also returns the number of labelled test frames.
-pub fn run_user(train_dir: &Path, test_dir: &Path, seed: u64, recipe: &Recipe) -> Result<(Comparison, usize), Error> {
+pub fn run_user(train_dir: &Path, test_dir: &Path, seed: u64, recipe: &Recipe) -> Result<(Comparison, usize), TaskError> {
     let (train_set, valid) = data::split_for_validation(data::load(train_dir)?);
     let test = data::load(test_dir)?;
     let pair = train_pair(&train_set, &valid, recipe, seed)?;

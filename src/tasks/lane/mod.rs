@@ -20,7 +20,7 @@ use super::SeedRange;
 use crate::filter::Surprise;
 use crate::modelfile::{ModelFile, ModelKind};
 use crate::report::print_json;
-use crate::Error;
+use crate::tasks::TaskError;
 use eval::{generated_training, run_seed, run_user, Comparison, Size};
 
 #[derive(Debug, clap::Args)]
@@ -84,7 +84,7 @@ fn scene_json(scene: &road::Scene) -> serde_json::Value {
     scene.describe().into_iter().map(|(name, s)| (name.to_string(), json!(s))).collect::<serde_json::Map<_, _>>().into()
 }
 
-pub fn eval(args: &EvalArgs) -> Result<(), Error> {
+pub fn eval(args: &EvalArgs) -> Result<(), TaskError> {
     if let (Some(train_dir), Some(test_dir)) = (&args.train, &args.test) {
         return eval_user(train_dir, test_dir, args);
     }
@@ -162,7 +162,7 @@ fn mean(values: &[f64]) -> f64 {
     values.iter().sum::<f64>() / values.len().max(1) as f64
 }
 
-fn eval_user(train_dir: &std::path::Path, test_dir: &std::path::Path, args: &EvalArgs) -> Result<(), Error> {
+fn eval_user(train_dir: &std::path::Path, test_dir: &std::path::Path, args: &EvalArgs) -> Result<(), TaskError> {
     let (c, labelled) = run_user(train_dir, test_dir, args.seed, &args.surprise.recipe())?;
     if args.json {
         print_json(&json!({
@@ -187,7 +187,7 @@ fn eval_user(train_dir: &std::path::Path, test_dir: &std::path::Path, args: &Eva
     Ok(())
 }
 
-pub fn train(args: &TrainArgs) -> Result<(), Error> {
+pub fn train(args: &TrainArgs) -> Result<(), TaskError> {
     let (train_set, valid) = match &args.data {
         Some(dir) => data::split_for_validation(data::load(dir)?),
         None => generated_training(args.seed, Size::FULL),

@@ -11,7 +11,7 @@ use super::road::COLS;
 use crate::filter::readout::gaussian_target;
 use crate::filter::{fit_expectation_head, Calibration, Model, Surprise, TaskNet};
 use crate::net::{fit, Loss, Network, Optimizer, Samples, TrainConfig};
-use crate::Error;
+use crate::tasks::TaskError;
 
 /// Hidden tanh units. They are trained on task error only, so they carry what the tracker needs,
 /// and the expectation head, linear in them, can draw only that: fewer units leave less room for
@@ -121,11 +121,13 @@ fn to_array(values: Vec<f32>, like: &[Vec<Vec<f32>>]) -> Array2<f32> {
 }
 
 /// Trains a lane model on `train`, choosing when to stop on `valid`.
-pub fn train(train: &[LaneSequence], valid: &[LaneSequence], recipe: &Recipe, seed: u64) -> Result<Trained, Error> {
+pub fn train(train: &[LaneSequence], valid: &[LaneSequence], recipe: &Recipe, seed: u64) -> Result<Trained, TaskError> {
     if train.iter().map(LaneSequence::labelled).sum::<usize>() == 0
         || valid.iter().map(LaneSequence::labelled).sum::<usize>() == 0
     {
-        return Err(Error::Usage("lane training needs labelled frames in both the training and the validation sequences".into()));
+        return Err(TaskError::Degenerate(
+            "lane training needs labelled frames in both the training and the validation sequences",
+        ));
     }
     let mut task = task_net(recipe.hidden, seed);
     let mut train_inputs: Vec<Vec<Vec<f32>>> = train.iter().map(|s| s.frames.clone()).collect();
@@ -166,7 +168,7 @@ pub fn train(train: &[LaneSequence], valid: &[LaneSequence], recipe: &Recipe, se
             best = Some((mae, task.clone(), head, differences));
         }
     }
-    let (_, task, head, differences) = best.ok_or(Error::Usage("lane training needs at least one round".into()))?;
+    let (_, task, head, differences) = best.ok_or(TaskError::Degenerate("lane training needs at least one round"))?;
     let model = assemble(task, head, recipe.gain, recipe.surprise, Calibration::from_normal(differences))?;
     Ok(Trained { model, validation_mae })
 }

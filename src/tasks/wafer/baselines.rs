@@ -8,7 +8,7 @@ use ndarray::{Array1, ArrayView1, ArrayView2};
 use super::operating_point;
 use super::train::{fit_classifier, Budget, Jittered, Standardizer};
 use crate::net::{softmax_in_place, Network};
-use crate::Error;
+use crate::tasks::TaskError;
 
 /// A classifier on the trace alone: `hidden` `None` is the paper's simple perceptron.
 pub struct TraceClassifier {
@@ -22,7 +22,7 @@ impl TraceClassifier {
         fault_types: usize,
         hidden: Option<usize>,
         budget: &Budget,
-    ) -> Result<Self, Error> {
+    ) -> Result<Self, TaskError> {
         let (rows, labels) = Jittered::new(rows, budget.jittered_copies, budget.seed).with_copies(rows, labels);
         let classes: Vec<usize> = labels.iter().map(|l| l.map_or(0, |k| k + 1)).collect();
         let scale = Standardizer::fit(rows.view());
@@ -30,7 +30,7 @@ impl TraceClassifier {
     }
 
     /// Flags a share `rate` of the normal validation rows (see `operating_point`).
-    pub fn set_operating_point(&mut self, rows: ArrayView2<f32>, labels: &[Option<usize>], rate: f32) -> Result<(), Error> {
+    pub fn set_operating_point(&mut self, rows: ArrayView2<f32>, labels: &[Option<usize>], rate: f32) -> Result<(), TaskError> {
         self.net = operating_point::set_for_rows(&self.net, rows, labels, rate)?;
         Ok(())
     }
@@ -78,16 +78,16 @@ pub struct Pca {
 pub const PCA_VARIANCE: f64 = 0.9;
 
 impl Pca {
-    pub fn fit(rows: ArrayView2<f32>) -> Result<Self, Error> {
+    pub fn fit(rows: ArrayView2<f32>) -> Result<Self, TaskError> {
         let scale = Standardizer::fit(rows);
         let z = scale.apply(rows);
         let (n, m) = z.dim();
         if n < 2 {
-            return Err(Error::Usage("PCA needs at least two rows".into()));
+            return Err(TaskError::TooFew { what: "rows for PCA".into(), need: 2, got: n });
         }
         let matrix = DMatrix::from_fn(n, m, |i, j| f64::from(z[[i, j]]));
         let svd = matrix.svd(false, true);
-        let v_t = svd.v_t.ok_or_else(|| Error::Usage("SVD did not converge".into()))?;
+        let v_t = svd.v_t.ok_or(TaskError::Degenerate("SVD did not converge"))?;
         let variances: Vec<f64> = svd.singular_values.iter().map(|s| s * s / (n - 1) as f64).collect();
         let mut order: Vec<usize> = (0..variances.len()).collect();
         order.sort_by(|&a, &b| variances[b].total_cmp(&variances[a]));

@@ -12,7 +12,7 @@ use super::generator;
 use super::operating_point;
 use super::train::{fit_predictor, identity, supervised_model, Budget};
 use crate::filter::{step, Model, RoleState, TaskOutput};
-use crate::Error;
+use crate::tasks::TaskError;
 
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Rates {
@@ -83,7 +83,7 @@ pub struct Verdict {
 
 /// Runs `rows` in order through `model` as one stream, exactly as the server does. A model with
 /// a detector flags what its detector calls a fault; one without flags `fault_score > 1 − a`.
-pub fn run_stream(model: &Model, rows: ArrayView2<f32>, false_alarm_rate: f32) -> Result<Vec<Verdict>, Error> {
+pub fn run_stream(model: &Model, rows: ArrayView2<f32>, false_alarm_rate: f32) -> Result<Vec<Verdict>, TaskError> {
     let mut state = RoleState::new(model);
     let mut verdicts = Vec::with_capacity(rows.nrows());
     for row in rows.outer_iter() {
@@ -135,16 +135,16 @@ pub fn compare(
     fault_types: &[String],
     budget: &Budget,
     with_neighbour: bool,
-) -> Result<(Methods, Vec<Option<usize>>), Error> {
+) -> Result<(Methods, Vec<Option<usize>>), TaskError> {
     let (rows, labels) = train;
     let (validation, validation_labels) = operating.validation;
-    let at_operating_point = |model: Model| -> Result<Model, Error> {
+    let at_operating_point = |model: Model| -> Result<Model, TaskError> {
         match operating.false_alarm {
             Some(rate) => operating_point::set_for_stream(model, validation, validation_labels, rate),
             None => Ok(model),
         }
     };
-    let classifier = |hidden| -> Result<TraceClassifier, Error> {
+    let classifier = |hidden| -> Result<TraceClassifier, TaskError> {
         let mut c = TraceClassifier::fit(rows, labels, fault_types.len(), hidden, budget)?;
         if let Some(rate) = operating.false_alarm {
             c.set_operating_point(validation, validation_labels, rate)?;
@@ -199,7 +199,7 @@ pub fn generated(
     test_wafers: usize,
     false_alarm: Option<f32>,
     budget: &Budget,
-) -> Result<(Methods, Vec<Vec<usize>>), Error> {
+) -> Result<(Methods, Vec<Vec<usize>>), TaskError> {
     let train = generator::generate(train_wafers, seed);
     let validation = validation_run(seed);
     let test = generator::generate(test_wafers, seed.wrapping_add(0x5eed_0000));

@@ -37,7 +37,7 @@ use super::SeedRange;
 use crate::dataset::{read_table, Table, TableLayout};
 use crate::modelfile::{ModelFile, ModelKind};
 use crate::report::print_json;
-use crate::Error;
+use crate::tasks::TaskError;
 use eval::{methods_json, print_table, Rates};
 use train::Budget;
 
@@ -196,21 +196,21 @@ pub struct TableArgs {
 impl EvalArgs {
     /// The rate supervised classifiers are set to (`None`: argmax): `--false-alarm`, else
     /// `default`, the one for the data at hand.
-    pub fn operating_rate(&self, default: f32) -> Result<Option<f32>, Error> {
+    pub fn operating_rate(&self, default: f32) -> Result<Option<f32>, TaskError> {
         Ok((!self.argmax).then_some(checked_rate(self.false_alarm.unwrap_or(default))?))
     }
 
     /// The rate a at which unlabelled models alarm (`fault_score > 1 − a`).
-    pub fn alarm_rate(&self) -> Result<f32, Error> {
+    pub fn alarm_rate(&self) -> Result<f32, TaskError> {
         checked_rate(self.false_alarm.unwrap_or(FALSE_ALARM))
     }
 }
 
-fn checked_rate(rate: f32) -> Result<f32, Error> {
+fn checked_rate(rate: f32) -> Result<f32, TaskError> {
     if (0.0..1.0).contains(&rate) {
         Ok(rate)
     } else {
-        Err(Error::Usage(format!("--false-alarm must be in [0, 1), not {rate}")))
+        Err(TaskError::argument("--false-alarm", format!("in [0, 1), not {rate}")))
     }
 }
 
@@ -246,12 +246,12 @@ pub struct TraceTrainArgs {
 
 /// Rows split at the end: the first for training, the last `share` (at least one row) held out;
 /// a share of 0 holds out nothing (the classifiers then keep the argmax rule).
-pub fn split_tail(rows: usize, share: f32) -> Result<usize, Error> {
+pub fn split_tail(rows: usize, share: f32) -> Result<usize, TaskError> {
     if share == 0.0 {
         return Ok(rows);
     }
     if !(0.05..=0.5).contains(&share) {
-        return Err(Error::Usage("--validation must be 0 or in [0.05, 0.5]".into()));
+        return Err(TaskError::argument("--validation", "0 or in [0.05, 0.5]"));
     }
     Ok(rows - ((rows as f32 * share).round() as usize).clamp(1, rows.saturating_sub(3).max(1)))
 }
@@ -266,14 +266,14 @@ pub fn fault_labels(labels: &[String], normal: &str) -> (Vec<Option<usize>>, Vec
     (indexed, types)
 }
 
-pub fn rows_array(table: &Table) -> Result<ndarray::Array2<f32>, Error> {
+pub fn rows_array(table: &Table) -> Result<ndarray::Array2<f32>, TaskError> {
     let width = table.width();
     let flat: Vec<f32> = table.rows.iter().flatten().copied().collect();
     ndarray::Array2::from_shape_vec((table.rows.len(), width), flat)
-        .map_err(|_| Error::Usage("rows of a trace file must all have the same length".into()))
+        .map_err(|_| TaskError::Ragged { what: "the rows of a trace file" })
 }
 
-pub fn eval(args: &EvalArgs) -> Result<(), Error> {
+pub fn eval(args: &EvalArgs) -> Result<(), TaskError> {
     if let Some(dir) = &args.tep {
         return real::tep(dir, args);
     }
@@ -284,7 +284,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
         return real::labelled(train, args.test.as_deref(), args);
     }
     if args.wafers < 50 || args.test_wafers < 10 {
-        return Err(Error::Usage("need --wafers >= 50 and --test-wafers >= 10".into()));
+        return Err(TaskError::argument("--wafers and --test-wafers", "at least 50 and 10"));
     }
     let mut per_seed = Vec::new();
     let mut all: std::collections::BTreeMap<&'static str, Vec<Rates>> = Default::default();
@@ -332,7 +332,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), Error> {
     Ok(())
 }
 
-pub fn train(args: &TrainArgs) -> Result<(), Error> {
+pub fn train(args: &TrainArgs) -> Result<(), TaskError> {
     let run = generator::generate(args.wafers, args.seed);
     let budget = Budget::new(args.seed);
     let predictor = train::fit_predictor(run.traces.view(), Some(&run.labels), &budget)?;
@@ -344,7 +344,7 @@ pub fn train(args: &TrainArgs) -> Result<(), Error> {
     Ok(())
 }
 
-pub fn train_trace(args: &TraceTrainArgs) -> Result<(), Error> {
+pub fn train_trace(args: &TraceTrainArgs) -> Result<(), TaskError> {
     let table = read_table(&args.table.data, &args.table.layout())?;
     let rows = rows_array(&table)?;
     let budget = args.nets.trace_budget(args.seed);
@@ -352,7 +352,7 @@ pub fn train_trace(args: &TraceTrainArgs) -> Result<(), Error> {
         Some(labels) => {
             let (labels, types) = fault_labels(labels, &args.normal_label);
             if types.is_empty() {
-                return Err(Error::Usage(format!("no row has a label other than the normal one ({})", args.normal_label)));
+                return Err(TaskError::NoFaultLabel { normal: args.normal_label.clone() });
             }
             let split = split_tail(rows.nrows(), args.validation)?;
             let (train_rows, validation) = rows.view().split_at(ndarray::Axis(0), split);

@@ -17,7 +17,7 @@ use ndarray::{Array1, ArrayView2};
 
 use crate::filter::{step, Detector, Judge, Model, Role, RoleState, TaskOutput};
 use crate::net::{Dense, NetError, Network};
-use crate::Error;
+use crate::tasks::TaskError;
 
 /// Passes over the validation stream: the offset changes which rows feed the expectation, so
 /// the rate is measured again with the first offset in place and corrected once.
@@ -74,7 +74,7 @@ pub fn margin_of_probabilities(probabilities: &[f32]) -> f32 {
 
 /// The detector's margins on the normal rows of `rows`, stepped through `model` as one stream
 /// (the step has already run the detector, so its probabilities give the margin).
-fn stream_margins(model: &Model, rows: ArrayView2<f32>, labels: &[Option<usize>]) -> Result<Vec<f32>, Error> {
+fn stream_margins(model: &Model, rows: ArrayView2<f32>, labels: &[Option<usize>]) -> Result<Vec<f32>, TaskError> {
     let Role::Emphasize(role) = model.role() else { return Ok(Vec::new()) };
     if role.detector().is_none() {
         return Ok(Vec::new());
@@ -94,7 +94,7 @@ fn stream_margins(model: &Model, rows: ArrayView2<f32>, labels: &[Option<usize>]
 /// `model` with its detector shifted so that a share `rate` of the normal validation rows is
 /// flagged (or argmax left where it flags more). A model without a detector is returned as it
 /// is.
-pub fn set_for_stream(mut model: Model, rows: ArrayView2<f32>, labels: &[Option<usize>], rate: f32) -> Result<Model, Error> {
+pub fn set_for_stream(mut model: Model, rows: ArrayView2<f32>, labels: &[Option<usize>], rate: f32) -> Result<Model, TaskError> {
     for _ in 0..PASSES {
         let Some(offset) = sensitivity_offset(&stream_margins(&model, rows, labels)?, rate) else { return Ok(model) };
         let (name, input, role) = model.into_parts();

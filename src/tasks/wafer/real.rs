@@ -13,15 +13,15 @@ use super::{fault_labels, rows_array, split_tail, EvalArgs};
 use crate::dataset::{read_table, TableLayout};
 use crate::filter::Calibration;
 use crate::report::print_json;
-use crate::Error;
+use crate::tasks::TaskError;
 
-fn missing(path: &Path, what: &str) -> Error {
-    Error::Usage(format!("{} not found: {what} (the real data sets live in ../shared/data)", path.display()))
+fn missing(path: &Path, what: &'static str) -> TaskError {
+    TaskError::Missing { path: path.display().to_string(), what }
 }
 
 /// A labelled trace file (label first): train on it and test on `test`, or on its last
 /// `--holdout` share when there is no test file. Adds 1-NN Euclidean.
-pub fn labelled(train_path: &Path, test_path: Option<&Path>, args: &EvalArgs) -> Result<(), Error> {
+pub fn labelled(train_path: &Path, test_path: Option<&Path>, args: &EvalArgs) -> Result<(), TaskError> {
     if !train_path.is_file() {
         return Err(missing(train_path, "the labelled training file"));
     }
@@ -31,7 +31,7 @@ pub fn labelled(train_path: &Path, test_path: Option<&Path>, args: &EvalArgs) ->
     let mut train_labels = train_table.labels.clone().unwrap_or_default();
     if let Some(n) = args.first_rows {
         if !(10..=train_rows.nrows()).contains(&n) {
-            return Err(Error::Usage(format!("--first-rows must be in [10, {}]", train_rows.nrows())));
+            return Err(TaskError::argument("--first-rows", format!("in [10, {}]", train_rows.nrows())));
         }
         train_rows = train_rows.slice(s![..n, ..]).to_owned();
         train_labels.truncate(n);
@@ -43,7 +43,7 @@ pub fn labelled(train_path: &Path, test_path: Option<&Path>, args: &EvalArgs) ->
         }
         None => {
             if !(0.05..=0.9).contains(&args.holdout) {
-                return Err(Error::Usage("--holdout must be in [0.05, 0.9]".into()));
+                return Err(TaskError::argument("--holdout", "in [0.05, 0.9]"));
             }
             let split = train_rows.nrows() - (train_rows.nrows() as f32 * args.holdout).round() as usize;
             (
@@ -55,14 +55,14 @@ pub fn labelled(train_path: &Path, test_path: Option<&Path>, args: &EvalArgs) ->
         }
     };
     if test_rows.ncols() != rows.ncols() {
-        return Err(Error::Usage(format!("test rows have {} values, training rows {}", test_rows.ncols(), rows.ncols())));
+        return Err(TaskError::Width { what: "test rows".into(), expected: rows.ncols(), got: test_rows.ncols() });
     }
     let all: Vec<String> = labels.iter().chain(&test_labels).cloned().collect();
     let (_, types) = fault_labels(&all, &args.normal_label);
     let index = |l: &[String]| -> Vec<Option<usize>> { l.iter().map(|x| types.iter().position(|t| t == x)).collect() };
     let (train_truth, test_truth) = (index(&labels), index(&test_labels));
     if types.is_empty() || train_truth.iter().all(Option::is_none) {
-        return Err(Error::Usage(format!("the training rows have no label other than the normal one ({})", args.normal_label)));
+        return Err(TaskError::NoFaultLabel { normal: args.normal_label.clone() });
     }
     let budget = args.nets.trace_budget(args.seed);
     let split = split_tail(rows.nrows(), args.validation)?;
@@ -105,18 +105,15 @@ const TEP_FIT_ROWS: usize = 400;
 /// Tennessee Eastman: train unsupervised on normal operation, then per fault file the share of
 /// samples flagged at a 99% limit by expectd, PCA T² and PCA SPE. Limits are the empirical
 /// 99th percentiles on the same held-out normal samples for all three.
-pub fn tep(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
+pub fn tep(dir: &Path, args: &EvalArgs) -> Result<(), TaskError> {
     let normal_path = dir.join("d00.dat");
     if !normal_path.is_file() {
         return Err(missing(&normal_path, "TEP normal operation"));
     }
     let normal = rows_array(&read_table(&normal_path, &TableLayout { transpose: true, ..Default::default() })?)?;
     if normal.nrows() <= TEP_FIT_ROWS {
-        return Err(Error::Usage(format!(
-            "{} has {} samples; need more than {TEP_FIT_ROWS}",
-            normal_path.display(),
-            normal.nrows()
-        )));
+        let what = format!("samples in {}", normal_path.display());
+        return Err(TaskError::TooFew { what, need: TEP_FIT_ROWS + 1, got: normal.nrows() });
     }
     let fit_rows = normal.slice(s![..TEP_FIT_ROWS, ..]);
     let model = unsupervised_model("tep", fit_rows, &args.nets.trace_budget(args.seed))?;
@@ -125,10 +122,10 @@ pub fn tep(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
     let pca_stats = |rows: ArrayView2<f32>| -> (Vec<f32>, Vec<f32>) { rows.outer_iter().map(|x| pca.statistics(x)).unzip() };
     let (t2_normal, spe_normal) = pca_stats(normal.slice(s![calibration_from..TEP_FIT_ROWS, ..]));
     let limits = (Calibration::from_normal(t2_normal), Calibration::from_normal(spe_normal));
-    let (Some(t2_limit), Some(spe_limit)) = limits else { return Err(Error::Usage("no finite PCA statistic".into())) };
+    let (Some(t2_limit), Some(spe_limit)) = limits else { return Err(TaskError::Degenerate("no finite PCA statistic")) };
     let a = args.alarm_rate()?;
     let share = |flags: &[bool]| flags.iter().filter(|&&f| f).count() as f32 / flags.len().max(1) as f32;
-    let judge = |rows: ArrayView2<f32>| -> Result<(f32, f32, f32), Error> {
+    let judge = |rows: ArrayView2<f32>| -> Result<(f32, f32, f32), TaskError> {
         let expectd: Vec<bool> = run_stream(&model, rows, a)?.iter().map(|v| v.flagged).collect();
         let (t2, spe) = pca_stats(rows);
         let t2: Vec<bool> = t2.iter().map(|&v| t2_limit.score(v) > 1.0 - a).collect();
@@ -144,7 +141,8 @@ pub fn tep(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
         }
         let rows = rows_array(&read_table(&path, &TableLayout::default())?)?;
         if rows.ncols() != normal.ncols() {
-            return Err(Error::Usage(format!("{} has {} variables, d00.dat {}", path.display(), rows.ncols(), normal.ncols())));
+            let what = format!("the rows of {} (as in d00.dat)", path.display());
+            return Err(TaskError::Width { what, expected: normal.ncols(), got: rows.ncols() });
         }
         let (e, t2, spe) = judge(rows.view())?;
         faults.push((k, rows.nrows(), e, t2, spe));
@@ -190,12 +188,13 @@ const NAB_PROBATION: f32 = 0.15;
 /// NAB: per stream, windows of `--window` values; an unsupervised model trained on the
 /// probationary part; after it, a labelled anomaly window counts as detected when a flagged row
 /// overlaps it, and a flagged row that overlaps none is a false alarm.
-pub fn nab(dir: &Path, args: &EvalArgs) -> Result<(), Error> {
+pub fn nab(dir: &Path, args: &EvalArgs) -> Result<(), TaskError> {
     let labels_path = dir.join("labels").join("combined_windows.json");
     let text = std::fs::read_to_string(&labels_path).map_err(|_| missing(&labels_path, "NAB anomaly windows"))?;
-    let windows: Value = serde_json::from_str(&text).map_err(|e| Error::Usage(format!("{}: {e}", labels_path.display())))?;
+    let windows: Value = serde_json::from_str(&text)
+        .map_err(|e| TaskError::BadLabels { path: labels_path.display().to_string(), reason: e.to_string() })?;
     let Some(windows) = windows.as_object() else {
-        return Err(Error::Usage(format!("{} is not an object", labels_path.display())));
+        return Err(TaskError::BadLabels { path: labels_path.display().to_string(), reason: "not a JSON object".into() });
     };
     let layout = TableLayout { window: Some(args.window), ..Default::default() };
     let a = args.alarm_rate()?;

@@ -15,7 +15,7 @@ use crate::filter::{
     Input, InputRange, Judge, Model, Role, RoleState, Shape,
 };
 use crate::net::{fit, Activation, Dense, Loss, NetError, Network, Optimizer, Samples, TrainConfig};
-use crate::Error;
+use crate::tasks::TaskError;
 
 /// Sizes and budget of the nets; the baselines get the same.
 #[derive(Clone, Copy, Debug)]
@@ -156,10 +156,15 @@ const PREDICTABLE_MIN_PAIRS: usize = 30;
 /// no closer than random pairs), a prediction from the previous row is mostly noise that fills
 /// the difference the detector reads, and the expectation is the most typical normal row instead
 /// (see [`medoid`]).
-pub fn fit_predictor(rows: ArrayView2<f32>, labels: Option<&[Option<usize>]>, budget: &Budget) -> Result<Network, Error> {
+pub fn fit_predictor(rows: ArrayView2<f32>, labels: Option<&[Option<usize>]>, budget: &Budget) -> Result<Network, TaskError> {
     let pairs = normal_pairs(rows.nrows(), labels);
     if pairs.len() < 2 {
-        return Err(Error::Usage("need at least three normal rows to train the prediction net".into()));
+        // Pairs of consecutive normal rows: three rows make two.
+        return Err(TaskError::TooFew {
+            what: "pairs of normal rows to train the prediction net on".into(),
+            need: 2,
+            got: pairs.len(),
+        });
     }
     if budget.medoid_if_unpredictable && !predictable(rows, &pairs, budget)? {
         return constant(medoid(rows.select(Axis(0), &normal_rows(rows.nrows(), labels)).view()));
@@ -167,7 +172,7 @@ pub fn fit_predictor(rows: ArrayView2<f32>, labels: Option<&[Option<usize>]>, bu
     fit_pairs(rows, &pairs, budget)
 }
 
-fn fit_pairs(rows: ArrayView2<f32>, pairs: &[(usize, usize)], budget: &Budget) -> Result<Network, Error> {
+fn fit_pairs(rows: ArrayView2<f32>, pairs: &[(usize, usize)], budget: &Budget) -> Result<Network, TaskError> {
     let scale = Standardizer::fit(rows);
     let inputs = scale.apply(rows.select(Axis(0), &pairs.iter().map(|p| p.0).collect::<Vec<_>>()).view());
     let targets = scale.apply(rows.select(Axis(0), &pairs.iter().map(|p| p.1).collect::<Vec<_>>()).view());
@@ -188,7 +193,7 @@ fn fit_pairs(rows: ArrayView2<f32>, pairs: &[(usize, usize)], budget: &Budget) -
 /// Whether a prediction net trained on the first pairs predicts the last [`PREDICTABLE_HELD_OUT`]
 /// of them better than the mean of the first pairs' targets does (squared error, each input in
 /// units of its spread over `rows`).
-fn predictable(rows: ArrayView2<f32>, pairs: &[(usize, usize)], budget: &Budget) -> Result<bool, Error> {
+fn predictable(rows: ArrayView2<f32>, pairs: &[(usize, usize)], budget: &Budget) -> Result<bool, TaskError> {
     let held_out = (pairs.len() as f32 * PREDICTABLE_HELD_OUT).round() as usize;
     if held_out < PREDICTABLE_MIN_PAIRS || pairs.len() < held_out + 2 {
         return Ok(true);
@@ -237,7 +242,7 @@ fn medoid(rows: ArrayView2<f32>) -> Array1<f32> {
 }
 
 /// A net whose output is `value` whatever its input (one zero-weighted linear unit in between).
-fn constant(value: Array1<f32>) -> Result<Network, Error> {
+fn constant(value: Array1<f32>) -> Result<Network, TaskError> {
     let n = value.len();
     Ok(Network::from_layers(vec![
         Dense::from_parts(Array2::zeros((1, n)), Array1::zeros(1), Activation::Linear)?,
@@ -412,7 +417,7 @@ pub fn fit_classifier(
     hidden: Option<usize>,
     budget: &Budget,
     seed_offset: u64,
-) -> Result<Network, Error> {
+) -> Result<Network, TaskError> {
     let (x, t) = balanced(scale.apply(inputs).view(), classes, class_count);
     let layers: Vec<(usize, Activation)> =
         hidden.map(|h| (h, Activation::Tanh)).into_iter().chain([(class_count, Activation::Linear)]).collect();
@@ -430,7 +435,7 @@ pub fn supervised_model(
     labels: &[Option<usize>],
     fault_types: Vec<String>,
     budget: &Budget,
-) -> Result<Model, Error> {
+) -> Result<Model, TaskError> {
     let normal_rows = normal_rows(rows.nrows(), Some(labels));
     let background = mean_background(rows.select(Axis(0), &normal_rows).view());
     let spread = residual_spread(&predictor, rows, Some(labels));
@@ -444,7 +449,7 @@ pub fn supervised_model(
         let scale = Standardizer::fit(inputs.view());
         fit_classifier(inputs.view(), &scale, classes, class_count, Some(budget.detector_hidden), budget, seed_offset)
     };
-    let model_with = |net| -> Result<Model, Error> {
+    let model_with = |net| -> Result<Model, TaskError> {
         let detector = Detector { net, fault_types: fault_types.clone(), layout };
         let role = Emphasize::new(predictor.clone(), Judge::Detector(detector), Some(spread.clone()), drift.clone())?;
         trace_model(name, rows, role, background.clone())
@@ -459,7 +464,7 @@ pub fn supervised_model(
 }
 
 /// A trace model: the predictor's expectation under an emphasise role.
-fn trace_model(name: &str, rows: ArrayView2<f32>, role: Emphasize, background: Vec<f32>) -> Result<Model, Error> {
+fn trace_model(name: &str, rows: ArrayView2<f32>, role: Emphasize, background: Vec<f32>) -> Result<Model, TaskError> {
     let input = Input::new(Shape::new(1, rows.ncols())?, value_range(rows), background)?;
     Ok(Model::new(name, input, Role::Emphasize(role))?)
 }
@@ -471,7 +476,7 @@ fn stream_inputs(
     rows: ArrayView2<f32>,
     labels: &[Option<usize>],
     jittered: &Jittered,
-) -> Result<(Array2<f32>, Vec<usize>), Error> {
+) -> Result<(Array2<f32>, Vec<usize>), TaskError> {
     let Role::Emphasize(role) = model.role() else {
         return Ok((Array2::zeros((0, detector_width(rows.ncols(), false))), Vec::new()));
     };
@@ -503,10 +508,10 @@ pub const CALIBRATION_SHARE: f32 = 0.25;
 /// An unlabelled emphasis model: every row is taken as normal. The prediction net trains on the
 /// first rows; the residual spread comes from them too; the fault score is calibrated on the
 /// rest, stepping through them as a stream would.
-pub fn unsupervised_model(name: &str, rows: ArrayView2<f32>, budget: &Budget) -> Result<Model, Error> {
+pub fn unsupervised_model(name: &str, rows: ArrayView2<f32>, budget: &Budget) -> Result<Model, TaskError> {
     let held_out = ((rows.nrows() as f32 * CALIBRATION_SHARE).round() as usize).max(2);
     if rows.nrows() < held_out + 3 {
-        return Err(Error::Usage(format!("an unlabelled model needs at least {} rows", held_out + 3)));
+        return Err(TaskError::TooFew { what: "rows for an unlabelled model".into(), need: held_out + 3, got: rows.nrows() });
     }
     let split = rows.nrows() - held_out;
     let train = rows.slice(ndarray::s![..split, ..]);
@@ -522,7 +527,7 @@ pub fn unsupervised_model(name: &str, rows: ArrayView2<f32>, budget: &Budget) ->
 
 /// The difference statistic of rows `from..`, stepping through them as a stream that started
 /// at row `from − 1` (the model has no calibration yet, so every row feeds the expectation).
-fn calibration_statistics(model: &Model, rows: ArrayView2<f32>, from: usize) -> Result<Vec<f32>, Error> {
+fn calibration_statistics(model: &Model, rows: ArrayView2<f32>, from: usize) -> Result<Vec<f32>, TaskError> {
     let Role::Emphasize(role) = model.role() else { return Ok(Vec::new()) };
     let mut state = step(model, &RoleState::new(model), &rows.row(from - 1).to_vec())?.state;
     let mut statistics = Vec::with_capacity(rows.nrows() - from);
