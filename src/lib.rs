@@ -5,6 +5,7 @@
 //! applications on generated and user data; `stream` keeps per-stream state; `server` is the
 //! thin HTTP/WebSocket layer; `cli` is what `main.rs` dispatches to.
 
+pub mod auth;
 pub mod builtin;
 pub mod cli;
 pub mod dataset;
