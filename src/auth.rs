@@ -60,10 +60,10 @@ impl fmt::Display for Scope {
 
 /// Who is asking: a token of the file (named by its file and line, never by the token) or,
 /// without a token file, `anonymous` with every scope. Cheap to clone.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
 pub struct Principal(Arc<PrincipalInner>);
 
-#[derive(Debug, PartialEq, Eq)]
+#[derive(Debug, PartialEq, Eq, Hash)]
 struct PrincipalInner {
     name: String,
     scopes: u8,
@@ -178,9 +178,10 @@ impl Tokens {
             if !(MIN_TOKEN_LEN..=MAX_TOKEN_LEN).contains(&token.len()) {
                 return Err(bad(format!("a token is {MIN_TOKEN_LEN} to {MAX_TOKEN_LEN} characters")));
             }
-            // Characters that fit a bearer token, a WebSocket subprotocol and a query string alike.
-            if !token.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'-' | b'.' | b'_' | b'~' | b'+')) {
-                return Err(bad("a token is made of A-Z a-z 0-9 - . _ ~ +".into()));
+            // Characters that fit a bearer token, a WebSocket subprotocol and a query string
+            // alike, with nothing to escape.
+            if !token.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'-' | b'.' | b'_' | b'~')) {
+                return Err(bad("a token is made of A-Z a-z 0-9 - . _ ~".into()));
             }
             let mut bits = 0u8;
             for name in scopes.split(',') {

@@ -5,6 +5,7 @@ use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 
 use super::wire::ErrorBody;
+use crate::auth::AuthError;
 use crate::filter::FrameError;
 use crate::stream::StreamError;
 
@@ -47,6 +48,26 @@ pub enum ApiError {
     NotWebSocket,
     #[error("the server is busy; retry after {RETRY_AFTER_SECONDS} s")]
     Overloaded,
+    #[error("the server holds as many connections as it may; retry after {RETRY_AFTER_SECONDS} s")]
+    TooManyConnections,
+    #[error("this token's frame rate is used up; retry after {seconds} s")]
+    RateLimited { seconds: u32 },
+    /// A missing or unknown token, or a missing scope. (A stream outside the token's prefix is
+    /// answered as [`ApiError::StreamNotFound`].)
+    #[error(transparent)]
+    Auth(AuthError),
+    #[error("requests from origin {0:?} are not allowed (--allowed-origins)")]
+    OriginNotAllowed(String),
+    #[error("host {0:?} is not served here (--allowed-hosts)")]
+    HostNotAllowed(String),
+    #[error("the body did not arrive within {seconds} s")]
+    BodyTimeout { seconds: f64 },
+    #[error("malformed request line or headers")]
+    BadRequest,
+    #[error("the request line is longer than 65534 bytes")]
+    UriTooLong,
+    #[error("the request headers are too large")]
+    HeadersTooLarge,
     #[error("the server is not ready: {0}")]
     NotReady(&'static str),
     #[error("internal error")]
@@ -81,6 +102,18 @@ impl ApiError {
             ApiError::MethodNotAllowed => "method_not_allowed",
             ApiError::NotWebSocket => "not_websocket",
             ApiError::Overloaded => "overloaded",
+            ApiError::TooManyConnections => "too_many_connections",
+            ApiError::RateLimited { .. } => "rate_limited",
+            ApiError::Auth(AuthError::Missing | AuthError::Invalid) => "unauthorized",
+            ApiError::Auth(AuthError::Forbidden(_)) => "forbidden",
+            // Only reached if a caller forgot to answer it as a missing stream.
+            ApiError::Auth(AuthError::Hidden) => "stream_not_found",
+            ApiError::OriginNotAllowed(_) => "origin_not_allowed",
+            ApiError::HostNotAllowed(_) => "host_not_allowed",
+            ApiError::BodyTimeout { .. } => "body_timeout",
+            ApiError::BadRequest => "bad_request",
+            ApiError::UriTooLong => "uri_too_long",
+            ApiError::HeadersTooLarge => "headers_too_large",
             ApiError::NotReady(_) => "not_ready",
             ApiError::Internal => "internal",
         }
@@ -93,7 +126,13 @@ impl ApiError {
             "unsupported_media_type" => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             "body_too_large" => StatusCode::PAYLOAD_TOO_LARGE,
             "method_not_allowed" => StatusCode::METHOD_NOT_ALLOWED,
-            "overloaded" | "not_ready" => StatusCode::SERVICE_UNAVAILABLE,
+            "overloaded" | "not_ready" | "too_many_connections" => StatusCode::SERVICE_UNAVAILABLE,
+            "unauthorized" => StatusCode::UNAUTHORIZED,
+            "forbidden" | "origin_not_allowed" | "host_not_allowed" => StatusCode::FORBIDDEN,
+            "rate_limited" => StatusCode::TOO_MANY_REQUESTS,
+            "body_timeout" => StatusCode::REQUEST_TIMEOUT,
+            "uri_too_long" => StatusCode::URI_TOO_LONG,
+            "headers_too_large" => StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE,
             "internal" => StatusCode::INTERNAL_SERVER_ERROR,
             _ => StatusCode::BAD_REQUEST,
         }
@@ -107,14 +146,36 @@ impl ApiError {
     }
 }
 
+/// The `code` of an error reply, as a response extension.
+#[derive(Clone, Copy, Debug)]
+pub struct ErrorCode(pub &'static str);
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let status = self.status();
         let mut response =
             (status, [(header::CONTENT_TYPE, HeaderValue::from_static("application/json"))], self.to_json()).into_response();
-        if status == StatusCode::SERVICE_UNAVAILABLE {
-            response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(RETRY_AFTER_SECONDS));
+        let headers = response.headers_mut();
+        match &self {
+            ApiError::RateLimited { seconds } => {
+                headers.insert(header::RETRY_AFTER, HeaderValue::from(*seconds));
+            }
+            _ if status == StatusCode::SERVICE_UNAVAILABLE => {
+                headers.insert(header::RETRY_AFTER, HeaderValue::from(RETRY_AFTER_SECONDS));
+            }
+            ApiError::Auth(AuthError::Missing) => {
+                headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+            }
+            ApiError::Auth(AuthError::Invalid) => {
+                headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer error=\"invalid_token\""));
+            }
+            ApiError::Auth(AuthError::Forbidden(_)) => {
+                headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer error=\"insufficient_scope\""));
+            }
+            _ => {}
         }
+        // The code, for the access log (see `access`).
+        response.extensions_mut().insert(ErrorCode(self.code()));
         response
     }
 }

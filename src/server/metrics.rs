@@ -5,15 +5,10 @@
 use std::collections::HashMap;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
-use std::time::Instant;
 
-use axum::extract::{MatchedPath, Request, State};
-use axum::middleware::Next;
-use axum::response::Response;
 use metrics::{Counter, Gauge, Histogram, Key, Label, Metadata, Recorder};
 use metrics_exporter_prometheus::{PrometheusBuilder, PrometheusHandle, PrometheusRecorder};
 
-use super::App;
 use crate::stream::{Catalog, Store};
 
 /// A frame whose fault score reaches this counts as a fault alarm.
@@ -53,6 +48,7 @@ pub struct Metrics {
     ws_message_seconds: Histogram,
     ws_connections: Gauge,
     active_streams: Gauge,
+    step_queue: Gauge,
     evicted_idle: Counter,
     evicted_capacity: Counter,
 }
@@ -87,6 +83,7 @@ impl Metrics {
             ws_message_seconds: recorder.register_histogram(&Key::from_name("expectd_ws_message_duration_seconds"), &METADATA),
             ws_connections: recorder.register_gauge(&Key::from_name("expectd_ws_connections"), &METADATA),
             active_streams: recorder.register_gauge(&Key::from_name("expectd_active_streams"), &METADATA),
+            step_queue: recorder.register_gauge(&Key::from_name("expectd_step_queue"), &METADATA),
             evicted_idle: evicted("idle"),
             evicted_capacity: evicted("capacity"),
             recorder,
@@ -120,7 +117,7 @@ impl Metrics {
         &self.ws_connections
     }
 
-    fn request(&self, route: &str, method: &str, status: u16, seconds: f64) {
+    pub fn request(&self, route: &str, method: &str, status: u16, seconds: f64) {
         let labels = vec![
             Label::new("route", route.to_owned()),
             Label::new("method", method.to_owned()),
@@ -130,8 +127,27 @@ impl Metrics {
         self.recorder.register_histogram(&key, &METADATA).record(seconds);
     }
 
-    /// The text exposition, with the store's figures read now.
-    pub fn render(&self, store: &Store) -> String {
+    /// The connection counts of one listener (`data` or `admin`).
+    pub fn connections(&self, listener: &'static str) -> Arc<Connections> {
+        let labels = |extra: Option<(&'static str, &'static str)>| {
+            let mut labels = vec![Label::new("listener", listener)];
+            labels.extend(extra.map(|(k, v)| Label::new(k, v)));
+            labels
+        };
+        let counter = |name: &'static str, labels: Vec<Label>| self.recorder.register_counter(&Key::from_parts(name, labels), &METADATA);
+        Arc::new(Connections {
+            open: self.recorder.register_gauge(&Key::from_parts("expectd_connections", labels(None)), &METADATA),
+            refused: counter("expectd_connections_refused_total", labels(None)),
+            closed: CLOSE_REASONS
+                .iter()
+                .map(|&reason| (reason, counter("expectd_connections_closed_total", labels(Some(("reason", reason))))))
+                .collect(),
+        })
+    }
+
+    /// The text exposition, with the store's and the step queue's figures read now.
+    pub fn render(&self, store: &Store, queued: usize) -> String {
+        self.step_queue.set(queued as f64);
         self.active_streams.set(store.len() as f64);
         self.evicted_idle.absolute(store.counters().evicted_idle.load(Ordering::Relaxed));
         self.evicted_capacity.absolute(store.counters().evicted_capacity.load(Ordering::Relaxed));
@@ -139,19 +155,40 @@ impl Metrics {
     }
 }
 
-/// Times every matched request, labelled by its route template.
-pub async fn track(State(app): State<Arc<App>>, request: Request, next: Next) -> Response {
-    let start = Instant::now();
-    let route = request.extensions().get::<MatchedPath>().map(|p| p.as_str().to_owned());
-    let method = request.method().clone();
-    let response = next.run(request).await;
-    let route = route.as_deref().unwrap_or("unmatched");
-    let (status, seconds) = (response.status(), start.elapsed().as_secs_f64());
-    app.metrics.request(route, method.as_str(), status.as_u16(), seconds);
-    if status == axum::http::StatusCode::INTERNAL_SERVER_ERROR {
-        tracing::warn!(route, %method, status = status.as_u16(), seconds, "Request failed.");
-    } else {
-        tracing::trace!(route, %method, status = status.as_u16(), seconds, "Request.");
+/// Why the server closes a connection before its client does: the listener's timeouts and the
+/// malformed requests hyper refuses by itself.
+const CLOSE_REASONS: &[&str] =
+    &["header_timeout", "idle_timeout", "send_timeout", "tls_handshake", "bad_request", "uri_too_long", "headers_too_large"];
+
+/// One listener's connections: open now, refused at the cap, closed by the server and why.
+pub struct Connections {
+    open: Gauge,
+    refused: Counter,
+    closed: Vec<(&'static str, Counter)>,
+}
+
+impl Connections {
+    /// Counts a connection as open until the returned guard drops.
+    pub fn opened(&self) -> OpenConnection {
+        self.open.increment(1);
+        OpenConnection(self.open.clone())
     }
-    response
+
+    pub fn refused(&self) {
+        self.refused.increment(1);
+    }
+
+    pub fn closed(&self, reason: &str) {
+        if let Some((_, counter)) = self.closed.iter().find(|(r, _)| *r == reason) {
+            counter.increment(1);
+        }
+    }
+}
+
+pub struct OpenConnection(Gauge);
+
+impl Drop for OpenConnection {
+    fn drop(&mut self) {
+        self.0.decrement(1);
+    }
 }

@@ -3,13 +3,20 @@
 //! same `filter::step` as `expectd score` and `expectd filter`.
 //!
 //! `run(listener, config, shutdown)` takes its listener and shutdown signal as arguments, so
-//! tests run the real server in-process on `127.0.0.1:0`.
+//! tests run the real server in-process on `127.0.0.1:0`. Connections are kept by `listen`
+//! (caps, timeouts, TLS), requests admitted by `access` (tokens, Host, Origin) and logged by
+//! `access_log`; frames are stepped on the `pool`'s threads.
 
+mod access;
+mod access_log;
 mod error;
 mod floats;
 mod frame_json;
+mod listen;
 mod metrics;
+mod pool;
 mod routes;
+pub mod tls;
 mod view;
 pub mod wire;
 mod ws;
@@ -17,8 +24,10 @@ mod ws;
 pub use error::{ApiError, RETRY_AFTER_SECONDS};
 pub use metrics::FAULT_ALARM_SCORE;
 
-use std::future::{Future, IntoFuture};
+use std::future::Future;
+use std::io::IsTerminal;
 use std::net::SocketAddr;
+use std::num::NonZeroU32;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
@@ -27,10 +36,13 @@ use axum::extract::DefaultBodyLimit;
 use axum::routing::{get, post};
 use axum::Router;
 use tokio::net::TcpListener;
-use tokio::sync::{watch, Semaphore};
+use tokio::sync::watch;
 use tower_http::catch_panic::CatchPanicLayer;
 use tracing::{error, info, warn};
 
+use self::listen::{Listener, Timeouts};
+use self::tls::{Tls, TlsError};
+use crate::auth::TokenFileError;
 use crate::stream::{Catalog, SnapshotError, Store, StoreConfig};
 use crate::{builtin, modelfile::ModelFileError, Error};
 
@@ -39,6 +51,18 @@ pub const DEFAULT_MAX_STREAMS: usize = 100_000;
 pub const DEFAULT_IDLE_TTL_SECONDS: u64 = 3600;
 pub const DEFAULT_MAX_BODY: usize = 1 << 20;
 pub const DEFAULT_MAX_INFLIGHT: usize = 1024;
+pub const DEFAULT_MAX_CONNECTIONS: usize = 1024;
+pub const DEFAULT_HEADER_TIMEOUT_SECONDS: f64 = 10.0;
+pub const DEFAULT_BODY_TIMEOUT_SECONDS: f64 = 30.0;
+pub const DEFAULT_IDLE_TIMEOUT_SECONDS: f64 = 60.0;
+pub const DEFAULT_WS_IDLE_TIMEOUT_SECONDS: f64 = 120.0;
+/// Connections the admin listener keeps (probes and a scraper need few).
+pub const ADMIN_MAX_CONNECTIONS: usize = 32;
+/// File descriptors kept back from the data listener's cap: the admin listener's, and room
+/// for snapshots, model files, the runtime and the step threads.
+const RESERVED_FDS: u64 = ADMIN_MAX_CONNECTIONS as u64 + 32;
+/// How often the TLS files are checked for a change.
+const TLS_CHECK_EVERY: Duration = Duration::from_secs(2);
 pub const DEFAULT_SNAPSHOT_EVERY_SECONDS: u64 = 60;
 pub const DEFAULT_SHUTDOWN_GRACE_SECONDS: u64 = 10;
 /// Frames of one stream that may wait for it at once before more get 503.
@@ -78,10 +102,61 @@ pub struct ServeArgs {
     /// Largest request body or WebSocket message, in bytes.
     #[arg(long, env = "EXPECTD_MAX_BODY", default_value_t = DEFAULT_MAX_BODY)]
     pub max_body: usize,
-    /// Most frames processed at once; more get 503 with Retry-After (an `overloaded` error
-    /// message on a WebSocket).
+    /// Most frames waiting for a step thread; more get 503 with Retry-After at once (an
+    /// `overloaded` error message on a WebSocket).
     #[arg(long, env = "EXPECTD_MAX_INFLIGHT", default_value_t = DEFAULT_MAX_INFLIGHT)]
     pub max_inflight: usize,
+    /// Threads that decode and step frames (default: one per core).
+    #[arg(long, env = "EXPECTD_STEP_THREADS")]
+    pub step_threads: Option<usize>,
+    /// Token file: one `TOKEN SCOPES [PREFIX]` per line (scopes from read, write, admin,
+    /// metrics). Read again on SIGHUP. Without it every client may do everything, so only a
+    /// loopback --addr is served unless --insecure-no-auth.
+    #[arg(long, env = "EXPECTD_AUTH_TOKENS")]
+    pub auth_tokens: Option<PathBuf>,
+    /// Serve a non-loopback --addr without --auth-tokens.
+    #[arg(long, env = "EXPECTD_INSECURE_NO_AUTH")]
+    pub insecure_no_auth: bool,
+    /// PEM certificate chain: serve HTTPS and WSS (with --tls-key). Read again on SIGHUP and
+    /// when the file changes.
+    #[arg(long, env = "EXPECTD_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, env = "EXPECTD_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// A second, plain-HTTP listener for /healthz, /readyz and /metrics (no token needed), which
+    /// answers however busy the data port is.
+    #[arg(long, env = "EXPECTD_ADMIN_ADDR")]
+    pub admin_addr: Option<SocketAddr>,
+    /// Most open connections on --addr, WebSockets included (kept below the open-files limit);
+    /// more get 503.
+    #[arg(long, env = "EXPECTD_MAX_CONNECTIONS", default_value_t = DEFAULT_MAX_CONNECTIONS)]
+    pub max_connections: usize,
+    /// Seconds a client has to send a request's headers.
+    #[arg(long, env = "EXPECTD_HEADER_TIMEOUT", value_parser = seconds, default_value_t = DEFAULT_HEADER_TIMEOUT_SECONDS)]
+    pub header_timeout: f64,
+    /// Seconds a client has to send a frame's body.
+    #[arg(long, env = "EXPECTD_BODY_TIMEOUT", value_parser = seconds, default_value_t = DEFAULT_BODY_TIMEOUT_SECONDS)]
+    pub body_timeout: f64,
+    /// Seconds a keep-alive connection may sit idle between requests (and a reply may wait for
+    /// a client that reads nothing).
+    #[arg(long, env = "EXPECTD_IDLE_TIMEOUT", value_parser = seconds, default_value_t = DEFAULT_IDLE_TIMEOUT_SECONDS)]
+    pub idle_timeout: f64,
+    /// Seconds a WebSocket may go without a message (pings count) before it is closed.
+    #[arg(long, env = "EXPECTD_WS_IDLE_TIMEOUT", value_parser = seconds, default_value_t = DEFAULT_WS_IDLE_TIMEOUT_SECONDS)]
+    pub ws_idle_timeout: f64,
+    /// Browser origins allowed besides the server's own, comma-separated (`*`: any). Requests
+    /// without an Origin header (curl, servers) are not affected.
+    #[arg(long, env = "EXPECTD_ALLOWED_ORIGINS", value_delimiter = ',')]
+    pub allowed_origins: Vec<String>,
+    /// Host names served besides IP literals and localhost, comma-separated. Without tokens
+    /// nothing else is served (DNS rebinding); with tokens, any Host unless this lists some.
+    #[arg(long, env = "EXPECTD_ALLOWED_HOSTS", value_delimiter = ',')]
+    pub allowed_hosts: Vec<String>,
+    /// Frames per second each token (without tokens: each peer address) may send; more get
+    /// 429 with Retry-After.
+    #[arg(long, env = "EXPECTD_RATE_LIMIT")]
+    pub rate_limit: Option<NonZeroU32>,
     /// Seconds in-flight requests get to finish on SIGTERM/SIGINT.
     #[arg(long, env = "EXPECTD_SHUTDOWN_GRACE", default_value_t = DEFAULT_SHUTDOWN_GRACE_SECONDS)]
     pub shutdown_grace: u64,
@@ -90,6 +165,14 @@ pub struct ServeArgs {
     pub workers: Option<usize>,
     #[arg(long, env = "EXPECTD_LOG_FORMAT", value_enum, default_value_t = LogFormat::Human)]
     pub log_format: LogFormat,
+}
+
+/// A non-negative number of seconds.
+fn seconds(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(s) if s > 0.0 && s.is_finite() => Ok(s),
+        _ => Err(format!("{text:?} is not a positive number of seconds")),
+    }
 }
 
 /// What `run` needs; `ServeArgs` without the process-level parts (address, logging, threads).
@@ -102,7 +185,25 @@ pub struct ServerConfig {
     pub store: StoreConfig,
     pub max_body: usize,
     pub max_inflight: usize,
+    pub step_threads: usize,
     pub shutdown_grace: Duration,
+    pub auth_tokens: Option<PathBuf>,
+    pub insecure_no_auth: bool,
+    /// Certificate chain and key files.
+    pub tls: Option<(PathBuf, PathBuf)>,
+    pub admin_addr: Option<SocketAddr>,
+    pub max_connections: usize,
+    pub header_timeout: Duration,
+    pub body_timeout: Duration,
+    pub idle_timeout: Duration,
+    pub ws_idle_timeout: Duration,
+    pub allowed_origins: Vec<String>,
+    pub allowed_hosts: Vec<String>,
+    pub rate_limit: Option<NonZeroU32>,
+}
+
+fn cores() -> usize {
+    std::thread::available_parallelism().map_or(2, |n| n.get())
 }
 
 impl Default for ServerConfig {
@@ -119,7 +220,20 @@ impl Default for ServerConfig {
             },
             max_body: DEFAULT_MAX_BODY,
             max_inflight: DEFAULT_MAX_INFLIGHT,
+            step_threads: cores(),
             shutdown_grace: Duration::from_secs(DEFAULT_SHUTDOWN_GRACE_SECONDS),
+            auth_tokens: None,
+            insecure_no_auth: false,
+            tls: None,
+            admin_addr: None,
+            max_connections: DEFAULT_MAX_CONNECTIONS,
+            header_timeout: Duration::from_secs_f64(DEFAULT_HEADER_TIMEOUT_SECONDS),
+            body_timeout: Duration::from_secs_f64(DEFAULT_BODY_TIMEOUT_SECONDS),
+            idle_timeout: Duration::from_secs_f64(DEFAULT_IDLE_TIMEOUT_SECONDS),
+            ws_idle_timeout: Duration::from_secs_f64(DEFAULT_WS_IDLE_TIMEOUT_SECONDS),
+            allowed_origins: Vec::new(),
+            allowed_hosts: Vec::new(),
+            rate_limit: None,
         }
     }
 }
@@ -134,7 +248,20 @@ impl From<&ServeArgs> for ServerConfig {
             store: StoreConfig { max_streams: a.max_streams, idle_ttl: Duration::from_secs(a.idle_ttl), ..defaults.store },
             max_body: a.max_body,
             max_inflight: a.max_inflight,
+            step_threads: a.step_threads.filter(|&n| n > 0).unwrap_or(defaults.step_threads),
             shutdown_grace: Duration::from_secs(a.shutdown_grace),
+            auth_tokens: a.auth_tokens.clone(),
+            insecure_no_auth: a.insecure_no_auth,
+            tls: a.tls_cert.clone().zip(a.tls_key.clone()),
+            admin_addr: a.admin_addr,
+            max_connections: a.max_connections,
+            header_timeout: Duration::from_secs_f64(a.header_timeout),
+            body_timeout: Duration::from_secs_f64(a.body_timeout),
+            idle_timeout: Duration::from_secs_f64(a.idle_timeout),
+            ws_idle_timeout: Duration::from_secs_f64(a.ws_idle_timeout),
+            allowed_origins: a.allowed_origins.clone(),
+            allowed_hosts: a.allowed_hosts.clone(),
+            rate_limit: a.rate_limit,
         }
     }
 }
@@ -149,8 +276,19 @@ pub enum ServerError {
     Metrics(String),
     #[error("{what}: {source}")]
     Io { what: String, source: std::io::Error },
-    #[error("--max-streams, --max-body and --max-inflight must be at least 1")]
+    #[error("--max-streams, --max-body, --max-inflight and --max-connections must be at least 1")]
     Config,
+    #[error(transparent)]
+    Tokens(#[from] TokenFileError),
+    #[error("TLS: {0}")]
+    Tls(#[from] TlsError),
+    #[error(
+        "refusing to serve {0} without --auth-tokens: anyone who reaches it could read and delete every stream \
+         (give a token file, listen on a loopback address, or pass --insecure-no-auth)"
+    )]
+    OpenToNetwork(SocketAddr),
+    #[error("--admin-addr {0} is the data address")]
+    AdminIsData(SocketAddr),
 }
 
 /// What every handler shares.
@@ -158,24 +296,58 @@ pub struct App {
     catalog: Catalog,
     store: Store,
     metrics: metrics::Metrics,
+    access: access::Access,
+    pool: pool::StepPool,
+    log_throttle: access_log::Throttle,
     max_body: usize,
-    inflight: Semaphore,
+    body_timeout: Duration,
+    ws_idle_timeout: Duration,
     /// Becomes `true` when shutdown begins.
     shutdown: watch::Receiver<bool>,
 }
 
+/// Every route, on the data listener.
 fn router(app: Arc<App>) -> Router {
-    Router::new()
+    let health = health_routes();
+    let routes = Router::new()
         .route("/v1/streams/{stream}/frames", post(routes::post_frame))
         .route("/v1/streams/{stream}/ws", get(ws::upgrade))
         .route("/v1/streams/{stream}/view.png", get(routes::view))
         .route("/v1/streams/{stream}", get(routes::get_stream).delete(routes::delete_stream))
         .route("/v1/streams", get(routes::list_streams))
         .route("/v1/models", get(routes::models))
+        .merge(health)
+        .route_layer(axum::middleware::from_fn_with_state(app.clone(), access::admit));
+    finish(routes, app)
+}
+
+/// `/healthz`, `/readyz` and `/metrics`: on the data listener (behind `access`), and alone on
+/// the admin listener, which needs no token.
+fn health_routes() -> Router<Arc<App>> {
+    Router::new()
         .route("/healthz", get(routes::healthz))
         .route("/readyz", get(routes::readyz))
         .route("/metrics", get(routes::metrics))
-        .route_layer(axum::middleware::from_fn_with_state(app.clone(), metrics::track))
+}
+
+fn admin_router(app: Arc<App>) -> Router {
+    let routes = health_routes().route_layer(axum::middleware::from_fn(remember_route));
+    finish(routes, app)
+}
+
+/// The matched route, on the response, for the access log (the data listener's `access::admit`
+/// does this there).
+async fn remember_route(request: axum::extract::Request, next: axum::middleware::Next) -> axum::response::Response {
+    let matched = request.extensions().get::<axum::extract::MatchedPath>().cloned();
+    let mut response = next.run(request).await;
+    if let Some(m) = matched {
+        response.extensions_mut().insert(m);
+    }
+    response
+}
+
+fn finish(routes: Router<Arc<App>>, app: Arc<App>) -> Router {
+    routes
         .fallback(routes::not_found)
         .method_not_allowed_fallback(routes::method_not_allowed)
         .layer(DefaultBodyLimit::max(app.max_body))
@@ -183,7 +355,28 @@ fn router(app: Arc<App>) -> Router {
             error!("Handler panicked.");
             axum::response::IntoResponse::into_response(ApiError::Internal)
         }))
+        .layer(axum::middleware::from_fn_with_state(app.clone(), access_log::record))
         .with_state(app)
+}
+
+/// The data listener's connection cap: `wanted`, or less if the open-files limit (raised to
+/// its hard maximum first) would not leave room for everything else.
+fn connection_cap(wanted: usize) -> usize {
+    use rustix::process::{getrlimit, setrlimit, Resource};
+    let mut limit = getrlimit(Resource::Nofile);
+    if limit.current < limit.maximum {
+        limit.current = limit.maximum;
+        // Not allowed everywhere; the limit as it was is then what there is.
+        let _ = setrlimit(Resource::Nofile, limit.clone());
+        limit = getrlimit(Resource::Nofile);
+    }
+    let Some(files) = limit.current else { return wanted };
+    let room = files.saturating_sub(RESERVED_FDS).max(1);
+    if (wanted as u64) > room {
+        warn!(max_connections = wanted, open_files_limit = files, serving = room, "The open-files limit lowers --max-connections.");
+        return room as usize;
+    }
+    wanted
 }
 
 /// Serves on `listener` until `shutdown` resolves, then lets in-flight requests finish (up to
@@ -193,9 +386,25 @@ pub async fn run(
     config: ServerConfig,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<(), ServerError> {
-    if config.store.max_streams == 0 || config.max_body == 0 || config.max_inflight == 0 {
+    if config.store.max_streams == 0 || config.max_body == 0 || config.max_inflight == 0 || config.max_connections == 0 {
         return Err(ServerError::Config);
     }
+    let addr = listener.local_addr().map_err(|source| ServerError::Io { what: "listener".into(), source })?;
+    let access = access::Access::new(
+        config.auth_tokens.clone(),
+        &config.allowed_origins,
+        &config.allowed_hosts,
+        config.rate_limit,
+    )?;
+    if !access.tokens().required() && !addr.ip().is_loopback() && !config.insecure_no_auth {
+        return Err(ServerError::OpenToNetwork(addr));
+    }
+    let tls = config.tls.as_ref().map(|(cert, key)| Tls::load(cert, key)).transpose()?.map(Arc::new);
+    let admin = match config.admin_addr {
+        Some(a) if a == addr => return Err(ServerError::AdminIsData(a)),
+        Some(a) => Some(TcpListener::bind(a).await.map_err(|source| ServerError::Io { what: format!("binding {a}"), source })?),
+        None => None,
+    };
     let catalog = Catalog::new(builtin::models(config.models_dir.as_deref())?)?;
     let store = Store::new(config.store);
     if let Some(path) = config.snapshot.as_ref().filter(|p| p.exists()) {
@@ -204,29 +413,57 @@ pub async fn run(
     }
     let metrics = metrics::Metrics::new(&catalog).map_err(ServerError::Metrics)?;
     let (stop, stopping) = watch::channel(false);
+    let pool = pool::StepPool::new(config.step_threads, config.max_inflight)
+        .map_err(|source| ServerError::Io { what: "step threads".into(), source })?;
+    let timeouts = Timeouts { header: config.header_timeout, idle: config.idle_timeout };
+    let data = Listener {
+        tcp: listener,
+        tls: tls.clone(),
+        max_connections: connection_cap(config.max_connections),
+        timeouts,
+        metrics: metrics.connections("data"),
+    };
+    let admin = admin.map(|tcp| Listener {
+        tcp,
+        tls: None,
+        max_connections: ADMIN_MAX_CONNECTIONS,
+        timeouts,
+        metrics: metrics.connections("admin"),
+    });
     let app = Arc::new(App {
         catalog,
         store: store.clone(),
         metrics,
+        access,
+        pool,
+        log_throttle: access_log::Throttle::default(),
         max_body: config.max_body,
-        inflight: Semaphore::new(config.max_inflight),
+        body_timeout: config.body_timeout,
+        ws_idle_timeout: config.ws_idle_timeout,
         shutdown: stopping.clone(),
     });
-    let addr = listener.local_addr().map_err(|source| ServerError::Io { what: "listener".into(), source })?;
-    info!(%addr, models = app.catalog.len(), "Serving.");
+    let admin_addr = admin.as_ref().and_then(|a| a.tcp.local_addr().ok());
+    info!(
+        %addr,
+        admin = admin_addr.map(|a| a.to_string()).unwrap_or_default(),
+        tls = tls.is_some(),
+        tokens = app.access.tokens().required(),
+        max_connections = data.max_connections,
+        models = app.catalog.len(),
+        "Serving."
+    );
 
-    let sweeper = tokio::spawn(sweep_every(store.clone(), sweep_interval(config.store.idle_ttl), stopping.clone()));
+    let sweeper = tokio::spawn(sweep_every(app.clone(), sweep_interval(config.store.idle_ttl), stopping.clone()));
     let snapshotter = match (&config.snapshot, config.snapshot_every) {
         (Some(path), Some(every)) => Some(tokio::spawn(snapshot_every(store.clone(), path.clone(), every, stopping.clone()))),
         _ => None,
     };
-
-    let server = axum::serve(listener, router(app)).with_graceful_shutdown(stopped(stopping.clone())).into_future();
+    let reloader = tokio::spawn(reload_on_change(app.clone(), tls, stopping.clone()));
+    let admin_server = admin.map(|admin| tokio::spawn(listen::serve(admin, admin_router(app.clone()), stopping.clone())));
+    let server = listen::serve(data, router(app), stopping.clone());
     tokio::pin!(server);
     tokio::select! {
-        result = &mut server => {
-            result.map_err(|source| ServerError::Io { what: "serving".into(), source })?;
-        }
+        () = &mut server => {}
         _ = shutdown => {
             info!("Shutting down.");
             let _ = stop.send(true);
@@ -237,6 +474,10 @@ pub async fn run(
     }
     let _ = stop.send(true);
     sweeper.abort();
+    reloader.abort();
+    if let Some(task) = admin_server {
+        task.abort();
+    }
     if let Some(task) = snapshotter {
         task.abort();
     }
@@ -247,18 +488,58 @@ pub async fn run(
     Ok(())
 }
 
+/// SIGHUP reads the token file and the TLS files again; the TLS files are also read when they
+/// change. A file that fails to load leaves what is in force as it was.
+async fn reload_on_change(app: Arc<App>, tls: Option<Arc<Tls>>, stopping: watch::Receiver<bool>) {
+    #[cfg(unix)]
+    let mut hangup = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup()).ok();
+    let mut tick = tokio::time::interval(TLS_CHECK_EVERY);
+    loop {
+        #[cfg(unix)]
+        let hung_up = async {
+            match hangup.as_mut() {
+                Some(h) => h.recv().await,
+                None => std::future::pending().await,
+            }
+        };
+        #[cfg(not(unix))]
+        let hung_up = std::future::pending::<Option<()>>();
+        let signalled = tokio::select! {
+            _ = hung_up => true,
+            _ = tick.tick() => false,
+            _ = stopped(stopping.clone()) => return,
+        };
+        if signalled {
+            match app.access.reload_tokens() {
+                Ok(true) => info!(tokens = app.access.tokens().required(), "Token file reloaded."),
+                Ok(false) => {}
+                Err(e) => error!(error = %e, "Token file not reloaded; the previous tokens stay in force."),
+            }
+        }
+        if let Some(tls) = &tls {
+            let reloaded = if signalled { tls.reload().map(|()| true) } else { tls.reload_if_changed() };
+            match reloaded {
+                Ok(true) => info!("TLS certificate reloaded."),
+                Ok(false) => {}
+                Err(e) => error!(error = %e, "TLS certificate not reloaded; the previous one is still served."),
+            }
+        }
+    }
+}
+
 fn sweep_interval(idle_ttl: Duration) -> Duration {
     (idle_ttl / 4).clamp(Duration::from_millis(50), Duration::from_secs(5))
 }
 
-async fn sweep_every(store: Store, every: Duration, stopping: watch::Receiver<bool>) {
+async fn sweep_every(app: Arc<App>, every: Duration, stopping: watch::Receiver<bool>) {
     let mut tick = tokio::time::interval(every);
     loop {
         tokio::select! {
             _ = tick.tick() => {}
             _ = stopped(stopping.clone()) => return,
         }
-        let swept = store.clone();
+        app.access.forget_idle_clients();
+        let swept = app.store.clone();
         if let Ok(forgotten) = tokio::task::spawn_blocking(move || swept.sweep()).await {
             if forgotten > 0 {
                 info!(forgotten, "Idle streams forgotten.");
@@ -316,10 +597,18 @@ pub async fn shutdown_signal() {
     }
 }
 
+/// Without `RUST_LOG`: expectd's own lines from INFO, its dependencies' (hyper, tungstenite,
+/// rustls, ...) only from WARN.
+pub const DEFAULT_LOG_FILTER: &str = "warn,expectd=info";
+
 fn init_tracing(format: LogFormat) {
-    let filter =
-        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG_FILTER));
+    // Colour codes only for a person at a terminal, never into a file or a pipe.
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal());
     let _ = match format {
         LogFormat::Human => builder.try_init(),
         LogFormat::Json => builder.json().try_init(),

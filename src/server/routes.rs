@@ -2,19 +2,22 @@
 
 use std::sync::Arc;
 
-use axum::body::Bytes;
-use axum::extract::rejection::{BytesRejection, PathRejection, QueryRejection};
+use axum::body::{Body, Bytes};
+use axum::extract::rejection::{PathRejection, QueryRejection};
 use axum::extract::{Path, Query, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode, Uri};
 use axum::response::{IntoResponse, Response};
+use axum::Extension;
 
 use super::error::ApiError;
+use super::listen::{read_body, Peer};
 use super::metrics::Transport;
 use super::view::{self, Layer};
 use super::wire::{
     Fields, FrameQuery, FrameReply, FrameRequest, ModelList, ModelWire, PageQuery, StreamPage, StreamWire, ViewQuery,
 };
 use super::App;
+use crate::auth::Principal;
 use crate::dataset::{decode_image, image_to_input};
 use crate::stream::{CatalogModel, StreamId};
 
@@ -96,21 +99,27 @@ fn to_json<T: serde::Serialize>(value: &T) -> Result<Response, ApiError> {
 
 pub async fn post_frame(
     State(app): State<Arc<App>>,
+    principal: Option<Extension<Principal>>,
+    peer: Option<Extension<Peer>>,
     path: Result<Path<String>, PathRejection>,
     query_params: Result<Query<FrameQuery>, QueryRejection>,
     headers: HeaderMap,
-    body: Result<Bytes, BytesRejection>,
+    body: Body,
 ) -> Result<Response, ApiError> {
-    let image = headers.get(header::CONTENT_TYPE).is_some_and(|v| v.as_bytes().starts_with(b"image/"));
-    let outcome = if image {
-        // Decoding an image can take milliseconds: keep it off the threads serving other streams.
+    let outcome = async {
+        if let Some(Extension(principal)) = &principal {
+            app.access.admit_frame(principal, peer.map(|Extension(p)| p.0.ip()))?;
+        }
+        let body = read_body(body, app.max_body, app.body_timeout).await?;
+        // Decoding, stepping and encoding run on the step pool; a full queue is a 503 now.
         let worker = app.clone();
-        tokio::task::spawn_blocking(move || frame_request(&worker, path, query_params, &headers, body))
-            .await
-            .unwrap_or(Err(ApiError::Internal))
-    } else {
-        frame_request(&app, path, query_params, &headers, body)
-    };
+        let job = app
+            .pool
+            .try_run(move || frame_request(&worker, path, query_params, &headers, body))
+            .map_err(|_| ApiError::Overloaded)?;
+        job.await.unwrap_or(Err(ApiError::Internal))
+    }
+    .await;
     if let Err(e) = &outcome {
         app.metrics.rejected(e.code());
     }
@@ -122,18 +131,11 @@ fn frame_request(
     path: Result<Path<String>, PathRejection>,
     query_params: Result<Query<FrameQuery>, QueryRejection>,
     headers: &HeaderMap,
-    body: Result<Bytes, BytesRejection>,
+    body: Bytes,
 ) -> Result<String, ApiError> {
-    let _permit = app.inflight.try_acquire().map_err(|_| ApiError::Overloaded)?;
     let id = stream_id(path)?;
     let q = query(query_params)?;
     let fields = Fields::parse(q.fields.as_deref())?;
-    let body = body.map_err(|e| match e {
-        BytesRejection::FailedToBufferBody(_) if e.status() == StatusCode::PAYLOAD_TOO_LARGE => {
-            ApiError::BodyTooLarge { limit: app.max_body }
-        }
-        other => ApiError::BadBody(other.body_text()),
-    })?;
     let content_type = headers.get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("");
     let media = content_type.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
     let (model, seq, body) = match media.as_str() {
@@ -166,6 +168,7 @@ pub async fn delete_stream(State(app): State<Arc<App>>, path: Result<Path<String
 
 pub async fn list_streams(
     State(app): State<Arc<App>>,
+    principal: Option<Extension<Principal>>,
     query_params: Result<Query<PageQuery>, QueryRejection>,
 ) -> Result<Response, ApiError> {
     let q = query(query_params)?;
@@ -173,7 +176,9 @@ pub async fn list_streams(
     if limit == 0 || limit > MAX_PAGE {
         return Err(ApiError::BadQuery(format!("limit must be 1 to {MAX_PAGE}")));
     }
-    let page = app.store.list(q.after.as_deref(), limit);
+    // A token bound to a prefix lists only its own streams.
+    let prefix = principal.as_ref().and_then(|Extension(p)| p.prefix());
+    let page = app.store.list(q.after.as_deref(), prefix, limit);
     let next = if page.len() == limit { page.last().map(|s| s.id.as_str()) } else { None };
     to_json(&StreamPage { streams: page.iter().map(StreamWire::from).collect(), next })
 }
@@ -213,7 +218,7 @@ pub async fn readyz(State(app): State<Arc<App>>) -> Result<Response, ApiError> {
 }
 
 pub async fn metrics(State(app): State<Arc<App>>) -> Response {
-    let text = app.metrics.render(&app.store);
+    let text = app.metrics.render(&app.store, app.pool.queued());
     ([(header::CONTENT_TYPE, HeaderValue::from_static("text/plain; version=0.0.4"))], text).into_response()
 }
 

@@ -431,8 +431,9 @@ impl Store {
         live
     }
 
-    /// Up to `limit` streams whose names sort after `after`, in name order.
-    pub fn list(&self, after: Option<&str>, limit: usize) -> Vec<StreamSummary> {
+    /// Up to `limit` streams whose names sort after `after` (and start with `prefix`), in name
+    /// order.
+    pub fn list(&self, after: Option<&str>, prefix: Option<&str>, limit: usize) -> Vec<StreamSummary> {
         let mut slots: Vec<(StreamId, Arc<Slot>)> = Vec::new();
         for shard in self.shared.shards.iter() {
             let shard = lock(shard);
@@ -440,7 +441,7 @@ impl Store {
                 shard
                     .map
                     .iter()
-                    .filter(|(id, _)| after.is_none_or(|a| id.as_str() > a))
+                    .filter(|(id, _)| after.is_none_or(|a| id.as_str() > a) && prefix.is_none_or(|p| id.as_str().starts_with(p)))
                     .map(|(id, e)| (id.clone(), e.slot.clone())),
             );
         }

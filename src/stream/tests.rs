@@ -103,10 +103,13 @@ fn capacity_evicts_the_least_recently_used_stream() {
     assert!(store.summary(&id("b")).is_none(), "b was the least recently used");
     assert!(["a", "c", "d"].iter().all(|n| store.summary(&id(n)).is_some()));
     assert_eq!(store.counters().evicted_capacity.load(Ordering::Relaxed), 1);
-    let names: Vec<String> = store.list(None, 10).into_iter().map(|s| s.id.as_str().to_string()).collect();
-    assert_eq!(names, ["a", "c", "d"]);
-    let page: Vec<String> = store.list(Some("a"), 1).into_iter().map(|s| s.id.as_str().to_string()).collect();
-    assert_eq!(page, ["c"]);
+    let names = |after, prefix, limit| -> Vec<String> {
+        store.list(after, prefix, limit).into_iter().map(|s| s.id.as_str().to_string()).collect()
+    };
+    assert_eq!(names(None, None, 10), ["a", "c", "d"]);
+    assert_eq!(names(Some("a"), None, 1), ["c"]);
+    assert_eq!(names(None, Some("c"), 10), ["c"]);
+    assert_eq!(names(Some("c"), Some("c"), 10), Vec::<String>::new());
 }
 
 #[test]
