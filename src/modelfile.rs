@@ -55,6 +55,9 @@ pub enum ModelFileError {
     HeaderMismatch { header: String, body: String },
     #[error("invalid model: {0}")]
     Invalid(#[from] ModelError),
+    /// Any of the above, in a file: the error names it.
+    #[error("{path}: {source}")]
+    InFile { path: String, source: Box<ModelFileError> },
 }
 
 pub fn save(model: &Model, path: &Path) -> Result<(), ModelFileError> {
@@ -66,7 +69,7 @@ pub fn save(model: &Model, path: &Path) -> Result<(), ModelFileError> {
 
 pub fn load(path: &Path) -> Result<Model, ModelFileError> {
     let bytes = std::fs::read(path).map_err(|source| ModelFileError::Io { path: path.display().to_string(), source })?;
-    decode(&bytes)
+    decode(&bytes).map_err(|e| ModelFileError::InFile { path: path.display().to_string(), source: Box::new(e) })
 }
 
 pub fn encode(model: &Model) -> Result<Vec<u8>, ModelFileError> {

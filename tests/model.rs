@@ -126,6 +126,13 @@ fn damaged_model_files_give_clear_errors_not_panics() {
         assert!(modelfile::decode(&bytes[..len]).is_err(), "truncated to {len} bytes decoded");
     }
     assert!(matches!(modelfile::load(std::path::Path::new("/nonexistent/x.model")), Err(ModelFileError::Io { .. })));
+    // A damaged file on disk is named in its error.
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("broken.model");
+    std::fs::write(&path, &flipped).expect("write");
+    let err = modelfile::load(&path).expect_err("corrupt");
+    assert!(err.to_string().contains("broken.model"), "{err}");
+    assert!(matches!(err, ModelFileError::InFile { source, .. } if matches!(*source, ModelFileError::Checksum)));
 }
 
 #[test]

@@ -74,7 +74,9 @@ impl Access {
         frames_per_second: Option<NonZeroU32>,
     ) -> Result<Access, TokenFileError> {
         let tokens = tokens_path.as_deref().map(Tokens::load).transpose()?.unwrap_or_else(Tokens::open);
-        let lower = |list: &[String]| list.iter().map(|s| s.trim().trim_end_matches('/').to_ascii_lowercase()).filter(|s| !s.is_empty()).collect();
+        let lower = |list: &[String]| {
+            list.iter().map(|s| s.trim().trim_end_matches('/').to_ascii_lowercase()).filter(|s| !s.is_empty()).collect()
+        };
         Ok(Access {
             tokens: RwLock::new(Arc::new(tokens)),
             tokens_path,
@@ -190,9 +192,11 @@ pub async fn admit(State(app): State<Arc<App>>, mut request: Request, next: Next
         let Some(scope) = scope_of(request.method(), route) else { return Ok(None) };
         // The stream matters only to a token with a prefix; without tokens nothing is looked up.
         let stream = match tokens.required() {
-            true => request.extract_parts::<RawPathParams>().await.ok().and_then(|params| {
-                params.iter().find(|(k, _)| *k == "stream").map(|(_, v)| v.to_string())
-            }),
+            true => request
+                .extract_parts::<RawPathParams>()
+                .await
+                .ok()
+                .and_then(|params| params.iter().find(|(k, _)| *k == "stream").map(|(_, v)| v.to_string())),
             false => None,
         };
         match tokens.check(presented(&request, route == WS_ROUTE), scope, stream.as_deref()) {

@@ -108,7 +108,8 @@ struct Watch {
 
 impl Watch {
     fn new(epoch: Instant) -> Watch {
-        let watch = Watch { epoch, phase: AtomicU8::new(Phase::Head as u8), since_ms: AtomicU64::new(0), stalled_ms: AtomicU64::new(0) };
+        let watch =
+            Watch { epoch, phase: AtomicU8::new(Phase::Head as u8), since_ms: AtomicU64::new(0), stalled_ms: AtomicU64::new(0) };
         watch.since_ms.store(watch.now_ms(), Ordering::Relaxed);
         watch
     }
@@ -500,7 +501,10 @@ mod tests {
         let head = |s: &str| s.as_bytes().to_vec();
         let code = |h: &[u8]| hyper_error(h).map(|e| e.code());
         assert_eq!(code(&head("HTTP/1.1 414 URI Too Long\r\ncontent-length: 0\r\ndate: x\r\n\r\n")), Some("uri_too_long"));
-        assert_eq!(code(&head("HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-length: 0\r\n\r\n")), Some("headers_too_large"));
+        assert_eq!(
+            code(&head("HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-length: 0\r\n\r\n")),
+            Some("headers_too_large")
+        );
         assert_eq!(code(&head("HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n")), Some("bad_request"));
         // Our own errors have bodies; other statuses are not hyper's.
         assert_eq!(code(&head("HTTP/1.1 400 Bad Request\r\ncontent-length: 70\r\n\r\n")), None);

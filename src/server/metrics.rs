@@ -134,7 +134,8 @@ impl Metrics {
             labels.extend(extra.map(|(k, v)| Label::new(k, v)));
             labels
         };
-        let counter = |name: &'static str, labels: Vec<Label>| self.recorder.register_counter(&Key::from_parts(name, labels), &METADATA);
+        let counter =
+            |name: &'static str, labels: Vec<Label>| self.recorder.register_counter(&Key::from_parts(name, labels), &METADATA);
         Arc::new(Connections {
             open: self.recorder.register_gauge(&Key::from_parts("expectd_connections", labels(None)), &METADATA),
             refused: counter("expectd_connections_refused_total", labels(None)),

@@ -373,7 +373,12 @@ fn connection_cap(wanted: usize) -> usize {
     let Some(files) = limit.current else { return wanted };
     let room = files.saturating_sub(RESERVED_FDS).max(1);
     if (wanted as u64) > room {
-        warn!(max_connections = wanted, open_files_limit = files, serving = room, "The open-files limit lowers --max-connections.");
+        warn!(
+            max_connections = wanted,
+            open_files_limit = files,
+            serving = room,
+            "The open-files limit lowers --max-connections."
+        );
         return room as usize;
     }
     wanted
@@ -390,12 +395,8 @@ pub async fn run(
         return Err(ServerError::Config);
     }
     let addr = listener.local_addr().map_err(|source| ServerError::Io { what: "listener".into(), source })?;
-    let access = access::Access::new(
-        config.auth_tokens.clone(),
-        &config.allowed_origins,
-        &config.allowed_hosts,
-        config.rate_limit,
-    )?;
+    let access =
+        access::Access::new(config.auth_tokens.clone(), &config.allowed_origins, &config.allowed_hosts, config.rate_limit)?;
     if !access.tokens().required() && !addr.ip().is_loopback() && !config.insecure_no_auth {
         return Err(ServerError::OpenToNetwork(addr));
     }
@@ -605,10 +606,8 @@ fn init_tracing(format: LogFormat) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG_FILTER));
     // Colour codes only for a person at a terminal, never into a file or a pipe.
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::stderr().is_terminal());
+    let builder =
+        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(std::io::stderr().is_terminal());
     let _ = match format {
         LogFormat::Human => builder.try_init(),
         LogFormat::Json => builder.json().try_init(),

@@ -131,8 +131,11 @@ async fn run(session: Arc<Session>, socket: WebSocket) {
     app.metrics.ws_connections().increment(1);
     let _open = Open(app.clone());
     let opened = Instant::now();
-    let (stream, peer, principal) =
-        (session.id.as_str(), session.peer.map(|p| p.to_string()).unwrap_or_default(), session.principal.as_ref().map_or("", |p| p.name()));
+    let (stream, peer, principal) = (
+        session.id.as_str(),
+        session.peer.map(|p| p.to_string()).unwrap_or_default(),
+        session.principal.as_ref().map_or("", |p| p.name()),
+    );
     info!(stream, peer, principal, "WebSocket opened.");
     let idle = app.ws_idle_timeout;
     let (mut sink, mut incoming) = socket.split();
@@ -221,9 +224,7 @@ impl Session {
             })
             .collect();
         let worker = self.clone();
-        let job = self.app.pool.try_run(move || {
-            admitted.into_iter().map(|input| worker.frame(input)).collect::<Vec<_>>()
-        });
+        let job = self.app.pool.try_run(move || admitted.into_iter().map(|input| worker.frame(input)).collect::<Vec<_>>());
         let results = match job {
             Ok(job) => job.await.unwrap_or_else(|_| (0..count).map(|_| Err(ApiError::Internal)).collect()),
             Err(_) => (0..count).map(|_| Err(ApiError::Overloaded)).collect(),
