@@ -10,6 +10,23 @@ info:
     Numbers in replies are f32 values written as the shortest decimal that reads back to the
     same f32 (a value that is not finite is `null`); JSON frames are read as JSON numbers and
     rounded to f32.
+
+    Access (see the README's "Running it safely"): with `--auth-tokens`, every route but
+    `/healthz` and `/readyz` needs `Authorization: Bearer TOKEN` (a WebSocket upgrade may
+    instead offer the subprotocol `bearer.TOKEN` beside `expectd`, or `?access_token=TOKEN`).
+    Scopes: `read` for the GET routes, `write` for frames (POST and the WebSocket), `admin` for
+    DELETE, `metrics` for `/metrics`. A missing or unknown token is `401 unauthorized` (with
+    `WWW-Authenticate: Bearer`), a missing scope `403 forbidden`; a stream outside the token's
+    prefix is `404 stream_not_found`, the same reply as a stream that does not exist. With or
+    without tokens, a request whose `Origin` is neither the server's own nor in
+    `--allowed-origins` is `403 origin_not_allowed`, and one whose `Host` is not served is
+    `403 host_not_allowed`.
+
+    Limits every route shares: past `--max-connections` a new connection gets
+    `503 too_many_connections` (plain HTTP) with `Retry-After`; a request line over 64 KiB is
+    `414 uri_too_long`, oversized headers `431 headers_too_large`, a malformed request
+    `400 bad_request`, each with the JSON error body. A client slower than `--header-timeout`
+    (headers) or `--idle-timeout` (between requests, or not reading a reply) is disconnected.
 servers:
   - url: http://127.0.0.1:8080
 paths:
@@ -45,10 +62,15 @@ paths:
             application/json:
               schema: { $ref: "#/components/schemas/FrameReply" }
         "400": { $ref: "#/components/responses/Error" }
+        "401": { $ref: "#/components/responses/Unauthorized" }
+        "403": { $ref: "#/components/responses/Forbidden" }
         "404": { $ref: "#/components/responses/Error" }
+        "408": { description: "The body did not arrive within --body-timeout (body_timeout).", content: { application/json: { schema: { $ref: "#/components/schemas/Error" } } } }
         "409": { $ref: "#/components/responses/Error" }
         "413": { $ref: "#/components/responses/Error" }
+        "414": { $ref: "#/components/responses/Error" }
         "415": { $ref: "#/components/responses/Error" }
+        "429": { $ref: "#/components/responses/RateLimited" }
         "503": { $ref: "#/components/responses/Overloaded" }
   /v1/streams/{stream}/ws:
     get:
@@ -56,17 +78,28 @@ paths:
       description: |
         Each text message is a FrameRequest, each binary message a raw little-endian f32 frame
         (model from `?model=`). One reply per frame, in order, each a FrameReply or an Error
-        message; the socket stays open after an error unless the client breaks the protocol.
+        message (`overloaded` when the step queue is full, `rate_limited` past `--rate-limit`);
+        the socket stays open after an error unless the client breaks the protocol. The server
+        selects the subprotocol `expectd` when offered. It closes the socket with 1009 and a
+        reason when a message is larger than `--max-body`, with 1000 after `--ws-idle-timeout`
+        seconds without a message (pings count), and with 1001 on shutdown.
       parameters:
         - $ref: "#/components/parameters/stream"
         - name: model
           in: query
           schema: { type: string }
         - $ref: "#/components/parameters/fields"
+        - name: access_token
+          in: query
+          description: The bearer token, for clients that cannot set headers on an upgrade. Never logged.
+          schema: { type: string }
       responses:
         "101": { description: Switching to the WebSocket protocol. }
         "400": { $ref: "#/components/responses/Error" }
+        "401": { $ref: "#/components/responses/Unauthorized" }
+        "403": { $ref: "#/components/responses/Forbidden" }
         "404": { $ref: "#/components/responses/Error" }
+        "503": { $ref: "#/components/responses/Overloaded" }
   /v1/streams/{stream}:
     get:
       summary: A stream's state summary.
@@ -78,6 +111,8 @@ paths:
             application/json:
               schema: { $ref: "#/components/schemas/StreamSummary" }
         "400": { $ref: "#/components/responses/Error" }
+        "401": { $ref: "#/components/responses/Unauthorized" }
+        "403": { $ref: "#/components/responses/Forbidden" }
         "404": { $ref: "#/components/responses/Error" }
     delete:
       summary: Forget a stream (it may then be bound to another model).
@@ -85,6 +120,8 @@ paths:
       responses:
         "204": { description: Forgotten. }
         "400": { $ref: "#/components/responses/Error" }
+        "401": { $ref: "#/components/responses/Unauthorized" }
+        "403": { $ref: "#/components/responses/Forbidden" }
         "404": { $ref: "#/components/responses/Error" }
   /v1/streams:
     get:
@@ -111,6 +148,8 @@ paths:
                     items: { $ref: "#/components/schemas/StreamSummary" }
                   next: { type: string, nullable: true }
         "400": { $ref: "#/components/responses/Error" }
+        "401": { $ref: "#/components/responses/Unauthorized" }
+        "403": { $ref: "#/components/responses/Forbidden" }
   /v1/streams/{stream}/view.png:
     get:
       summary: The last frame's maps as a grey picture, scaled up.
@@ -126,6 +165,8 @@ paths:
             image/png:
               schema: { type: string, format: binary }
         "400": { $ref: "#/components/responses/Error" }
+        "401": { $ref: "#/components/responses/Unauthorized" }
+        "403": { $ref: "#/components/responses/Forbidden" }
         "404": { $ref: "#/components/responses/Error" }
   /v1/models:
     get:
@@ -142,38 +183,45 @@ paths:
                   models:
                     type: array
                     items: { $ref: "#/components/schemas/Model" }
+        "401": { $ref: "#/components/responses/Unauthorized" }
+        "403": { $ref: "#/components/responses/Forbidden" }
   /healthz:
     get:
-      summary: Alive.
+      summary: Alive. Needs no token; also served on --admin-addr.
       responses:
         "200": { description: Alive. }
   /readyz:
     get:
-      summary: Models loaded, state store reachable, not shutting down.
+      summary: Models loaded, state store reachable, not shutting down. Needs no token; also served on --admin-addr.
       responses:
         "200": { description: Ready. }
         "503": { $ref: "#/components/responses/Overloaded" }
   /metrics:
     get:
-      summary: Prometheus text format.
+      summary: Prometheus text format. Needs the metrics scope; on --admin-addr, no token.
       responses:
         "200":
           description: |
             expectd_http_request_duration_seconds{route,method,status} (histogram),
             expectd_ws_message_duration_seconds, expectd_frames_total{model,transport},
             expectd_frames_rejected_total{reason}, expectd_fault_alarms_total{model},
-            expectd_active_streams, expectd_stream_evictions_total{reason}, expectd_ws_connections.
+            expectd_active_streams, expectd_stream_evictions_total{reason}, expectd_ws_connections,
+            expectd_step_queue (frames waiting for a step thread),
+            expectd_connections{listener}, expectd_connections_refused_total{listener},
+            expectd_connections_closed_total{listener,reason}.
           content:
             text/plain:
               schema: { type: string }
+        "401": { $ref: "#/components/responses/Unauthorized" }
+        "403": { $ref: "#/components/responses/Forbidden" }
 components:
   parameters:
     stream:
       name: stream
       in: path
       required: true
-      description: 1 to 128 characters from A-Z a-z 0-9 . _ ~ -
-      schema: { type: string, pattern: "^[A-Za-z0-9._~-]{1,128}$" }
+      description: 1 to 128 characters from A-Z a-z 0-9 . _ ~ -, but not `.` or `..`
+      schema: { type: string, pattern: "^[A-Za-z0-9._~-]{1,128}$", not: { enum: [".", ".."] } }
     fields:
       name: fields
       in: query
@@ -185,8 +233,32 @@ components:
       content:
         application/json:
           schema: { $ref: "#/components/schemas/Error" }
+    Unauthorized:
+      description: No token, or one that is not valid (unauthorized).
+      headers:
+        WWW-Authenticate:
+          schema: { type: string, example: "Bearer" }
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
+    Forbidden:
+      description: The token lacks the route's scope (forbidden), or the Origin or Host is not allowed (origin_not_allowed, host_not_allowed).
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
+    RateLimited:
+      description: This token's (without tokens, this peer's) --rate-limit is used up; retry after the Retry-After header's seconds.
+      headers:
+        Retry-After:
+          schema: { type: integer }
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/Error" }
     Overloaded:
-      description: Busy or not ready; retry after the Retry-After header's seconds.
+      description: |
+        Busy (overloaded: the step queue, --max-inflight, or the stream's own queue is full;
+        too_many_connections: past --max-connections) or not ready (not_ready); retry after the
+        Retry-After header's seconds. Shedding answers at once, without waiting for a step.
       headers:
         Retry-After:
           schema: { type: integer }
@@ -288,5 +360,7 @@ components:
               enum: [bad_stream_name, model_conflict, stale_seq, shape_mismatch, not_finite, overloaded, unknown_model,
                      model_required, malformed_json, bad_query, bad_path, unsupported_media_type, bad_image,
                      body_too_large, bad_body, stream_not_found, layer_unavailable, not_found, method_not_allowed,
-                     not_websocket, not_ready, internal]
+                     not_websocket, not_ready, internal, unauthorized, forbidden, origin_not_allowed,
+                     host_not_allowed, rate_limited, too_many_connections, body_timeout, bad_request,
+                     uri_too_long, headers_too_large]
             message: { type: string }

@@ -454,6 +454,54 @@ fn human_logs_into_a_pipe_carry_no_colour_codes_and_bad_model_files_are_named() 
 }
 
 #[test]
+fn a_silent_websocket_is_closed_at_its_idle_timeout_and_pings_keep_one_open() {
+    let server = Serve::start(&["--ws-idle-timeout", "1"]);
+    let opened = Instant::now();
+    let mut silent = websocket(server.addr, "/v1/streams/quiet/ws?model=cross", &[]).ok().expect("upgraded");
+    let mut pinged = websocket(server.addr, "/v1/streams/chatty/ws?model=cross", &[]).ok().expect("upgraded");
+    while opened.elapsed() < Duration::from_millis(2500) {
+        pinged.send(Message::Ping(Vec::new().into())).expect("ping");
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    let close = loop {
+        match silent.read() {
+            Ok(Message::Close(frame)) => break frame.expect("a close frame with a code"),
+            Ok(_) => continue,
+            Err(e) => panic!("the silent socket dropped without a close frame: {e}"),
+        }
+    };
+    assert_eq!(u16::from(close.code), 1000);
+    assert!(close.reason.contains("no message for 1 s"), "{}", close.reason);
+    pinged.send(Message::binary(vec![0u8; 400])).expect("send");
+    assert_eq!(next_text(&mut pinged)["stream"], "chatty", "pings kept the other socket open");
+    let closed = server.logged("WebSocket closed.");
+    let quiet = closed.iter().find(|l| l["fields"]["stream"] == "quiet").expect("a line for the silent socket");
+    assert_eq!(quiet["fields"]["reason"], "idle_timeout");
+    assert!(quiet["fields"]["seconds"].as_f64().is_some_and(|s| s < 2.0), "{quiet}");
+}
+
+#[test]
+fn the_names_dot_and_dot_dot_are_not_streams() {
+    // A client or proxy normalises `.` and `..` away, so such a stream could not be reached by
+    // the name it was created with.
+    let server = Serve::start(&[]);
+    for name in [".", "..", "%2E", "%2e%2E"] {
+        let reply = request(
+            server.addr,
+            "POST",
+            &format!("/v1/streams/{name}/frames"),
+            &[("content-type", "application/json")],
+            &frame_json("cross", 100, 0),
+        );
+        assert_eq!((reply.status, reply.code().as_str()), (400, "bad_stream_name"), "{name}: {reply:?}");
+        assert!(reply.json()["error"]["message"].as_str().is_some_and(|m| m.contains("not . or ..")), "{reply:?}");
+    }
+    let list = get(server.addr, "/v1/streams", &[]).json();
+    assert_eq!(list["streams"].as_array().map(Vec::len), Some(0), "{list}");
+    assert_eq!(post_frame(server.addr, "...", &[], 0).status, 200, "three dots is a plain name");
+}
+
+#[test]
 fn an_oversized_websocket_message_closes_with_1009_and_a_long_name_gets_414_json() {
     let server = Serve::start(&["--max-body", "1000"]);
     let mut socket = websocket(server.addr, "/v1/streams/s/ws?model=cross", &[]).ok().expect("upgraded");

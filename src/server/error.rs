@@ -179,3 +179,115 @@ impl IntoResponse for ApiError {
         response
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::auth::Scope;
+
+    /// One of every case; the match makes a new case a compile error here until it is added.
+    fn every_case() -> Vec<ApiError> {
+        let all = vec![
+            ApiError::Stream(StreamError::BadId { len: 0 }),
+            ApiError::Stream(StreamError::ModelConflict { bound: "a".into(), requested: "b".into() }),
+            ApiError::Stream(StreamError::StaleSeq { seq: 1, last: 2 }),
+            ApiError::Stream(StreamError::Frame(FrameError::Length { model: "m".into(), expected: 1, got: 2 })),
+            ApiError::Stream(StreamError::Frame(FrameError::NotFinite { index: 0 })),
+            ApiError::Stream(StreamError::Busy),
+            ApiError::UnknownModel("m".into()),
+            ApiError::ModelRequired,
+            ApiError::BinaryLength { model: "m".into(), expected: 1, bytes: 2 },
+            ApiError::MalformedJson("x".into()),
+            ApiError::BadQuery("x".into()),
+            ApiError::BadPath("x".into()),
+            ApiError::UnsupportedMediaType("x".into()),
+            ApiError::BadImage("x".into()),
+            ApiError::BodyTooLarge { limit: 1 },
+            ApiError::BadBody("x".into()),
+            ApiError::StreamNotFound("s".into()),
+            ApiError::LayerUnavailable { stream: "s".into(), layer: "input" },
+            ApiError::NotFound("/x".into()),
+            ApiError::MethodNotAllowed,
+            ApiError::NotWebSocket,
+            ApiError::Overloaded,
+            ApiError::TooManyConnections,
+            ApiError::RateLimited { seconds: 1 },
+            ApiError::Auth(AuthError::Missing),
+            ApiError::Auth(AuthError::Invalid),
+            ApiError::Auth(AuthError::Forbidden(Scope::Admin)),
+            ApiError::OriginNotAllowed("o".into()),
+            ApiError::HostNotAllowed("h".into()),
+            ApiError::BodyTimeout { seconds: 1.0 },
+            ApiError::BadRequest,
+            ApiError::UriTooLong,
+            ApiError::HeadersTooLarge,
+            ApiError::NotReady("x"),
+            ApiError::Internal,
+        ];
+        for e in &all {
+            match e {
+                ApiError::Stream(
+                    StreamError::BadId { .. }
+                    | StreamError::ModelConflict { .. }
+                    | StreamError::StaleSeq { .. }
+                    | StreamError::Frame(FrameError::Length { .. } | FrameError::NotFinite { .. })
+                    | StreamError::Busy,
+                )
+                | ApiError::UnknownModel(_)
+                | ApiError::ModelRequired
+                | ApiError::BinaryLength { .. }
+                | ApiError::MalformedJson(_)
+                | ApiError::BadQuery(_)
+                | ApiError::BadPath(_)
+                | ApiError::UnsupportedMediaType(_)
+                | ApiError::BadImage(_)
+                | ApiError::BodyTooLarge { .. }
+                | ApiError::BadBody(_)
+                | ApiError::StreamNotFound(_)
+                | ApiError::LayerUnavailable { .. }
+                | ApiError::NotFound(_)
+                | ApiError::MethodNotAllowed
+                | ApiError::NotWebSocket
+                | ApiError::Overloaded
+                | ApiError::TooManyConnections
+                | ApiError::RateLimited { .. }
+                | ApiError::Auth(AuthError::Missing | AuthError::Invalid | AuthError::Forbidden(_) | AuthError::Hidden)
+                | ApiError::OriginNotAllowed(_)
+                | ApiError::HostNotAllowed(_)
+                | ApiError::BodyTimeout { .. }
+                | ApiError::BadRequest
+                | ApiError::UriTooLong
+                | ApiError::HeadersTooLarge
+                | ApiError::NotReady(_)
+                | ApiError::Internal => {}
+            }
+        }
+        all
+    }
+
+    #[test]
+    fn every_error_code_is_in_the_openapi_file() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/proto/openapi.yaml");
+        let spec: serde_yaml::Value = serde_yaml::from_str(&std::fs::read_to_string(path).expect("openapi.yaml")).expect("YAML");
+        let documented: Vec<&str> = spec["components"]["schemas"]["Error"]["properties"]["error"]["properties"]["code"]["enum"]
+            .as_sequence()
+            .expect("the code enum")
+            .iter()
+            .filter_map(serde_yaml::Value::as_str)
+            .collect();
+        for e in every_case() {
+            assert!(documented.contains(&e.code()), "{} ({}) is not in openapi.yaml", e.code(), e.status());
+        }
+    }
+
+    #[test]
+    fn shedding_and_auth_replies_carry_their_headers() {
+        let header = |e: ApiError, name: header::HeaderName| {
+            e.into_response().headers().get(name).and_then(|v| v.to_str().ok()).map(str::to_string)
+        };
+        assert_eq!(header(ApiError::Overloaded, header::RETRY_AFTER).as_deref(), Some("1"));
+        assert_eq!(header(ApiError::RateLimited { seconds: 3 }, header::RETRY_AFTER).as_deref(), Some("3"));
+        assert_eq!(header(ApiError::Auth(AuthError::Missing), header::WWW_AUTHENTICATE).as_deref(), Some("Bearer"));
+        assert_eq!(ApiError::Auth(AuthError::Forbidden(Scope::Read)).status(), StatusCode::FORBIDDEN);
+    }
+}

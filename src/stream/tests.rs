@@ -19,10 +19,10 @@ fn id(name: &str) -> StreamId {
 
 #[test]
 fn stream_names_are_checked() {
-    for good in ["a", "cam-1.left_2~x", &"x".repeat(MAX_ID_LEN)] {
+    for good in ["a", "cam-1.left_2~x", "...", ".a", &"x".repeat(MAX_ID_LEN)] {
         assert!(StreamId::parse(good).is_ok(), "{good}");
     }
-    for bad in ["", "a b", "a/b", "é", &"x".repeat(MAX_ID_LEN + 1)] {
+    for bad in ["", "a b", "a/b", "é", ".", "..", &"x".repeat(MAX_ID_LEN + 1)] {
         assert!(matches!(StreamId::parse(bad), Err(StreamError::BadId { .. })), "{bad}");
     }
 }
