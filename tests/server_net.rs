@@ -222,16 +222,15 @@ fn tokens_scopes_and_prefixes_decide_who_sees_and_touches_what() {
     assert_eq!(request(server.addr, "DELETE", "/v1/streams/plantB.cam", &admin, b"").status, 204);
 
     // WebSockets: a token as a subprotocol beside `expectd`, or in the query; none is a 401.
-    let refused = websocket(server.addr, "/v1/streams/plantA.ws/ws?model=cross", &[]).err().expect("refused");
+    let refused = websocket(server.addr, "/v1/streams/plantA.ws/ws?model=cross", &[]).expect_err("refused");
     assert_eq!((refused.status, refused.code().as_str()), (401, "unauthorized"));
     let protocol = format!("expectd, bearer.{PLANT_A}");
     let mut socket = websocket(server.addr, "/v1/streams/plantA.ws/ws?model=cross", &[("sec-websocket-protocol", &protocol)])
-        .ok()
         .expect("upgraded");
     socket.send(Message::binary(vec![0u8; 400])).expect("send");
     assert_eq!(next_text(&mut socket)["stream"], "plantA.ws");
     let mut by_query =
-        websocket(server.addr, &format!("/v1/streams/plantA.ws/ws?access_token={PLANT_A}"), &[]).ok().expect("upgraded");
+        websocket(server.addr, &format!("/v1/streams/plantA.ws/ws?access_token={PLANT_A}"), &[]).expect("upgraded");
     by_query.send(Message::binary(vec![0u8; 400])).expect("send");
     assert_eq!(next_text(&mut by_query)["seq"], 1);
     let other = websocket(server.addr, &format!("/v1/streams/plantB.ws/ws?model=cross&access_token={PLANT_A}"), &[]);
@@ -244,6 +243,24 @@ fn tokens_scopes_and_prefixes_decide_who_sees_and_touches_what() {
         assert!(!log.contains(secret), "a token reached the log");
     }
     assert!(server.logged("Request rejected.").iter().any(|l| l["fields"]["code"] == "unauthorized"));
+
+    // SIGHUP reads the file again: a revoked token is refused, a new one served; a file that
+    // does not parse keeps the tokens in force.
+    const NEW: &str = "new-reader-token-0123456789";
+    std::fs::write(&tokens, format!("{ADMIN} read,write,admin,metrics\n{NEW} read\n")).expect("token file");
+    server.signal(rustix::process::Signal::HUP);
+    let new = bearer(NEW);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while get(server.addr, "/v1/streams", &[("authorization", &new)]).status != 200 {
+        assert!(Instant::now() < deadline, "SIGHUP did not load the new token");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(get(server.addr, "/v1/streams", &reader).status, 401, "a revoked token still works");
+    std::fs::write(&tokens, "short read\n").expect("token file");
+    server.signal(rustix::process::Signal::HUP);
+    assert!(!server.logged("Token file not reloaded; the previous tokens stay in force.").is_empty());
+    assert_eq!(get(server.addr, "/v1/streams", &[("authorization", &new)]).status, 200);
+    assert!(!server.log().join("\n").contains(NEW), "a token reached the log");
 }
 
 #[test]
@@ -263,7 +280,7 @@ fn without_tokens_only_loopback_and_local_names_are_served() {
 
     // Cross-site WebSocket hijacking: a page from another origin cannot open a socket.
     let evil = websocket(server.addr, "/v1/streams/s/ws?model=cross", &[("origin", "https://evil.example")]);
-    let evil = evil.err().expect("refused");
+    let evil = evil.expect_err("refused");
     assert_eq!((evil.status, evil.code().as_str()), (403, "origin_not_allowed"));
     let own = format!("http://{}", server.addr);
     assert!(websocket(server.addr, "/v1/streams/s/ws?model=cross", &[("origin", &own)]).is_ok(), "same origin");
@@ -404,7 +421,7 @@ fn rejections_deletes_and_sockets_get_one_info_line_each_and_accepted_frames_non
     assert_eq!(bad.status, 400);
     assert_eq!(request(server.addr, "DELETE", "/v1/streams/good", &with, b"").status, 204);
     assert_eq!(get(server.addr, "/v1/streams/s1", &[]).status, 401);
-    let mut socket = websocket(server.addr, "/v1/streams/w/ws?model=cross", &with).ok().expect("upgraded");
+    let mut socket = websocket(server.addr, "/v1/streams/w/ws?model=cross", &with).expect("upgraded");
     socket.send(Message::binary(vec![0u8; 400])).expect("send");
     next_text(&mut socket);
     socket.close(None).expect("close");
@@ -457,8 +474,8 @@ fn human_logs_into_a_pipe_carry_no_colour_codes_and_bad_model_files_are_named() 
 fn a_silent_websocket_is_closed_at_its_idle_timeout_and_pings_keep_one_open() {
     let server = Serve::start(&["--ws-idle-timeout", "1"]);
     let opened = Instant::now();
-    let mut silent = websocket(server.addr, "/v1/streams/quiet/ws?model=cross", &[]).ok().expect("upgraded");
-    let mut pinged = websocket(server.addr, "/v1/streams/chatty/ws?model=cross", &[]).ok().expect("upgraded");
+    let mut silent = websocket(server.addr, "/v1/streams/quiet/ws?model=cross", &[]).expect("upgraded");
+    let mut pinged = websocket(server.addr, "/v1/streams/chatty/ws?model=cross", &[]).expect("upgraded");
     while opened.elapsed() < Duration::from_millis(2500) {
         pinged.send(Message::Ping(Vec::new().into())).expect("ping");
         std::thread::sleep(Duration::from_millis(300));
@@ -504,7 +521,7 @@ fn the_names_dot_and_dot_dot_are_not_streams() {
 #[test]
 fn an_oversized_websocket_message_closes_with_1009_and_a_long_name_gets_414_json() {
     let server = Serve::start(&["--max-body", "1000"]);
-    let mut socket = websocket(server.addr, "/v1/streams/s/ws?model=cross", &[]).ok().expect("upgraded");
+    let mut socket = websocket(server.addr, "/v1/streams/s/ws?model=cross", &[]).expect("upgraded");
     socket.send(Message::binary(vec![0u8; 4000])).expect("send");
     let close = loop {
         match socket.read() {

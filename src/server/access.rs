@@ -125,7 +125,7 @@ impl Access {
         let text = host.to_str().map_err(|_| ApiError::HostNotAllowed(String::from_utf8_lossy(host.as_bytes()).into()))?;
         let name = host_name(text).to_ascii_lowercase();
         let literal = name.trim_start_matches('[').trim_end_matches(']').parse::<IpAddr>().is_ok();
-        let listed = self.hosts.iter().any(|h| *h == name);
+        let listed = self.hosts.contains(&name);
         let local = name == "localhost" || name.ends_with(".localhost");
         let ok = if self.hosts.is_empty() && tokens_required { true } else { literal || local || listed };
         if ok {

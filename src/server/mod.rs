@@ -367,7 +367,7 @@ fn connection_cap(wanted: usize) -> usize {
     if limit.current < limit.maximum {
         limit.current = limit.maximum;
         // Not allowed everywhere; the limit as it was is then what there is.
-        let _ = setrlimit(Resource::Nofile, limit.clone());
+        let _ = setrlimit(Resource::Nofile, limit);
         limit = getrlimit(Resource::Nofile);
     }
     let Some(files) = limit.current else { return wanted };
