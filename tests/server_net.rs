@@ -265,9 +265,8 @@ fn tokens_scopes_and_prefixes_decide_who_sees_and_touches_what() {
 
 #[test]
 fn without_tokens_only_loopback_and_local_names_are_served() {
-    let out = serve_command(&["--addr", "0.0.0.0:0"]).output().expect("run");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && stderr.contains("--auth-tokens") && stderr.contains("--insecure-no-auth"), "{stderr}");
+    let (refused, stderr) = refused_within(serve_command(&["--addr", "0.0.0.0:0"]), Duration::from_secs(20));
+    assert!(refused && stderr.contains("--auth-tokens") && stderr.contains("--insecure-no-auth"), "{stderr}");
     let insecure = Serve::start(&["--addr", "0.0.0.0:0", "--insecure-no-auth"]);
     let local = std::net::SocketAddr::from(([127, 0, 0, 1], insecure.addr.port()));
     assert_eq!(get(local, "/healthz", &[]).status, 200);
@@ -465,9 +464,9 @@ fn human_logs_into_a_pipe_carry_no_colour_codes_and_bad_model_files_are_named() 
 
     let dir = tempfile::tempdir().expect("temp dir");
     std::fs::write(dir.path().join("broken.model"), b"EXPECTD\0garbage").expect("write");
-    let out = serve_command(&["--models", dir.path().to_str().expect("path")]).output().expect("run");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && stderr.contains("broken.model"), "{stderr}");
+    let (refused, stderr) =
+        refused_within(serve_command(&["--models", dir.path().to_str().expect("path")]), Duration::from_secs(20));
+    assert!(refused && stderr.contains("broken.model"), "{stderr}");
 }
 
 #[test]

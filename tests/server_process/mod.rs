@@ -43,6 +43,29 @@ fn field(line: &str, name: &str) -> Option<String> {
     line.split_whitespace().find_map(|w| w.strip_prefix(key.as_str())).map(|v| v.trim_matches('"').to_string())
 }
 
+/// Runs `command`, which should exit by itself (a refusal to start), killing it after `within`
+/// if it does not; its stderr, and whether it exited unsuccessfully by itself.
+pub fn refused_within(mut command: Command, within: Duration) -> (bool, String) {
+    let mut child = command.stdout(Stdio::null()).stderr(Stdio::piped()).spawn().expect("spawn expectd");
+    let deadline = Instant::now() + within;
+    let status = loop {
+        match child.try_wait().expect("wait") {
+            Some(status) => break Some(status),
+            None if Instant::now() > deadline => break None,
+            None => std::thread::sleep(Duration::from_millis(50)),
+        }
+    };
+    if status.is_none() {
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+    let mut stderr = String::new();
+    if let Some(mut pipe) = child.stderr.take() {
+        let _ = pipe.read_to_string(&mut stderr);
+    }
+    (status.is_some_and(|s| !s.success()), stderr)
+}
+
 impl Serve {
     pub fn start(args: &[&str]) -> Serve {
         Serve::spawn(serve_command(args))
