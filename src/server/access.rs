@@ -26,7 +26,6 @@ use governor::clock::{Clock, DefaultClock};
 use governor::{DefaultKeyedRateLimiter, Quota};
 
 use super::error::ApiError;
-use super::App;
 use crate::auth::{bearer, AuthError, Principal, Scope, TokenFileError, Tokens};
 
 /// The WebSocket subprotocol the server selects; a token rides beside it as `bearer.TOKEN`.
@@ -182,13 +181,13 @@ fn presented(request: &Request, websocket: bool) -> Option<&[u8]> {
 
 /// The route layer: Host, Origin, then the token against the route's scope and stream. The
 /// principal goes into the request (for handlers) and the response (for the access log).
-pub async fn admit(State(app): State<Arc<App>>, mut request: Request, next: Next) -> Response {
+pub async fn admit(State(access): State<Arc<Access>>, mut request: Request, next: Next) -> Response {
     let matched = request.extensions().get::<MatchedPath>().cloned();
     let route = matched.as_ref().map_or("", |m| m.as_str());
-    let tokens = app.access.tokens();
+    let tokens = access.tokens();
     let admitted = async {
-        app.access.check_host(request.headers(), tokens.required())?;
-        app.access.check_origin(request.headers())?;
+        access.check_host(request.headers(), tokens.required())?;
+        access.check_origin(request.headers())?;
         let Some(scope) = scope_of(request.method(), route) else { return Ok(None) };
         // The stream matters only to a token with a prefix; without tokens nothing is looked up.
         let stream = match tokens.required() {

@@ -1,25 +1,18 @@
-//! The access log and the request metrics, in one middleware around every route.
+//! The access log: what one request or WebSocket message says at which level.
 //!
 //! At INFO: one line per rejected request (status 4xx/5xx), per DELETE, and (from `ws`) per
 //! WebSocket opened and closed, each with the route, stream, peer, principal, status, error code
 //! and latency. Accepted frames and other successes are DEBUG. Shedding (`overloaded`,
 //! `rate_limited`) comes in floods exactly when the server is busiest, so those lines are
-//! written at most once a second, each saying how many were left out.
+//! written at most once a second, each saying how many were left out. The request-timing
+//! middleware (`routes::track`) and `ws` write the lines; this module decides what they say.
 
+use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
 use std::time::Instant;
 
-use axum::extract::{MatchedPath, Request, State};
-use axum::http::{Method, StatusCode};
-use axum::middleware::Next;
-use axum::response::Response;
 use tracing::{debug, info, warn};
 
-use super::error::ErrorCode;
-use super::listen::Peer;
-use super::App;
-use crate::auth::Principal;
 use crate::stream::MAX_ID_LEN;
 
 /// Lets one line a second through; counts the rest.
@@ -58,62 +51,47 @@ pub fn loggable(name: &str) -> &str {
 }
 
 /// The `{stream}` segment of a `/v1/streams/{stream}...` path.
-fn stream_of(path: &str) -> Option<&str> {
+pub fn stream_of(path: &str) -> Option<&str> {
     path.strip_prefix("/v1/streams/").map(|rest| loggable(rest.split('/').next().unwrap_or(rest)))
 }
 
-/// One line for a rejected request or WebSocket message.
-#[allow(clippy::too_many_arguments)]
-pub fn rejected(
-    app: &App,
-    route: &str,
-    method: &str,
-    stream: Option<&str>,
-    peer: Option<std::net::SocketAddr>,
-    principal: Option<&str>,
-    status: u16,
-    code: &str,
-    ms: f64,
-) {
-    let stream = stream.unwrap_or("");
-    let peer = peer.map(|p| p.to_string()).unwrap_or_default();
-    let principal = principal.unwrap_or("");
-    if is_shedding(code) {
-        if let Some(left_out) = app.log_throttle.pass() {
-            info!(route, method, stream, peer, principal, status, code, ms, left_out, "Request shed.");
-        }
-    } else if status >= 500 {
-        warn!(route, method, stream, peer, principal, status, code, ms, "Request failed.");
-    } else {
-        info!(route, method, stream, peer, principal, status, code, ms, "Request rejected.");
-    }
+/// What a log line says about one request or WebSocket message.
+pub struct Line<'a> {
+    /// The matched route template, never the raw path (which may carry `?access_token=`).
+    pub route: &'a str,
+    pub method: &'a str,
+    pub stream: Option<&'a str>,
+    pub peer: Option<SocketAddr>,
+    /// The token's `FILE:LINE` (never the token), or `anonymous`.
+    pub principal: Option<&'a str>,
+    pub status: u16,
+    /// The error code of a rejection.
+    pub code: Option<&'a str>,
+    pub ms: f64,
 }
 
-/// Records every request's duration by route, and logs it (see the module notes).
-pub async fn record(State(app): State<Arc<App>>, request: Request, next: Next) -> Response {
-    let start = Instant::now();
-    let method = request.method().clone();
-    let peer = request.extensions().get::<Peer>().map(|p| p.0);
-    // A cheap clone (shared bytes), for the stream name of a log line.
-    let uri = request.uri().clone();
-    let response = next.run(request).await;
-    let seconds = start.elapsed().as_secs_f64();
-    let route = response.extensions().get::<MatchedPath>().map_or("unmatched", |p| p.as_str());
-    let status = response.status();
-    app.metrics.request(route, method.as_str(), status.as_u16(), seconds);
-    let stream = stream_of(uri.path());
-    let principal = response.extensions().get::<Principal>().map(Principal::name);
-    let ms = seconds * 1000.0;
-    if status.is_client_error() || status.is_server_error() {
-        let code = response.extensions().get::<ErrorCode>().map_or("", |c| c.0);
-        rejected(&app, route, method.as_str(), stream, peer, principal, status.as_u16(), code, ms);
-    } else if method == Method::DELETE {
-        let status = status.as_u16();
-        info!(route, method = %method, stream = stream.unwrap_or(""), peer = peer.map(|p| p.to_string()).unwrap_or_default(), principal = principal.unwrap_or(""), status, ms, "Stream deleted.");
-    } else if status != StatusCode::SWITCHING_PROTOCOLS {
-        debug!(route, method = %method, stream = stream.unwrap_or(""), status = status.as_u16(), ms, "Request.");
+/// Writes `line` at its level (see the module notes); `throttle` keeps shed lines to one a second.
+pub fn write(throttle: &Throttle, line: &Line<'_>) {
+    let Line { route, method, status, ms, .. } = *line;
+    let stream = line.stream.unwrap_or("");
+    let peer = line.peer.map(|p| p.to_string()).unwrap_or_default();
+    let principal = line.principal.unwrap_or("");
+    let code = line.code.unwrap_or("");
+    if status >= 400 {
+        if is_shedding(code) {
+            if let Some(left_out) = throttle.pass() {
+                info!(route, method, stream, peer, principal, status, code, ms, left_out, "Request shed.");
+            }
+        } else if status >= 500 {
+            warn!(route, method, stream, peer, principal, status, code, ms, "Request failed.");
+        } else {
+            info!(route, method, stream, peer, principal, status, code, ms, "Request rejected.");
+        }
+    } else if method == "DELETE" {
+        info!(route, method, stream, peer, principal, status, ms, "Stream deleted.");
+    } else if status != 101 {
+        debug!(route, method, stream, peer, principal, status, ms, "Request.");
     }
-    response
 }
 
 #[cfg(test)]

@@ -4,6 +4,7 @@
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 
+use super::codec::UnknownField;
 use super::wire::ErrorBody;
 use crate::auth::AuthError;
 use crate::filter::FrameError;
@@ -26,6 +27,8 @@ pub enum ApiError {
     MalformedJson(String),
     #[error("bad query: {0}")]
     BadQuery(String),
+    #[error("bad query: {0}")]
+    UnknownField(#[from] UnknownField),
     #[error("bad path: {0}")]
     BadPath(String),
     #[error("unsupported content type {0:?}; send application/json, application/octet-stream, image/png or image/jpeg")]
@@ -75,67 +78,57 @@ pub enum ApiError {
 }
 
 impl ApiError {
-    /// The stable, machine-readable name of the case.
-    pub fn code(&self) -> &'static str {
+    /// The stable, machine-readable name of the case (the `code` enum of `proto/openapi.yaml`)
+    /// and its HTTP status, side by side so that neither can be added without the other.
+    fn code_and_status(&self) -> (&'static str, StatusCode) {
+        use StatusCode as S;
         match self {
-            ApiError::Stream(e) => match e {
-                StreamError::BadId { .. } => "bad_stream_name",
-                StreamError::ModelConflict { .. } => "model_conflict",
-                StreamError::StaleSeq { .. } => "stale_seq",
-                StreamError::Frame(FrameError::Length { .. }) => "shape_mismatch",
-                StreamError::Frame(FrameError::NotFinite { .. }) => "not_finite",
-                StreamError::Busy => "overloaded",
-            },
-            ApiError::UnknownModel(_) => "unknown_model",
-            ApiError::ModelRequired => "model_required",
-            ApiError::BinaryLength { .. } => "shape_mismatch",
-            ApiError::MalformedJson(_) => "malformed_json",
-            ApiError::BadQuery(_) => "bad_query",
-            ApiError::BadPath(_) => "bad_path",
-            ApiError::UnsupportedMediaType(_) => "unsupported_media_type",
-            ApiError::BadImage(_) => "bad_image",
-            ApiError::BodyTooLarge { .. } => "body_too_large",
-            ApiError::BadBody(_) => "bad_body",
-            ApiError::StreamNotFound(_) => "stream_not_found",
-            ApiError::LayerUnavailable { .. } => "layer_unavailable",
-            ApiError::NotFound(_) => "not_found",
-            ApiError::MethodNotAllowed => "method_not_allowed",
-            ApiError::NotWebSocket => "not_websocket",
-            ApiError::Overloaded => "overloaded",
-            ApiError::TooManyConnections => "too_many_connections",
-            ApiError::RateLimited { .. } => "rate_limited",
-            ApiError::Auth(AuthError::Missing | AuthError::Invalid) => "unauthorized",
-            ApiError::Auth(AuthError::Forbidden(_)) => "forbidden",
+            ApiError::Stream(StreamError::BadId { .. }) => ("bad_stream_name", S::BAD_REQUEST),
+            ApiError::Stream(StreamError::ModelConflict { .. }) => ("model_conflict", S::CONFLICT),
+            ApiError::Stream(StreamError::StaleSeq { .. }) => ("stale_seq", S::CONFLICT),
+            ApiError::Stream(StreamError::Frame(FrameError::Length { .. })) => ("shape_mismatch", S::BAD_REQUEST),
+            ApiError::Stream(StreamError::Frame(FrameError::NotFinite { .. })) => ("not_finite", S::BAD_REQUEST),
+            ApiError::Stream(StreamError::Busy) => ("overloaded", S::SERVICE_UNAVAILABLE),
+            ApiError::UnknownModel(_) => ("unknown_model", S::NOT_FOUND),
+            ApiError::ModelRequired => ("model_required", S::BAD_REQUEST),
+            ApiError::BinaryLength { .. } => ("shape_mismatch", S::BAD_REQUEST),
+            ApiError::MalformedJson(_) => ("malformed_json", S::BAD_REQUEST),
+            ApiError::BadQuery(_) | ApiError::UnknownField(_) => ("bad_query", S::BAD_REQUEST),
+            ApiError::BadPath(_) => ("bad_path", S::BAD_REQUEST),
+            ApiError::UnsupportedMediaType(_) => ("unsupported_media_type", S::UNSUPPORTED_MEDIA_TYPE),
+            ApiError::BadImage(_) => ("bad_image", S::BAD_REQUEST),
+            ApiError::BodyTooLarge { .. } => ("body_too_large", S::PAYLOAD_TOO_LARGE),
+            ApiError::BadBody(_) => ("bad_body", S::BAD_REQUEST),
+            ApiError::StreamNotFound(_) => ("stream_not_found", S::NOT_FOUND),
+            ApiError::LayerUnavailable { .. } => ("layer_unavailable", S::NOT_FOUND),
+            ApiError::NotFound(_) => ("not_found", S::NOT_FOUND),
+            ApiError::MethodNotAllowed => ("method_not_allowed", S::METHOD_NOT_ALLOWED),
+            ApiError::NotWebSocket => ("not_websocket", S::BAD_REQUEST),
+            ApiError::Overloaded => ("overloaded", S::SERVICE_UNAVAILABLE),
+            ApiError::TooManyConnections => ("too_many_connections", S::SERVICE_UNAVAILABLE),
+            ApiError::RateLimited { .. } => ("rate_limited", S::TOO_MANY_REQUESTS),
+            ApiError::Auth(AuthError::Missing | AuthError::Invalid) => ("unauthorized", S::UNAUTHORIZED),
+            ApiError::Auth(AuthError::Forbidden(_)) => ("forbidden", S::FORBIDDEN),
             // Only reached if a caller forgot to answer it as a missing stream.
-            ApiError::Auth(AuthError::Hidden) => "stream_not_found",
-            ApiError::OriginNotAllowed(_) => "origin_not_allowed",
-            ApiError::HostNotAllowed(_) => "host_not_allowed",
-            ApiError::BodyTimeout { .. } => "body_timeout",
-            ApiError::BadRequest => "bad_request",
-            ApiError::UriTooLong => "uri_too_long",
-            ApiError::HeadersTooLarge => "headers_too_large",
-            ApiError::NotReady(_) => "not_ready",
-            ApiError::Internal => "internal",
+            ApiError::Auth(AuthError::Hidden) => ("stream_not_found", S::NOT_FOUND),
+            ApiError::OriginNotAllowed(_) => ("origin_not_allowed", S::FORBIDDEN),
+            ApiError::HostNotAllowed(_) => ("host_not_allowed", S::FORBIDDEN),
+            ApiError::BodyTimeout { .. } => ("body_timeout", S::REQUEST_TIMEOUT),
+            ApiError::BadRequest => ("bad_request", S::BAD_REQUEST),
+            ApiError::UriTooLong => ("uri_too_long", S::URI_TOO_LONG),
+            ApiError::HeadersTooLarge => ("headers_too_large", S::REQUEST_HEADER_FIELDS_TOO_LARGE),
+            ApiError::NotReady(_) => ("not_ready", S::SERVICE_UNAVAILABLE),
+            ApiError::Internal => ("internal", S::INTERNAL_SERVER_ERROR),
         }
     }
 
+    /// The stable, machine-readable name of the case.
+    pub fn code(&self) -> &'static str {
+        self.code_and_status().0
+    }
+
     pub fn status(&self) -> StatusCode {
-        match self.code() {
-            "model_conflict" | "stale_seq" => StatusCode::CONFLICT,
-            "unknown_model" | "stream_not_found" | "layer_unavailable" | "not_found" => StatusCode::NOT_FOUND,
-            "unsupported_media_type" => StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            "body_too_large" => StatusCode::PAYLOAD_TOO_LARGE,
-            "method_not_allowed" => StatusCode::METHOD_NOT_ALLOWED,
-            "overloaded" | "not_ready" | "too_many_connections" => StatusCode::SERVICE_UNAVAILABLE,
-            "unauthorized" => StatusCode::UNAUTHORIZED,
-            "forbidden" | "origin_not_allowed" | "host_not_allowed" => StatusCode::FORBIDDEN,
-            "rate_limited" => StatusCode::TOO_MANY_REQUESTS,
-            "body_timeout" => StatusCode::REQUEST_TIMEOUT,
-            "uri_too_long" => StatusCode::URI_TOO_LONG,
-            "headers_too_large" => StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE,
-            "internal" => StatusCode::INTERNAL_SERVER_ERROR,
-            _ => StatusCode::BAD_REQUEST,
-        }
+        self.code_and_status().1
     }
 
     /// The JSON body, also sent as a WebSocket message.
@@ -146,7 +139,7 @@ impl ApiError {
     }
 }
 
-/// The `code` of an error reply, as a response extension.
+/// The `code` of an error reply, as a response extension (for the access log).
 #[derive(Clone, Copy, Debug)]
 pub struct ErrorCode(pub &'static str);
 
@@ -174,7 +167,6 @@ impl IntoResponse for ApiError {
             }
             _ => {}
         }
-        // The code, for the access log (see `access`).
         response.extensions_mut().insert(ErrorCode(self.code()));
         response
     }
@@ -182,23 +174,27 @@ impl IntoResponse for ApiError {
 
 #[cfg(test)]
 mod tests {
+    use std::collections::BTreeSet;
+
     use super::*;
     use crate::auth::Scope;
 
-    /// One of every case; the match makes a new case a compile error here until it is added.
-    fn every_case() -> Vec<ApiError> {
-        let all = vec![
-            ApiError::Stream(StreamError::BadId { len: 0 }),
-            ApiError::Stream(StreamError::ModelConflict { bound: "a".into(), requested: "b".into() }),
-            ApiError::Stream(StreamError::StaleSeq { seq: 1, last: 2 }),
-            ApiError::Stream(StreamError::Frame(FrameError::Length { model: "m".into(), expected: 1, got: 2 })),
-            ApiError::Stream(StreamError::Frame(FrameError::NotFinite { index: 0 })),
-            ApiError::Stream(StreamError::Busy),
+    /// One of each case.
+    fn cases() -> Vec<ApiError> {
+        let stream = |e: StreamError| ApiError::Stream(e);
+        vec![
+            stream(StreamError::BadId { len: 0 }),
+            stream(StreamError::ModelConflict { bound: "a".into(), requested: "b".into() }),
+            stream(StreamError::StaleSeq { seq: 1, last: 2 }),
+            stream(StreamError::Frame(FrameError::Length { model: "m".into(), expected: 2, got: 1 })),
+            stream(StreamError::Frame(FrameError::NotFinite { index: 0 })),
+            stream(StreamError::Busy),
             ApiError::UnknownModel("m".into()),
             ApiError::ModelRequired,
-            ApiError::BinaryLength { model: "m".into(), expected: 1, bytes: 2 },
+            ApiError::BinaryLength { model: "m".into(), expected: 2, bytes: 1 },
             ApiError::MalformedJson("x".into()),
             ApiError::BadQuery("x".into()),
+            ApiError::UnknownField(UnknownField("x".into())),
             ApiError::BadPath("x".into()),
             ApiError::UnsupportedMediaType("x".into()),
             ApiError::BadImage("x".into()),
@@ -211,10 +207,11 @@ mod tests {
             ApiError::NotWebSocket,
             ApiError::Overloaded,
             ApiError::TooManyConnections,
-            ApiError::RateLimited { seconds: 1 },
+            ApiError::RateLimited { seconds: 3 },
             ApiError::Auth(AuthError::Missing),
             ApiError::Auth(AuthError::Invalid),
             ApiError::Auth(AuthError::Forbidden(Scope::Admin)),
+            ApiError::Auth(AuthError::Hidden),
             ApiError::OriginNotAllowed("o".into()),
             ApiError::HostNotAllowed("h".into()),
             ApiError::BodyTimeout { seconds: 1.0 },
@@ -223,71 +220,37 @@ mod tests {
             ApiError::HeadersTooLarge,
             ApiError::NotReady("x"),
             ApiError::Internal,
-        ];
-        for e in &all {
-            match e {
-                ApiError::Stream(
-                    StreamError::BadId { .. }
-                    | StreamError::ModelConflict { .. }
-                    | StreamError::StaleSeq { .. }
-                    | StreamError::Frame(FrameError::Length { .. } | FrameError::NotFinite { .. })
-                    | StreamError::Busy,
-                )
-                | ApiError::UnknownModel(_)
-                | ApiError::ModelRequired
-                | ApiError::BinaryLength { .. }
-                | ApiError::MalformedJson(_)
-                | ApiError::BadQuery(_)
-                | ApiError::BadPath(_)
-                | ApiError::UnsupportedMediaType(_)
-                | ApiError::BadImage(_)
-                | ApiError::BodyTooLarge { .. }
-                | ApiError::BadBody(_)
-                | ApiError::StreamNotFound(_)
-                | ApiError::LayerUnavailable { .. }
-                | ApiError::NotFound(_)
-                | ApiError::MethodNotAllowed
-                | ApiError::NotWebSocket
-                | ApiError::Overloaded
-                | ApiError::TooManyConnections
-                | ApiError::RateLimited { .. }
-                | ApiError::Auth(AuthError::Missing | AuthError::Invalid | AuthError::Forbidden(_) | AuthError::Hidden)
-                | ApiError::OriginNotAllowed(_)
-                | ApiError::HostNotAllowed(_)
-                | ApiError::BodyTimeout { .. }
-                | ApiError::BadRequest
-                | ApiError::UriTooLong
-                | ApiError::HeadersTooLarge
-                | ApiError::NotReady(_)
-                | ApiError::Internal => {}
-            }
-        }
-        all
+        ]
     }
 
     #[test]
-    fn every_error_code_is_in_the_openapi_file() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/proto/openapi.yaml");
-        let spec: serde_yaml::Value = serde_yaml::from_str(&std::fs::read_to_string(path).expect("openapi.yaml")).expect("YAML");
-        let documented: Vec<&str> = spec["components"]["schemas"]["Error"]["properties"]["error"]["properties"]["code"]["enum"]
+    fn the_codes_are_exactly_those_of_the_contract() {
+        let spec: serde_yaml::Value =
+            serde_yaml::from_str(include_str!("../../proto/openapi.yaml")).expect("openapi.yaml is YAML");
+        let documented: BTreeSet<&str> = spec["components"]["schemas"]["Error"]["properties"]["error"]["properties"]["code"]
+            ["enum"]
             .as_sequence()
-            .expect("the code enum")
+            .expect("the error codes")
             .iter()
-            .filter_map(serde_yaml::Value::as_str)
+            .filter_map(|c| c.as_str())
             .collect();
-        for e in every_case() {
-            assert!(documented.contains(&e.code()), "{} ({}) is not in openapi.yaml", e.code(), e.status());
-        }
+        let used: BTreeSet<&str> = cases().iter().map(ApiError::code).collect();
+        assert_eq!(used, documented);
     }
 
     #[test]
-    fn shedding_and_auth_replies_carry_their_headers() {
-        let header = |e: ApiError, name: header::HeaderName| {
-            e.into_response().headers().get(name).and_then(|v| v.to_str().ok()).map(str::to_string)
-        };
-        assert_eq!(header(ApiError::Overloaded, header::RETRY_AFTER).as_deref(), Some("1"));
+    fn statuses_are_errors_and_a_503_or_429_asks_to_retry() {
+        for case in cases() {
+            let status = case.status();
+            assert!(status.is_client_error() || status.is_server_error(), "{}: {status}", case.code());
+            let asks_to_retry = matches!(status, StatusCode::SERVICE_UNAVAILABLE | StatusCode::TOO_MANY_REQUESTS);
+            let response = case.into_response();
+            assert_eq!(response.headers().contains_key(header::RETRY_AFTER), asks_to_retry, "{status}");
+        }
+        let header = |e: ApiError, name| e.into_response().headers().get(name).and_then(|v| v.to_str().ok()).map(str::to_string);
         assert_eq!(header(ApiError::RateLimited { seconds: 3 }, header::RETRY_AFTER).as_deref(), Some("3"));
         assert_eq!(header(ApiError::Auth(AuthError::Missing), header::WWW_AUTHENTICATE).as_deref(), Some("Bearer"));
-        assert_eq!(ApiError::Auth(AuthError::Forbidden(Scope::Read)).status(), StatusCode::FORBIDDEN);
+        let scope = header(ApiError::Auth(AuthError::Forbidden(Scope::Read)), header::WWW_AUTHENTICATE);
+        assert!(scope.is_some_and(|v| v.contains("insufficient_scope")));
     }
 }

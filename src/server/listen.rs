@@ -155,7 +155,7 @@ pub async fn serve(listener: Listener, router: Router, stopping: watch::Receiver
     let slots = Arc::new(Semaphore::new(max_connections));
     let refusing = Arc::new(Semaphore::new(MAX_REFUSING));
     let epoch = Instant::now();
-    let mut stop = pin!(super::stopped(stopping.clone()));
+    let mut stop = pin!(super::app::stopped(stopping.clone()));
     loop {
         let accepted = tokio::select! {
             accepted = tcp.accept() => accepted,
@@ -283,7 +283,7 @@ impl Connection {
         http.header_read_timeout(None).keep_alive(true);
         let conn = http.serve_connection(TokioIo::new(io), service).with_upgrades();
         let mut conn = pin!(conn);
-        let mut stop = pin!(super::stopped(stopping));
+        let mut stop = pin!(super::app::stopped(stopping));
         let mut stopping_now = false;
         let far = Instant::now() + Duration::from_secs(86_400 * 365);
         let mut timer = pin!(tokio::time::sleep_until(far));

@@ -3,22 +3,30 @@
 //! same `filter::step` as `expectd score` and `expectd filter`.
 //!
 //! `run(listener, config, shutdown)` takes its listener and shutdown signal as arguments, so
-//! tests run the real server in-process on `127.0.0.1:0`. Connections are kept by `listen`
-//! (caps, timeouts, TLS), requests admitted by `access` (tokens, Host, Origin) and logged by
-//! `access_log`; frames are stepped on the `pool`'s threads.
+//! tests run the real server in-process on `127.0.0.1:0`.
+//!
+//! The modules, each using only those above it: `codec` (a frame body decoded, a reply
+//! encoded), `wire` (the other JSON messages), `metrics`, `tls` (certificates, reloaded), `pool`
+//! (the step threads and their bounded queue); `error` (the one `ApiError` → HTTP mapping);
+//! `access` (Host, Origin, tokens and scopes, rate limits), `access_log` (what a log line says);
+//! `app` (the state handlers share); `listen` (connections: the cap, TLS, timeouts); `frame`
+//! (one frame, whichever transport), `extract` (checked path and query), `view`; `ws` and
+//! `routes` (the transports). This file only configures and runs them.
 
 mod access;
 mod access_log;
+mod app;
+pub mod codec;
 mod error;
-mod floats;
-mod frame_json;
+mod extract;
+mod frame;
 mod listen;
 mod metrics;
 mod pool;
 mod routes;
 pub mod tls;
 mod view;
-pub mod wire;
+mod wire;
 mod ws;
 
 pub use error::{ApiError, RETRY_AFTER_SECONDS};
@@ -32,19 +40,17 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
-use axum::extract::DefaultBodyLimit;
-use axum::routing::{get, post};
-use axum::Router;
 use tokio::net::TcpListener;
 use tokio::sync::watch;
-use tower_http::catch_panic::CatchPanicLayer;
 use tracing::{error, info, warn};
 
+use self::app::{stopped, App};
 use self::listen::{Listener, Timeouts};
 use self::tls::{Tls, TlsError};
 use crate::auth::TokenFileError;
+use crate::builtin;
+use crate::modelfile::ModelFileError;
 use crate::stream::{Catalog, SnapshotError, Store, StoreConfig};
-use crate::{builtin, modelfile::ModelFileError, Error};
 
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8080";
 pub const DEFAULT_MAX_STREAMS: usize = 100_000;
@@ -291,74 +297,6 @@ pub enum ServerError {
     AdminIsData(SocketAddr),
 }
 
-/// What every handler shares.
-pub struct App {
-    catalog: Catalog,
-    store: Store,
-    metrics: metrics::Metrics,
-    access: access::Access,
-    pool: pool::StepPool,
-    log_throttle: access_log::Throttle,
-    max_body: usize,
-    body_timeout: Duration,
-    ws_idle_timeout: Duration,
-    /// Becomes `true` when shutdown begins.
-    shutdown: watch::Receiver<bool>,
-}
-
-/// Every route, on the data listener.
-fn router(app: Arc<App>) -> Router {
-    let health = health_routes();
-    let routes = Router::new()
-        .route("/v1/streams/{stream}/frames", post(routes::post_frame))
-        .route("/v1/streams/{stream}/ws", get(ws::upgrade))
-        .route("/v1/streams/{stream}/view.png", get(routes::view))
-        .route("/v1/streams/{stream}", get(routes::get_stream).delete(routes::delete_stream))
-        .route("/v1/streams", get(routes::list_streams))
-        .route("/v1/models", get(routes::models))
-        .merge(health)
-        .route_layer(axum::middleware::from_fn_with_state(app.clone(), access::admit));
-    finish(routes, app)
-}
-
-/// `/healthz`, `/readyz` and `/metrics`: on the data listener (behind `access`), and alone on
-/// the admin listener, which needs no token.
-fn health_routes() -> Router<Arc<App>> {
-    Router::new()
-        .route("/healthz", get(routes::healthz))
-        .route("/readyz", get(routes::readyz))
-        .route("/metrics", get(routes::metrics))
-}
-
-fn admin_router(app: Arc<App>) -> Router {
-    let routes = health_routes().route_layer(axum::middleware::from_fn(remember_route));
-    finish(routes, app)
-}
-
-/// The matched route, on the response, for the access log (the data listener's `access::admit`
-/// does this there).
-async fn remember_route(request: axum::extract::Request, next: axum::middleware::Next) -> axum::response::Response {
-    let matched = request.extensions().get::<axum::extract::MatchedPath>().cloned();
-    let mut response = next.run(request).await;
-    if let Some(m) = matched {
-        response.extensions_mut().insert(m);
-    }
-    response
-}
-
-fn finish(routes: Router<Arc<App>>, app: Arc<App>) -> Router {
-    routes
-        .fallback(routes::not_found)
-        .method_not_allowed_fallback(routes::method_not_allowed)
-        .layer(DefaultBodyLimit::max(app.max_body))
-        .layer(CatchPanicLayer::custom(|_| {
-            error!("Handler panicked.");
-            axum::response::IntoResponse::into_response(ApiError::Internal)
-        }))
-        .layer(axum::middleware::from_fn_with_state(app.clone(), access_log::record))
-        .with_state(app)
-}
-
 /// The data listener's connection cap: `wanted`, or less if the open-files limit (raised to
 /// its hard maximum first) would not leave room for everything else.
 fn connection_cap(wanted: usize) -> usize {
@@ -395,8 +333,12 @@ pub async fn run(
         return Err(ServerError::Config);
     }
     let addr = listener.local_addr().map_err(|source| ServerError::Io { what: "listener".into(), source })?;
-    let access =
-        access::Access::new(config.auth_tokens.clone(), &config.allowed_origins, &config.allowed_hosts, config.rate_limit)?;
+    let access = Arc::new(access::Access::new(
+        config.auth_tokens.clone(),
+        &config.allowed_origins,
+        &config.allowed_hosts,
+        config.rate_limit,
+    )?);
     if !access.tokens().required() && !addr.ip().is_loopback() && !config.insecure_no_auth {
         return Err(ServerError::OpenToNetwork(addr));
     }
@@ -460,8 +402,8 @@ pub async fn run(
         _ => None,
     };
     let reloader = tokio::spawn(reload_on_change(app.clone(), tls, stopping.clone()));
-    let admin_server = admin.map(|admin| tokio::spawn(listen::serve(admin, admin_router(app.clone()), stopping.clone())));
-    let server = listen::serve(data, router(app), stopping.clone());
+    let admin_server = admin.map(|admin| tokio::spawn(listen::serve(admin, routes::admin_router(app.clone()), stopping.clone())));
+    let server = listen::serve(data, routes::router(app), stopping.clone());
     tokio::pin!(server);
     tokio::select! {
         () = &mut server => {}
@@ -570,11 +512,6 @@ async fn write_snapshot(store: Store, path: PathBuf) -> Result<usize, ServerErro
         .map_err(ServerError::from)
 }
 
-/// Resolves once shutdown has begun.
-pub(crate) async fn stopped(mut stopping: watch::Receiver<bool>) {
-    let _ = stopping.wait_for(|s| *s).await;
-}
-
 /// Resolves on SIGINT or SIGTERM.
 pub async fn shutdown_signal() {
     let interrupt = tokio::signal::ctrl_c();
@@ -615,7 +552,7 @@ fn init_tracing(format: LogFormat) {
 }
 
 /// `expectd serve`.
-pub fn serve(args: &ServeArgs) -> Result<(), Error> {
+pub fn serve(args: &ServeArgs) -> Result<(), ServerError> {
     init_tracing(args.log_format);
     let mut runtime = tokio::runtime::Builder::new_multi_thread();
     if let Some(workers) = args.workers.filter(|&w| w > 0) {
@@ -627,6 +564,5 @@ pub fn serve(args: &ServeArgs) -> Result<(), Error> {
             .await
             .map_err(|source| ServerError::Io { what: format!("binding {}", args.addr), source })?;
         run(listener, ServerConfig::from(args), shutdown_signal()).await
-    })?;
-    Ok(())
+    })
 }

@@ -10,9 +10,9 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Instant;
 
-use axum::extract::rejection::{PathRejection, QueryRejection};
+use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use axum::response::Response;
 use axum::Extension;
 use bytes::Bytes;
@@ -20,19 +20,21 @@ use futures_util::{FutureExt, SinkExt, StreamExt};
 use tokio_tungstenite::tungstenite;
 use tracing::info;
 
-use super::access::WS_PROTOCOL;
-use super::access_log::{self, loggable};
+use super::access::{WS_PROTOCOL, WS_ROUTE};
+use super::access_log::{self, loggable, Line};
+use super::app::{stopped, App};
+use super::codec::Fields;
 use super::error::ApiError;
+use super::extract::{QueryOf, StreamPath};
+use super::frame::{json_request, process, resolve_model, FrameBody};
 use super::listen::Peer;
 use super::metrics::Transport;
-use super::routes::{process, query, resolve_model, stream_id, FrameBody};
-use super::wire::{Fields, FrameQuery, FrameRequest};
-use super::App;
+use super::wire::FrameQuery;
 use crate::auth::Principal;
 use crate::stream::{CatalogModel, StreamId};
 
-/// tungstenite zero-fills its read buffer's spare room before every read; its 128 KiB default
-/// made that a tenth of the profile for small frames.
+/// tungstenite zero-fills its read buffer's spare room before every read: a buffer far larger
+/// than a frame (its default is 128 KiB) costs that on every message.
 const READ_BUFFER: usize = 32 * 1024;
 
 /// Most messages stepped as one job: a long burst does not hold a step thread from the others.
@@ -47,12 +49,10 @@ pub async fn upgrade(
     State(app): State<Arc<App>>,
     principal: Option<Extension<Principal>>,
     peer: Option<Extension<Peer>>,
-    path: Result<Path<String>, PathRejection>,
-    query_params: Result<Query<FrameQuery>, QueryRejection>,
-    ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
+    StreamPath(id): StreamPath,
+    QueryOf(q): QueryOf<FrameQuery>,
+    ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
-    let id = stream_id(path)?;
-    let q = query(query_params)?;
     let fields = Fields::parse(q.fields.as_deref())?;
     let model = resolve_model(&app, q.model.as_deref())?;
     let ws = ws.map_err(|_| ApiError::NotWebSocket)?;
@@ -150,7 +150,7 @@ async fn run(session: Arc<Session>, socket: WebSocket) {
                     break End::Idle;
                 }
             },
-            _ = super::stopped(app.shutdown.clone()) => {
+            _ = stopped(app.shutdown.clone()) => {
                 let _ = tokio::time::timeout(idle, sink.send(close(GOING_AWAY, "server shutting down"))).await;
                 break End::Shutdown;
             }
@@ -254,17 +254,17 @@ impl Session {
 
     fn rejected(&self, e: &ApiError) {
         self.app.metrics.rejected(e.code());
-        access_log::rejected(
-            &self.app,
-            super::access::WS_ROUTE,
-            "ws",
-            Some(loggable(self.id.as_str())),
-            self.peer,
-            self.principal.as_ref().map(Principal::name),
-            e.status().as_u16(),
-            e.code(),
-            0.0,
-        );
+        let line = Line {
+            route: WS_ROUTE,
+            method: "ws",
+            stream: Some(loggable(self.id.as_str())),
+            peer: self.peer,
+            principal: self.principal.as_ref().map(Principal::name),
+            status: e.status().as_u16(),
+            code: Some(e.code()),
+            ms: 0.0,
+        };
+        access_log::write(&self.app.log_throttle, &line);
     }
 
     fn reply(&self, payload: &[u8], text: bool) -> Result<String, ApiError> {
@@ -280,7 +280,7 @@ impl Session {
                 Transport::WebSocket,
             );
         }
-        let request = FrameRequest::from_json(payload).map_err(|e| ApiError::MalformedJson(e.to_string()))?;
+        let request = json_request(payload)?;
         let model = match request.model.as_deref() {
             Some(name) => resolve_model(app, Some(name))?,
             None => self.model.clone(),

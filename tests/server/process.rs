@@ -1,6 +1,5 @@
 //! A real `expectd serve` process on 127.0.0.1:0, its log lines as they come, and a plain
 //! blocking HTTP/1.1 client on real sockets.
-#![allow(dead_code)]
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -101,10 +100,6 @@ impl Serve {
         Serve { child, addr, admin, lines }
     }
 
-    pub fn pid(&self) -> u32 {
-        self.child.id()
-    }
-
     pub fn signal(&self, signal: rustix::process::Signal) {
         let pid = rustix::process::Pid::from_raw(self.child.id() as i32).expect("pid");
         rustix::process::kill_process(pid, signal).expect("signal");
@@ -130,23 +125,6 @@ impl Serve {
             }
             std::thread::sleep(Duration::from_millis(50));
         }
-    }
-
-    /// Resident memory, in bytes.
-    pub fn rss(&self) -> u64 {
-        let status = std::fs::read_to_string(format!("/proc/{}/status", self.pid())).expect("status");
-        status
-            .lines()
-            .find_map(|l| l.strip_prefix("VmRSS:"))
-            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
-            .expect("VmRSS")
-            * 1024
-    }
-
-    /// SIGTERM, then the exit status.
-    pub fn stop(mut self) -> std::process::ExitStatus {
-        self.signal(rustix::process::Signal::TERM);
-        self.child.wait().expect("wait")
     }
 }
 

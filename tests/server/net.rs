@@ -3,14 +3,12 @@
 //! admin listener, load shedding and rate limits, the access log, and the WebSocket and URI
 //! limits. Timeouts are set short by their flags so each test takes seconds.
 
-mod server_process;
-
 use std::io::Write;
 use std::net::TcpStream;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use server_process::*;
+use super::process::*;
 use tokio_tungstenite::tungstenite::{self, client::IntoClientRequest, http::HeaderValue, Message};
 
 const ADMIN: &str = "admin-token-0123456789abcdef";

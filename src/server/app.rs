@@ -1,0 +1,35 @@
+//! What every handler shares: the models, the streams, the metrics, who may do what, the step
+//! pool and the limits. Built once by `run`; the handlers only read it (the store, metrics and
+//! token table lock inside).
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::sync::watch;
+
+use super::access::Access;
+use super::metrics::Metrics;
+use super::pool::StepPool;
+use crate::stream::{Catalog, Store};
+
+pub struct App {
+    pub catalog: Catalog,
+    pub store: Store,
+    pub metrics: Metrics,
+    pub access: Arc<Access>,
+    /// Where frames are decoded and stepped: HTTP and WebSocket frames share its bounded queue
+    /// (`--max-inflight`), and one that finds it full is `overloaded` at once.
+    pub pool: StepPool,
+    /// Keeps shed-request log lines to one a second.
+    pub log_throttle: super::access_log::Throttle,
+    pub max_body: usize,
+    pub body_timeout: Duration,
+    pub ws_idle_timeout: Duration,
+    /// Becomes `true` when shutdown begins.
+    pub shutdown: watch::Receiver<bool>,
+}
+
+/// Resolves once shutdown has begun.
+pub async fn stopped(mut stopping: watch::Receiver<bool>) {
+    let _ = stopping.wait_for(|s| *s).await;
+}
