@@ -89,6 +89,9 @@ pub enum ModelFileError {
     HeaderMismatch { header: String, body: String },
     #[error("invalid model: {0}")]
     Invalid(#[from] ModelError),
+    /// Any of the above, in a file: the error names it.
+    #[error("{path}: {source}")]
+    InFile { path: String, source: Box<ModelFileError> },
 }
 
 pub fn save(file: &ModelFile, path: &Path) -> Result<(), ModelFileError> {
@@ -100,7 +103,7 @@ pub fn save(file: &ModelFile, path: &Path) -> Result<(), ModelFileError> {
 
 pub fn load(path: &Path) -> Result<ModelFile, ModelFileError> {
     let bytes = std::fs::read(path).map_err(|source| ModelFileError::Io { path: path.display().to_string(), source })?;
-    decode(&bytes)
+    decode(&bytes).map_err(|e| ModelFileError::InFile { path: path.display().to_string(), source: Box::new(e) })
 }
 
 pub fn encode(file: &ModelFile) -> Result<Vec<u8>, ModelFileError> {

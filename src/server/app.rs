@@ -1,28 +1,32 @@
-//! What every handler shares: the models, the streams, the metrics and the limits. Built once
-//! by `run`; the handlers only read it (the store and metrics lock inside).
+//! What every handler shares: the models, the streams, the metrics, who may do what, the step
+//! pool and the limits. Built once by `run`; the handlers only read it (the store, metrics and
+//! token table lock inside).
 
-use tokio::sync::{watch, Semaphore, SemaphorePermit};
+use std::sync::Arc;
+use std::time::Duration;
 
-use super::error::ApiError;
+use tokio::sync::watch;
+
+use super::access::Access;
 use super::metrics::Metrics;
+use super::pool::StepPool;
 use crate::stream::{Catalog, Store};
 
 pub struct App {
     pub catalog: Catalog,
     pub store: Store,
     pub metrics: Metrics,
+    pub access: Arc<Access>,
+    /// Where frames are decoded and stepped: HTTP and WebSocket frames share its bounded queue
+    /// (`--max-inflight`), and one that finds it full is `overloaded` at once.
+    pub pool: StepPool,
+    /// Keeps shed-request log lines to one a second.
+    pub log_throttle: super::access_log::Throttle,
     pub max_body: usize,
-    pub inflight: Semaphore,
+    pub body_timeout: Duration,
+    pub ws_idle_timeout: Duration,
     /// Becomes `true` when shutdown begins.
     pub shutdown: watch::Receiver<bool>,
-}
-
-impl App {
-    /// A place among the frames processed at once, or `overloaded`: HTTP and WebSocket frames
-    /// share the bound.
-    pub fn admit(&self) -> Result<SemaphorePermit<'_>, ApiError> {
-        self.inflight.try_acquire().map_err(|_| ApiError::Overloaded)
-    }
 }
 
 /// Resolves once shutdown has begun.

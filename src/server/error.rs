@@ -6,6 +6,7 @@ use axum::response::{IntoResponse, Response};
 
 use super::codec::UnknownField;
 use super::wire::ErrorBody;
+use crate::auth::AuthError;
 use crate::filter::FrameError;
 use crate::stream::StreamError;
 
@@ -50,6 +51,26 @@ pub enum ApiError {
     NotWebSocket,
     #[error("the server is busy; retry after {RETRY_AFTER_SECONDS} s")]
     Overloaded,
+    #[error("the server holds as many connections as it may; retry after {RETRY_AFTER_SECONDS} s")]
+    TooManyConnections,
+    #[error("this token's frame rate is used up; retry after {seconds} s")]
+    RateLimited { seconds: u32 },
+    /// A missing or unknown token, or a missing scope. (A stream outside the token's prefix is
+    /// answered as [`ApiError::StreamNotFound`].)
+    #[error(transparent)]
+    Auth(AuthError),
+    #[error("requests from origin {0:?} are not allowed (--allowed-origins)")]
+    OriginNotAllowed(String),
+    #[error("host {0:?} is not served here (--allowed-hosts)")]
+    HostNotAllowed(String),
+    #[error("the body did not arrive within {seconds} s")]
+    BodyTimeout { seconds: f64 },
+    #[error("malformed request line or headers")]
+    BadRequest,
+    #[error("the request line is longer than 65534 bytes")]
+    UriTooLong,
+    #[error("the request headers are too large")]
+    HeadersTooLarge,
     #[error("the server is not ready: {0}")]
     NotReady(&'static str),
     #[error("internal error")]
@@ -84,6 +105,18 @@ impl ApiError {
             ApiError::MethodNotAllowed => ("method_not_allowed", S::METHOD_NOT_ALLOWED),
             ApiError::NotWebSocket => ("not_websocket", S::BAD_REQUEST),
             ApiError::Overloaded => ("overloaded", S::SERVICE_UNAVAILABLE),
+            ApiError::TooManyConnections => ("too_many_connections", S::SERVICE_UNAVAILABLE),
+            ApiError::RateLimited { .. } => ("rate_limited", S::TOO_MANY_REQUESTS),
+            ApiError::Auth(AuthError::Missing | AuthError::Invalid) => ("unauthorized", S::UNAUTHORIZED),
+            ApiError::Auth(AuthError::Forbidden(_)) => ("forbidden", S::FORBIDDEN),
+            // Only reached if a caller forgot to answer it as a missing stream.
+            ApiError::Auth(AuthError::Hidden) => ("stream_not_found", S::NOT_FOUND),
+            ApiError::OriginNotAllowed(_) => ("origin_not_allowed", S::FORBIDDEN),
+            ApiError::HostNotAllowed(_) => ("host_not_allowed", S::FORBIDDEN),
+            ApiError::BodyTimeout { .. } => ("body_timeout", S::REQUEST_TIMEOUT),
+            ApiError::BadRequest => ("bad_request", S::BAD_REQUEST),
+            ApiError::UriTooLong => ("uri_too_long", S::URI_TOO_LONG),
+            ApiError::HeadersTooLarge => ("headers_too_large", S::REQUEST_HEADER_FIELDS_TOO_LARGE),
             ApiError::NotReady(_) => ("not_ready", S::SERVICE_UNAVAILABLE),
             ApiError::Internal => ("internal", S::INTERNAL_SERVER_ERROR),
         }
@@ -106,14 +139,35 @@ impl ApiError {
     }
 }
 
+/// The `code` of an error reply, as a response extension (for the access log).
+#[derive(Clone, Copy, Debug)]
+pub struct ErrorCode(pub &'static str);
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let status = self.status();
         let mut response =
             (status, [(header::CONTENT_TYPE, HeaderValue::from_static("application/json"))], self.to_json()).into_response();
-        if status == StatusCode::SERVICE_UNAVAILABLE {
-            response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(RETRY_AFTER_SECONDS));
+        let headers = response.headers_mut();
+        match &self {
+            ApiError::RateLimited { seconds } => {
+                headers.insert(header::RETRY_AFTER, HeaderValue::from(*seconds));
+            }
+            _ if status == StatusCode::SERVICE_UNAVAILABLE => {
+                headers.insert(header::RETRY_AFTER, HeaderValue::from(RETRY_AFTER_SECONDS));
+            }
+            ApiError::Auth(AuthError::Missing) => {
+                headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+            }
+            ApiError::Auth(AuthError::Invalid) => {
+                headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer error=\"invalid_token\""));
+            }
+            ApiError::Auth(AuthError::Forbidden(_)) => {
+                headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer error=\"insufficient_scope\""));
+            }
+            _ => {}
         }
+        response.extensions_mut().insert(ErrorCode(self.code()));
         response
     }
 }
@@ -123,6 +177,7 @@ mod tests {
     use std::collections::BTreeSet;
 
     use super::*;
+    use crate::auth::Scope;
 
     /// One of each case.
     fn cases() -> Vec<ApiError> {
@@ -151,6 +206,18 @@ mod tests {
             ApiError::MethodNotAllowed,
             ApiError::NotWebSocket,
             ApiError::Overloaded,
+            ApiError::TooManyConnections,
+            ApiError::RateLimited { seconds: 3 },
+            ApiError::Auth(AuthError::Missing),
+            ApiError::Auth(AuthError::Invalid),
+            ApiError::Auth(AuthError::Forbidden(Scope::Admin)),
+            ApiError::Auth(AuthError::Hidden),
+            ApiError::OriginNotAllowed("o".into()),
+            ApiError::HostNotAllowed("h".into()),
+            ApiError::BodyTimeout { seconds: 1.0 },
+            ApiError::BadRequest,
+            ApiError::UriTooLong,
+            ApiError::HeadersTooLarge,
             ApiError::NotReady("x"),
             ApiError::Internal,
         ]
@@ -172,12 +239,18 @@ mod tests {
     }
 
     #[test]
-    fn statuses_are_errors_and_a_503_asks_to_retry() {
+    fn statuses_are_errors_and_a_503_or_429_asks_to_retry() {
         for case in cases() {
             let status = case.status();
             assert!(status.is_client_error() || status.is_server_error(), "{}: {status}", case.code());
+            let asks_to_retry = matches!(status, StatusCode::SERVICE_UNAVAILABLE | StatusCode::TOO_MANY_REQUESTS);
             let response = case.into_response();
-            assert_eq!(response.headers().contains_key(header::RETRY_AFTER), status == StatusCode::SERVICE_UNAVAILABLE);
+            assert_eq!(response.headers().contains_key(header::RETRY_AFTER), asks_to_retry, "{status}");
         }
+        let header = |e: ApiError, name| e.into_response().headers().get(name).and_then(|v| v.to_str().ok()).map(str::to_string);
+        assert_eq!(header(ApiError::RateLimited { seconds: 3 }, header::RETRY_AFTER).as_deref(), Some("3"));
+        assert_eq!(header(ApiError::Auth(AuthError::Missing), header::WWW_AUTHENTICATE).as_deref(), Some("Bearer"));
+        let scope = header(ApiError::Auth(AuthError::Forbidden(Scope::Read)), header::WWW_AUTHENTICATE);
+        assert!(scope.is_some_and(|v| v.contains("insufficient_scope")));
     }
 }

@@ -1,47 +1,76 @@
-//! The HTTP surface: the router, its handlers and the request-timing middleware. Frames go to
-//! [`super::frame::process`], as the WebSocket's do.
+//! The HTTP surface: the routers (data and admin), their handlers and the request-timing
+//! middleware, which also writes the access log. Frames go to [`super::frame::process`] on the
+//! step pool, as the WebSocket's do.
 
 use std::sync::Arc;
 use std::time::Instant;
 
-use axum::body::Bytes;
-use axum::extract::rejection::BytesRejection;
+use axum::body::{Body, Bytes};
 use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode, Uri};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
-use axum::Router;
+use axum::{Extension, Router};
 use tower_http::catch_panic::CatchPanicLayer;
 use tracing::error;
 
+use super::access::{self, WS_ROUTE};
+use super::access_log::{self, Line};
 use super::app::App;
 use super::codec::Fields;
-use super::error::ApiError;
+use super::error::{ApiError, ErrorCode};
 use super::extract::{QueryOf, StreamPath};
 use super::frame::{json_request, process, resolve_model, FrameBody};
+use super::listen::{read_body, Peer};
 use super::metrics::Transport;
 use super::view::{self, Layer};
 use super::wire::{FrameQuery, ModelList, ModelWire, PageQuery, StreamPage, StreamWire, ViewQuery};
 use super::ws;
+use crate::auth::Principal;
 
 /// Most streams one page of `GET /v1/streams` returns.
 pub const MAX_PAGE: usize = 1000;
 const DEFAULT_PAGE: usize = 100;
 
-/// Every route of `proto/openapi.yaml`; anything else is `not_found` or `method_not_allowed`.
+/// Every route of `proto/openapi.yaml`, on the data listener, behind `access::admit` (Host,
+/// Origin, token and scope); anything else is `not_found` or `method_not_allowed`.
 pub fn router(app: Arc<App>) -> Router {
-    Router::new()
+    let routes = Router::new()
         .route("/v1/streams/{stream}/frames", post(post_frame))
-        .route("/v1/streams/{stream}/ws", get(ws::upgrade))
+        .route(WS_ROUTE, get(ws::upgrade))
         .route("/v1/streams/{stream}/view.png", get(view_png))
         .route("/v1/streams/{stream}", get(get_stream).delete(delete_stream))
         .route("/v1/streams", get(list_streams))
         .route("/v1/models", get(models))
-        .route("/healthz", get(healthz))
-        .route("/readyz", get(readyz))
-        .route("/metrics", get(metrics))
-        .route_layer(axum::middleware::from_fn_with_state(app.clone(), track))
+        .merge(health_routes())
+        .route_layer(axum::middleware::from_fn_with_state(app.access.clone(), access::admit));
+    finish(routes, app)
+}
+
+/// `/healthz`, `/readyz` and `/metrics` alone, for the admin listener: no token needed, so the
+/// probes and the scraper answer however busy or locked down the data port is.
+pub fn admin_router(app: Arc<App>) -> Router {
+    finish(health_routes().route_layer(axum::middleware::from_fn(remember_route)), app)
+}
+
+fn health_routes() -> Router<Arc<App>> {
+    Router::new().route("/healthz", get(healthz)).route("/readyz", get(readyz)).route("/metrics", get(metrics))
+}
+
+/// The matched route, on the response, for `track` (the data listener's `access::admit` does
+/// this there).
+async fn remember_route(request: Request, next: Next) -> Response {
+    let matched = request.extensions().get::<MatchedPath>().cloned();
+    let mut response = next.run(request).await;
+    if let Some(m) = matched {
+        response.extensions_mut().insert(m);
+    }
+    response
+}
+
+fn finish(routes: Router<Arc<App>>, app: Arc<App>) -> Router {
+    routes
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(app.max_body))
@@ -49,23 +78,34 @@ pub fn router(app: Arc<App>) -> Router {
             error!("Handler panicked.");
             ApiError::Internal.into_response()
         }))
+        .layer(axum::middleware::from_fn_with_state(app.clone(), track))
         .with_state(app)
 }
 
-/// Times every matched request, labelled by its route template.
+/// Times every request, labelled by its route template (`unmatched` for none), and writes its
+/// access-log line. Around everything, so refusals by `access::admit` and the fallbacks count.
 async fn track(State(app): State<Arc<App>>, request: Request, next: Next) -> Response {
     let start = Instant::now();
-    let route = request.extensions().get::<MatchedPath>().map(|p| p.as_str().to_owned());
     let method = request.method().clone();
+    let peer = request.extensions().get::<Peer>().map(|p| p.0);
+    // A cheap clone (shared bytes), for the stream name of the log line.
+    let uri = request.uri().clone();
     let response = next.run(request).await;
-    let route = route.as_deref().unwrap_or("unmatched");
-    let (status, seconds) = (response.status(), start.elapsed().as_secs_f64());
-    app.metrics.request(route, method.as_str(), status.as_u16(), seconds);
-    if status == StatusCode::INTERNAL_SERVER_ERROR {
-        tracing::warn!(route, %method, status = status.as_u16(), seconds, "Request failed.");
-    } else {
-        tracing::trace!(route, %method, status = status.as_u16(), seconds, "Request.");
-    }
+    let seconds = start.elapsed().as_secs_f64();
+    let route = response.extensions().get::<MatchedPath>().map_or("unmatched", |p| p.as_str());
+    let status = response.status().as_u16();
+    app.metrics.request(route, method.as_str(), status, seconds);
+    let line = Line {
+        route,
+        method: method.as_str(),
+        stream: access_log::stream_of(uri.path()),
+        peer,
+        principal: response.extensions().get::<Principal>().map(Principal::name),
+        status,
+        code: response.extensions().get::<ErrorCode>().map(|c| c.0),
+        ms: seconds * 1000.0,
+    };
+    access_log::write(&app.log_throttle, &line);
     response
 }
 
@@ -78,25 +118,30 @@ fn to_json<T: serde::Serialize>(value: &T) -> Result<Response, ApiError> {
 }
 
 /// The request parts of a frame, taken as results: `frame_request` checks them in its own
-/// order (overload first), and every rejection is counted.
-type FrameParts = (Result<StreamPath, ApiError>, Result<QueryOf<FrameQuery>, ApiError>, HeaderMap, Result<Bytes, BytesRejection>);
+/// order, and every rejection is counted.
+type FrameParts = (Result<StreamPath, ApiError>, Result<QueryOf<FrameQuery>, ApiError>, HeaderMap, Bytes);
 
 async fn post_frame(
     State(app): State<Arc<App>>,
+    principal: Option<Extension<Principal>>,
+    peer: Option<Extension<Peer>>,
     path: Result<StreamPath, ApiError>,
     query: Result<QueryOf<FrameQuery>, ApiError>,
     headers: HeaderMap,
-    body: Result<Bytes, BytesRejection>,
+    body: Body,
 ) -> Result<Response, ApiError> {
-    let image = headers.get(header::CONTENT_TYPE).is_some_and(|v| v.as_bytes().starts_with(b"image/"));
-    let parts = (path, query, headers, body);
-    let outcome = if image {
-        // Decoding an image can take milliseconds: keep it off the threads serving other streams.
+    let outcome = async {
+        if let Some(Extension(principal)) = &principal {
+            app.access.admit_frame(principal, peer.map(|Extension(p)| p.0.ip()))?;
+        }
+        let body = read_body(body, app.max_body, app.body_timeout).await?;
+        // Decoding, stepping and encoding run on the step pool; a full queue is a 503 now.
         let worker = app.clone();
-        tokio::task::spawn_blocking(move || frame_request(&worker, parts)).await.unwrap_or(Err(ApiError::Internal))
-    } else {
-        frame_request(&app, parts)
-    };
+        let parts = (path, query, headers, body);
+        let job = app.pool.try_run(move || frame_request(&worker, parts)).map_err(|_| ApiError::Overloaded)?;
+        job.await.unwrap_or(Err(ApiError::Internal))
+    }
+    .await;
     if let Err(e) = &outcome {
         app.metrics.rejected(e.code());
     }
@@ -104,16 +149,9 @@ async fn post_frame(
 }
 
 fn frame_request(app: &App, (path, query, headers, body): FrameParts) -> Result<String, ApiError> {
-    let _permit = app.admit()?;
     let StreamPath(id) = path?;
     let QueryOf(q) = query?;
     let fields = Fields::parse(q.fields.as_deref())?;
-    let body = body.map_err(|e| match e {
-        BytesRejection::FailedToBufferBody(_) if e.status() == StatusCode::PAYLOAD_TOO_LARGE => {
-            ApiError::BodyTooLarge { limit: app.max_body }
-        }
-        other => ApiError::BadBody(other.body_text()),
-    })?;
     let content_type = headers.get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("");
     let media = content_type.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
     let (model, seq, body) = match media.as_str() {
@@ -142,12 +180,18 @@ async fn delete_stream(State(app): State<Arc<App>>, StreamPath(id): StreamPath) 
     }
 }
 
-async fn list_streams(State(app): State<Arc<App>>, QueryOf(q): QueryOf<PageQuery>) -> Result<Response, ApiError> {
+async fn list_streams(
+    State(app): State<Arc<App>>,
+    principal: Option<Extension<Principal>>,
+    QueryOf(q): QueryOf<PageQuery>,
+) -> Result<Response, ApiError> {
     let limit = q.limit.unwrap_or(DEFAULT_PAGE);
     if limit == 0 || limit > MAX_PAGE {
         return Err(ApiError::BadQuery(format!("limit must be 1 to {MAX_PAGE}")));
     }
-    let page = app.store.list(q.after.as_deref(), limit);
+    // A token bound to a prefix lists only its own streams.
+    let prefix = principal.as_ref().and_then(|Extension(p)| p.prefix());
+    let page = app.store.list(q.after.as_deref(), prefix, limit);
     let next = if page.len() == limit { page.last().map(|s| s.id.as_str()) } else { None };
     to_json(&StreamPage { streams: page.iter().map(StreamWire::from).collect(), next })
 }
@@ -186,7 +230,7 @@ async fn readyz(State(app): State<Arc<App>>) -> Result<Response, ApiError> {
 }
 
 async fn metrics(State(app): State<Arc<App>>) -> Response {
-    let text = app.metrics.render(&app.store);
+    let text = app.metrics.render(&app.store, app.pool.queued());
     ([(header::CONTENT_TYPE, HeaderValue::from_static("text/plain; version=0.0.4"))], text).into_response()
 }
 

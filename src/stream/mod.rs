@@ -32,14 +32,18 @@ pub const SHARDS: usize = 64;
 /// Longest stream name, in bytes.
 pub const MAX_ID_LEN: usize = 128;
 
-/// A checked stream name: 1 to [`MAX_ID_LEN`] characters from `[A-Za-z0-9._~-]`. Shared, so
-/// the map and the recency order hold it without copying the text on every frame.
+/// A checked stream name: 1 to [`MAX_ID_LEN`] characters from `[A-Za-z0-9._~-]`, but not `.`
+/// or `..` (a client or proxy normalises those path segments away, so the name it sent is not
+/// the one served). Shared, so the map and the recency order hold it without copying the text
+/// on every frame.
 #[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct StreamId(Arc<str>);
 
 impl StreamId {
     pub fn parse(name: &str) -> Result<Self, StreamError> {
         let ok = !name.is_empty()
+            && name != "."
+            && name != ".."
             && name.len() <= MAX_ID_LEN
             && name.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-' | b'~'));
         if ok {
@@ -67,7 +71,7 @@ pub struct StoreConfig {
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum StreamError {
-    #[error("stream names are 1 to {MAX_ID_LEN} characters from A-Z a-z 0-9 . _ ~ - (got {len} bytes)")]
+    #[error("stream names are 1 to {MAX_ID_LEN} characters from A-Z a-z 0-9 . _ ~ -, not . or .. (got {len} bytes)")]
     BadId { len: usize },
     #[error("stream is bound to model {bound:?}; delete it to use {requested:?}")]
     ModelConflict { bound: String, requested: String },
@@ -437,8 +441,9 @@ impl Store {
         live
     }
 
-    /// Up to `limit` streams whose names sort after `after`, in name order.
-    pub fn list(&self, after: Option<&str>, limit: usize) -> Vec<StreamSummary> {
+    /// Up to `limit` streams whose names sort after `after` (and start with `prefix`), in name
+    /// order.
+    pub fn list(&self, after: Option<&str>, prefix: Option<&str>, limit: usize) -> Vec<StreamSummary> {
         let mut slots: Vec<(StreamId, Arc<Slot>)> = Vec::new();
         for shard in self.shared.shards.iter() {
             let shard = lock(shard);
@@ -446,7 +451,7 @@ impl Store {
                 shard
                     .map
                     .iter()
-                    .filter(|(id, _)| after.is_none_or(|a| id.as_str() > a))
+                    .filter(|(id, _)| after.is_none_or(|a| id.as_str() > a) && prefix.is_none_or(|p| id.as_str().starts_with(p)))
                     .map(|(id, e)| (id.clone(), e.slot.clone())),
             );
         }

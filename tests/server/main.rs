@@ -1,8 +1,11 @@
-//! The real server, in-process on 127.0.0.1:0, from outside: its HTTP routes, its WebSocket and
-//! its bounded, snapshotted state. One test binary, since each binary linking the server costs
-//! its own optimised build of axum's generic code.
+//! The real server from outside: in-process on 127.0.0.1:0, its HTTP routes, its WebSocket and
+//! its bounded, snapshotted state; as a real `expectd serve` process (`process`), its network
+//! limits, tokens, TLS and logs (`net`). One test binary, since each binary linking the server
+//! costs its own optimised build of axum's generic code.
 
 mod common;
 mod http;
+mod net;
+mod process;
 mod state;
 mod ws;
