@@ -48,7 +48,7 @@ async fn replies_are_the_pure_step_for_every_content_type() {
 
     // Images are decoded, made grey and scaled to the model's range, exactly as `expectd filter` does.
     let png = encode_image(&frames[0], image::ImageFormat::Png);
-    let img = expectd::dataset::decode_image(&png, "test").expect("decode");
+    let img = expectd::dataset::decode_image(&png, "test", expectd::dataset::ImageLimits::SERVER).expect("decode");
     let input = expectd::dataset::image_to_input(&img, model.shape, model.range);
     let reply = server.request(Method::POST, "/v1/streams/png/frames?model=cross&seq=7", Some("image/png"), png).await;
     assert_eq!(reply.status, StatusCode::OK, "{:?}", reply.body);

@@ -1,7 +1,7 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use super::{decode_image, image_to_input, DatasetError};
+use super::{decode_image, image_to_input, DatasetError, ImageLimits};
 use crate::filter::{InputRange, Shape};
 
 /// One sequence of frames (one folder), in file-name order.
@@ -62,7 +62,7 @@ pub fn load_frames(dir: &Path, shape: Shape, range: InputRange, columns: &[&str]
         for path in files {
             let rel = path.strip_prefix(&frames_dir).unwrap_or(&path).to_string_lossy().replace('\\', "/");
             let bytes = std::fs::read(&path).map_err(|e| DatasetError::io(&path, e))?;
-            let img = decode_image(&bytes, &rel)?;
+            let img = decode_image(&bytes, &rel, ImageLimits::FILES)?;
             seq.inputs.push(image_to_input(&img, shape, range));
             seq.labels.push(labels.get(&rel).cloned());
             seq.files.push(rel);

@@ -5,7 +5,7 @@ mod images;
 mod table;
 
 pub use frames::{load_frames, FrameSet, Sequence};
-pub use images::{decode_image, image_to_input};
+pub use images::{decode_image, image_to_input, ImageLimits};
 pub use table::{parse_table, read_table, Table, TableLayout};
 
 #[derive(Debug, thiserror::Error)]
@@ -14,6 +14,8 @@ pub enum DatasetError {
     Io { path: String, source: std::io::Error },
     #[error("cannot decode image {what}: {message}")]
     Image { what: String, message: String },
+    #[error("image {what} is {width}x{height} pixels, more than the limit of {max_pixels}")]
+    ImageTooLarge { what: String, width: u64, height: u64, max_pixels: u64 },
     #[error("{path}, line {line}: {message}")]
     Parse { path: String, line: usize, message: String },
     #[error("{0}")]

@@ -31,6 +31,8 @@ pub enum ApiError {
     UnsupportedMediaType(String),
     #[error("{0}")]
     BadImage(String),
+    #[error("{0}")]
+    ImageTooLarge(String),
     #[error("body is larger than the limit of {limit} bytes")]
     BodyTooLarge { limit: usize },
     #[error("cannot read the body: {0}")]
@@ -73,6 +75,7 @@ impl ApiError {
             ApiError::BadPath(_) => "bad_path",
             ApiError::UnsupportedMediaType(_) => "unsupported_media_type",
             ApiError::BadImage(_) => "bad_image",
+            ApiError::ImageTooLarge(_) => "image_too_large",
             ApiError::BodyTooLarge { .. } => "body_too_large",
             ApiError::BadBody(_) => "bad_body",
             ApiError::StreamNotFound(_) => "stream_not_found",
@@ -91,7 +94,7 @@ impl ApiError {
             "model_conflict" | "stale_seq" => StatusCode::CONFLICT,
             "unknown_model" | "stream_not_found" | "layer_unavailable" | "not_found" => StatusCode::NOT_FOUND,
             "unsupported_media_type" => StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            "body_too_large" => StatusCode::PAYLOAD_TOO_LARGE,
+            "body_too_large" | "image_too_large" => StatusCode::PAYLOAD_TOO_LARGE,
             "method_not_allowed" => StatusCode::METHOD_NOT_ALLOWED,
             "overloaded" | "not_ready" => StatusCode::SERVICE_UNAVAILABLE,
             "internal" => StatusCode::INTERNAL_SERVER_ERROR,

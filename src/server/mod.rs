@@ -31,6 +31,7 @@ use tokio::sync::{watch, Semaphore};
 use tower_http::catch_panic::CatchPanicLayer;
 use tracing::{error, info, warn};
 
+use crate::dataset::ImageLimits;
 use crate::stream::{Catalog, SnapshotError, Store, StoreConfig};
 use crate::{builtin, modelfile::ModelFileError, Error};
 
@@ -82,6 +83,13 @@ pub struct ServeArgs {
     /// message on a WebSocket).
     #[arg(long, env = "EXPECTD_MAX_INFLIGHT", default_value_t = DEFAULT_MAX_INFLIGHT)]
     pub max_inflight: usize,
+    /// Largest image frame, in pixels (width × height), checked from its header before it is
+    /// decoded; larger ones get 413 image_too_large.
+    #[arg(long, env = "EXPECTD_MAX_IMAGE_PIXELS", default_value_t = ImageLimits::SERVER.max_pixels)]
+    pub max_image_pixels: u64,
+    /// Most image frames decoded at once (default: one per core); more wait for a turn.
+    #[arg(long, env = "EXPECTD_IMAGE_DECODES")]
+    pub image_decodes: Option<usize>,
     /// Seconds in-flight requests get to finish on SIGTERM/SIGINT.
     #[arg(long, env = "EXPECTD_SHUTDOWN_GRACE", default_value_t = DEFAULT_SHUTDOWN_GRACE_SECONDS)]
     pub shutdown_grace: u64,
@@ -102,6 +110,9 @@ pub struct ServerConfig {
     pub store: StoreConfig,
     pub max_body: usize,
     pub max_inflight: usize,
+    pub image_limits: ImageLimits,
+    /// Image frames decoded at once.
+    pub image_decodes: usize,
     pub shutdown_grace: Duration,
 }
 
@@ -119,6 +130,8 @@ impl Default for ServerConfig {
             },
             max_body: DEFAULT_MAX_BODY,
             max_inflight: DEFAULT_MAX_INFLIGHT,
+            image_limits: ImageLimits::SERVER,
+            image_decodes: std::thread::available_parallelism().map_or(1, usize::from),
             shutdown_grace: Duration::from_secs(DEFAULT_SHUTDOWN_GRACE_SECONDS),
         }
     }
@@ -134,6 +147,8 @@ impl From<&ServeArgs> for ServerConfig {
             store: StoreConfig { max_streams: a.max_streams, idle_ttl: Duration::from_secs(a.idle_ttl), ..defaults.store },
             max_body: a.max_body,
             max_inflight: a.max_inflight,
+            image_limits: ImageLimits { max_pixels: a.max_image_pixels },
+            image_decodes: a.image_decodes.unwrap_or(defaults.image_decodes),
             shutdown_grace: Duration::from_secs(a.shutdown_grace),
         }
     }
@@ -149,7 +164,7 @@ pub enum ServerError {
     Metrics(String),
     #[error("{what}: {source}")]
     Io { what: String, source: std::io::Error },
-    #[error("--max-streams, --max-body and --max-inflight must be at least 1")]
+    #[error("--max-streams, --max-body, --max-inflight, --max-image-pixels and --image-decodes must be at least 1")]
     Config,
 }
 
@@ -160,6 +175,9 @@ pub struct App {
     metrics: metrics::Metrics,
     max_body: usize,
     inflight: Semaphore,
+    image_limits: ImageLimits,
+    /// Turns at decoding an image: each decode holds up to its pixel budget in memory.
+    decodes: Arc<Semaphore>,
     /// Becomes `true` when shutdown begins.
     shutdown: watch::Receiver<bool>,
 }
@@ -193,7 +211,12 @@ pub async fn run(
     config: ServerConfig,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<(), ServerError> {
-    if config.store.max_streams == 0 || config.max_body == 0 || config.max_inflight == 0 {
+    if config.store.max_streams == 0
+        || config.max_body == 0
+        || config.max_inflight == 0
+        || config.image_limits.max_pixels == 0
+        || config.image_decodes == 0
+    {
         return Err(ServerError::Config);
     }
     let catalog = Catalog::new(builtin::models(config.models_dir.as_deref())?)?;
@@ -210,6 +233,8 @@ pub async fn run(
         metrics,
         max_body: config.max_body,
         inflight: Semaphore::new(config.max_inflight),
+        image_limits: config.image_limits,
+        decodes: Arc::new(Semaphore::new(config.image_decodes)),
         shutdown: stopping.clone(),
     });
     let addr = listener.local_addr().map_err(|source| ServerError::Io { what: "listener".into(), source })?;

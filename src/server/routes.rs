@@ -15,7 +15,7 @@ use super::wire::{
     Fields, FrameQuery, FrameReply, FrameRequest, ModelList, ModelWire, PageQuery, StreamPage, StreamWire, ViewQuery,
 };
 use super::App;
-use crate::dataset::{decode_image, image_to_input};
+use crate::dataset::{decode_image, image_to_input, DatasetError};
 use crate::stream::{CatalogModel, StreamId};
 
 /// Most streams one page of `GET /v1/streams` returns.
@@ -60,7 +60,10 @@ pub fn process(
             bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
         }
         FrameBody::Image(bytes) => {
-            let img = decode_image(bytes, "request body").map_err(|e| ApiError::BadImage(e.to_string()))?;
+            let img = decode_image(bytes, "request body", app.image_limits).map_err(|e| match e {
+                DatasetError::ImageTooLarge { .. } => ApiError::ImageTooLarge(e.to_string()),
+                _ => ApiError::BadImage(e.to_string()),
+            })?;
             image_to_input(&img, shape, model.model.range)
         }
     };
@@ -103,11 +106,20 @@ pub async fn post_frame(
 ) -> Result<Response, ApiError> {
     let image = headers.get(header::CONTENT_TYPE).is_some_and(|v| v.as_bytes().starts_with(b"image/"));
     let outcome = if image {
-        // Decoding an image can take milliseconds: keep it off the threads serving other streams.
-        let worker = app.clone();
-        tokio::task::spawn_blocking(move || frame_request(&worker, path, query_params, &headers, body))
-            .await
-            .unwrap_or(Err(ApiError::Internal))
+        // Decoding an image can take milliseconds: keep it off the threads serving other streams,
+        // and take a turn first, so that only so many pictures are in memory at once.
+        match app.decodes.clone().acquire_owned().await {
+            Ok(turn) => {
+                let worker = app.clone();
+                tokio::task::spawn_blocking(move || {
+                    let _turn = turn;
+                    frame_request(&worker, path, query_params, &headers, body)
+                })
+                .await
+                .unwrap_or(Err(ApiError::Internal))
+            }
+            Err(_) => Err(ApiError::Internal),
+        }
     } else {
         frame_request(&app, path, query_params, &headers, body)
     };

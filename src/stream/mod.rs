@@ -30,7 +30,8 @@ pub const SHARDS: usize = 64;
 /// Longest stream name, in bytes.
 pub const MAX_ID_LEN: usize = 128;
 
-/// A checked stream name: 1 to [`MAX_ID_LEN`] characters from `[A-Za-z0-9._~-]`. Shared, so
+/// A checked stream name: 1 to [`MAX_ID_LEN`] characters from `[A-Za-z0-9._~-]`, but not `.`
+/// or `..`, which URL paths and file names read as the folder itself or its parent. Shared, so
 /// the map and the recency order hold it without copying the text on every frame.
 #[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct StreamId(Arc<str>);
@@ -38,6 +39,8 @@ pub struct StreamId(Arc<str>);
 impl StreamId {
     pub fn parse(name: &str) -> Result<Self, StreamError> {
         let ok = !name.is_empty()
+            && name != "."
+            && name != ".."
             && name.len() <= MAX_ID_LEN
             && name.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-' | b'~'));
         if ok {
@@ -65,7 +68,7 @@ pub struct StoreConfig {
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum StreamError {
-    #[error("stream names are 1 to {MAX_ID_LEN} characters from A-Z a-z 0-9 . _ ~ - (got {len} bytes)")]
+    #[error("stream names are 1 to {MAX_ID_LEN} characters from A-Z a-z 0-9 . _ ~ -, not . or .. (got {len} bytes)")]
     BadId { len: usize },
     #[error("stream is bound to model {bound:?}; delete it to use {requested:?}")]
     ModelConflict { bound: String, requested: String },

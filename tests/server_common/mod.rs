@@ -1,5 +1,8 @@
-//! The real server on 127.0.0.1:0, in-process, and a small HTTP client for it.
+//! The real server on 127.0.0.1:0, in-process or as its own process (`process`), and a small
+//! HTTP client for it.
 #![allow(dead_code)]
+
+pub mod process;
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
@@ -17,9 +20,21 @@ use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 
 pub struct TestServer {
-    pub addr: SocketAddr,
+    http: Http,
     stop: Option<oneshot::Sender<()>>,
     task: JoinHandle<Result<(), ServerError>>,
+}
+
+impl std::ops::Deref for TestServer {
+    type Target = Http;
+    fn deref(&self) -> &Http {
+        &self.http
+    }
+}
+
+/// An HTTP/1.1 keep-alive client for one server.
+pub struct Http {
+    pub addr: SocketAddr,
     client: Client<HttpConnector, Full<Bytes>>,
 }
 
@@ -48,15 +63,9 @@ impl TestServer {
         let task = tokio::spawn(run(listener, config, async move {
             let _ = stopped.await;
         }));
-        let client = Client::builder(TokioExecutor::new()).build_http();
-        let server = TestServer { addr, stop: Some(stop), task, client };
-        for _ in 0..100 {
-            if server.get("/healthz").await.status == StatusCode::OK {
-                return server;
-            }
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        panic!("server did not come up");
+        let server = TestServer { http: Http::new(addr), stop: Some(stop), task };
+        server.wait_until_healthy().await;
+        server
     }
 
     /// Signals shutdown and waits for the server to finish (snapshot written).
@@ -66,17 +75,44 @@ impl TestServer {
         }
         tokio::time::timeout(Duration::from_secs(10), self.task).await.expect("bounded shutdown").expect("server task")
     }
+}
+
+impl Http {
+    pub fn new(addr: SocketAddr) -> Http {
+        Http { addr, client: Client::builder(TokioExecutor::new()).build_http() }
+    }
+
+    pub async fn wait_until_healthy(&self) {
+        for _ in 0..100 {
+            if self.try_request(Method::GET, "/healthz", None, Bytes::new()).await.is_ok_and(|r| r.status == StatusCode::OK) {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        panic!("server did not come up");
+    }
 
     pub async fn request(&self, method: Method, path: &str, content_type: Option<&str>, body: impl Into<Bytes>) -> Reply {
+        self.try_request(method, path, content_type, body).await.expect("response")
+    }
+
+    pub async fn try_request(
+        &self,
+        method: Method,
+        path: &str,
+        content_type: Option<&str>,
+        body: impl Into<Bytes>,
+    ) -> Result<Reply, String> {
         let mut request = Request::builder().method(method).uri(format!("http://{}{}", self.addr, path));
         if let Some(ct) = content_type {
             request = request.header("content-type", ct);
         }
-        let response = self.client.request(request.body(Full::new(body.into())).expect("request")).await.expect("response");
+        let response =
+            self.client.request(request.body(Full::new(body.into())).expect("request")).await.map_err(|e| e.to_string())?;
         let status = response.status();
         let headers = response.headers().clone();
-        let body = response.into_body().collect().await.expect("body").to_bytes();
-        Reply { status, headers, body }
+        let body = response.into_body().collect().await.map_err(|e| e.to_string())?.to_bytes();
+        Ok(Reply { status, headers, body })
     }
 
     pub async fn get(&self, path: &str) -> Reply {
