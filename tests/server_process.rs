@@ -7,7 +7,7 @@ mod server_common;
 use std::io::Write;
 
 use hyper::{Method, StatusCode};
-use server_common::process::ServerProcess;
+use server_common::process::{self, ServerProcess};
 use server_common::*;
 
 /// A grey PNG of `side` × `side` zeros: 400 megapixels at 20000, in about 2 MB.
@@ -99,4 +99,117 @@ async fn the_stream_names_dot_and_dot_dot_are_refused() {
     }
     assert_eq!(server.frame("...", "cross", None, &frame(0)).await.status, StatusCode::OK, "three dots are a name");
     assert_eq!(server.frame(".hidden", "cross", None, &frame(0)).await.status, StatusCode::OK);
+}
+
+fn lane_frame(i: usize) -> Vec<f32> {
+    (0..960).map(|j| (((i * 13 + j * 7) % 200) as f32 / 100.0) - 1.0).collect()
+}
+
+fn files_in(dir: &std::path::Path) -> Vec<String> {
+    let mut names: Vec<String> =
+        std::fs::read_dir(dir).expect("dir").map(|e| e.expect("entry").file_name().to_string_lossy().into_owned()).collect();
+    names.sort();
+    names
+}
+
+async fn wait_for(what: &str, mut done: impl AsyncFnMut() -> bool) {
+    for _ in 0..100 {
+        if done().await {
+            return;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+    panic!("timed out waiting for {what}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn snapshot_failures_are_counted_fail_readiness_and_leave_no_temp_file() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    // A folder that does not exist is refused on start, not found out at shutdown.
+    let missing = dir.path().join("missing").join("state.snap");
+    let exit = process::refused(&["--snapshot", missing.to_str().expect("path")]).await;
+    assert!(!exit.status.success() && exit.log.contains("missing/state.snap"), "{}", exit.log);
+
+    // Files the server writes may grow to 32 KiB (sh's ulimit -f counts 512-byte blocks), so
+    // a snapshot with a few lane streams fails as on a full disk.
+    let path = dir.path().join("state.snap");
+    let args = ["--snapshot", path.to_str().expect("path"), "--snapshot-every", "1"];
+    let server = ServerProcess::start_in_shell("trap '' XFSZ; ulimit -f 64", &args).await;
+    assert_eq!(server.frame("small", "cross", None, &frame(0)).await.status, StatusCode::OK);
+    wait_for("a snapshot", async || server.metrics().await.get("expectd_snapshots_total{result=\"ok\"}") >= Some(&1.0)).await;
+    let last_success = server.metrics().await["expectd_snapshot_last_success_timestamp_seconds"];
+    assert!(last_success > 1.6e9, "{last_success}");
+    for i in 0..12 {
+        assert_eq!(server.frame(&format!("lane{i}"), "lane", None, &lane_frame(i)).await.status, StatusCode::OK);
+    }
+    wait_for("readiness to fail", async || server.get("/readyz").await.status == StatusCode::SERVICE_UNAVAILABLE).await;
+    let ready = server.get("/readyz").await;
+    assert!(ready.json()["error"]["message"].as_str().is_some_and(|m| m.contains("snapshot")), "{:?}", ready.body);
+    let metrics = server.metrics().await;
+    assert!(metrics["expectd_snapshots_total{result=\"error\"}"] >= 3.0);
+    assert_eq!(metrics["expectd_snapshot_last_success_timestamp_seconds"], last_success);
+    assert_eq!(files_in(dir.path()), ["state.snap"], "no partial temp file is left");
+    assert!(server.log().iter().any(|l| l.contains("Snapshot failed.") && l.contains("in_a_row")));
+
+    // Once a snapshot fits again, the server is ready again.
+    for i in 0..12 {
+        let deleted = server.request(Method::DELETE, &format!("/v1/streams/lane{i}"), None, bytes::Bytes::new()).await;
+        assert_eq!(deleted.status, StatusCode::NO_CONTENT);
+    }
+    wait_for("readiness to return", async || server.get("/readyz").await.status == StatusCode::OK).await;
+    assert_eq!(server.terminate().await.status.code(), Some(0));
+    assert_eq!(files_in(dir.path()), ["state.snap", "state.snap.prev"]);
+}
+
+/// Runs a server on `path` that posts `frames` frames to stream `s`, and stops it.
+async fn snapshot_with(path: &std::path::Path, frames: usize) {
+    let server = ServerProcess::start(&["--snapshot", path.to_str().expect("path"), "--snapshot-every", "0"]).await;
+    for i in 0..frames {
+        assert_eq!(server.frame("s", "cross", None, &frame(i)).await.status, StatusCode::OK);
+    }
+    assert!(server.terminate().await.status.success());
+}
+
+#[tokio::test]
+async fn a_corrupt_snapshot_falls_back_to_the_generation_before_or_is_moved_aside_on_request() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    // The target's own name ends in .tmp: its temp file is another name.
+    let path = dir.path().join("state.tmp");
+    let arg = path.to_str().expect("path");
+    snapshot_with(&path, 2).await;
+    snapshot_with(&path, 3).await; // the stream now has 5 frames; the generation before, 2
+    assert_eq!(files_in(dir.path()), ["state.tmp", "state.tmp.prev"]);
+
+    // The newest says its first record is 4 GiB long: refused before allocating, and the
+    // generation before is loaded instead.
+    let mut newest = std::fs::read(&path).expect("read");
+    newest[10..14].copy_from_slice(&u32::MAX.to_le_bytes());
+    std::fs::write(&path, &newest).expect("write");
+    let server = ServerProcess::start(&["--snapshot", arg]).await;
+    assert_eq!(server.get("/v1/streams/s").await.json()["frames_seen"], 2);
+    assert!(server.peak_rss() < 200 * MB, "peak RSS {} MB", server.peak_rss() / MB);
+    let log = server.log().join("\n");
+    assert!(log.contains("moved aside") && log.contains("4294967295 bytes"), "{log}");
+    assert!(server.terminate().await.status.success());
+    let names = files_in(dir.path());
+    assert!(names.len() == 3 && names[0].starts_with("state.tmp.corrupt-"), "{names:?}");
+
+    // Trailing bytes make a snapshot invalid; with both generations invalid the server refuses
+    // to start, naming each file, and starts empty only when told to.
+    for file in [path.clone(), dir.path().join("state.tmp.prev")] {
+        let mut bytes = std::fs::read(&file).expect("read");
+        bytes.extend_from_slice(b"trailing");
+        std::fs::write(&file, bytes).expect("write");
+    }
+    let exit = process::refused(&["--snapshot", arg]).await;
+    assert_eq!(exit.status.code(), Some(1));
+    for named in ["state.tmp is corrupt", "state.tmp.prev is corrupt", "after the end marker", "--snapshot-recover empty"] {
+        assert!(exit.log.contains(named), "{named} not in {}", exit.log);
+    }
+    let server = ServerProcess::start(&["--snapshot", arg, "--snapshot-recover", "empty"]).await;
+    assert_eq!(server.get("/readyz").await.json()["streams"], 0);
+    assert_eq!(server.get("/v1/streams/s").await.status, StatusCode::NOT_FOUND);
+    let names = files_in(dir.path());
+    assert_eq!(names.iter().filter(|n| n.contains(".corrupt-")).count(), 3, "{names:?}");
+    assert!(server.terminate().await.status.success());
 }

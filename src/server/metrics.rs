@@ -55,6 +55,9 @@ pub struct Metrics {
     active_streams: Gauge,
     evicted_idle: Counter,
     evicted_capacity: Counter,
+    snapshots_written: Counter,
+    snapshots_failed: Counter,
+    snapshot_last_success: Gauge,
 }
 
 impl Metrics {
@@ -82,6 +85,7 @@ impl Metrics {
             })
             .collect();
         let evicted = |reason: &'static str| counter("expectd_stream_evictions_total", vec![Label::new("reason", reason)]);
+        let snapshots = |result: &'static str| counter("expectd_snapshots_total", vec![Label::new("result", result)]);
         Ok(Metrics {
             models,
             ws_message_seconds: recorder.register_histogram(&Key::from_name("expectd_ws_message_duration_seconds"), &METADATA),
@@ -89,6 +93,10 @@ impl Metrics {
             active_streams: recorder.register_gauge(&Key::from_name("expectd_active_streams"), &METADATA),
             evicted_idle: evicted("idle"),
             evicted_capacity: evicted("capacity"),
+            snapshots_written: snapshots("ok"),
+            snapshots_failed: snapshots("error"),
+            snapshot_last_success: recorder
+                .register_gauge(&Key::from_name("expectd_snapshot_last_success_timestamp_seconds"), &METADATA),
             recorder,
             handle,
         })
@@ -110,6 +118,17 @@ impl Metrics {
     pub fn rejected(&self, reason: &'static str) {
         let key = Key::from_parts("expectd_frames_rejected_total", vec![Label::new("reason", reason)]);
         self.recorder.register_counter(&key, &METADATA).increment(1);
+    }
+
+    /// A periodic snapshot written, or not.
+    pub fn snapshot(&self, ok: bool) {
+        if ok {
+            self.snapshots_written.increment(1);
+            let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
+            self.snapshot_last_success.set(now);
+        } else {
+            self.snapshots_failed.increment(1);
+        }
     }
 
     pub fn ws_message(&self, seconds: f64) {

@@ -20,6 +20,7 @@ pub use metrics::FAULT_ALARM_SCORE;
 use std::future::{Future, IntoFuture};
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -32,7 +33,7 @@ use tower_http::catch_panic::CatchPanicLayer;
 use tracing::{error, info, warn};
 
 use crate::dataset::ImageLimits;
-use crate::stream::{Catalog, SnapshotError, Store, StoreConfig};
+use crate::stream::{check_writable, Catalog, OnInvalid, SnapshotError, Store, StoreConfig};
 use crate::{builtin, modelfile::ModelFileError, Error};
 
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8080";
@@ -44,9 +45,20 @@ pub const DEFAULT_SNAPSHOT_EVERY_SECONDS: u64 = 60;
 pub const DEFAULT_SHUTDOWN_GRACE_SECONDS: u64 = 10;
 /// Frames of one stream that may wait for it at once before more get 503.
 pub const MAX_PENDING_PER_STREAM: usize = 64;
+/// Periodic snapshots that fail this many times in a row make `/readyz` fail until one succeeds.
+pub const SNAPSHOT_FAILURES_NOT_READY: u32 = 3;
 /// An active stream keeps its next state cached; one idle this long drops it (see `stream`).
 /// Short, because the cost of compacting an active stream is one extra step per sweep.
 pub const COMPACT_AFTER: Duration = Duration::from_secs(10);
+
+/// What to do on start when no generation of the snapshot is valid.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum SnapshotRecover {
+    /// Refuse to start, naming each file and what is wrong with it.
+    Refuse,
+    /// Move the invalid files aside (`NAME.corrupt-UNIXTIME`) and start with no streams.
+    Empty,
+}
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum LogFormat {
@@ -65,8 +77,13 @@ pub struct ServeArgs {
     #[arg(long, env = "EXPECTD_MODELS")]
     pub models: Option<PathBuf>,
     /// State file: loaded on start if present, written on shutdown and every --snapshot-every.
+    /// The generation before the newest is kept as PATH.prev and loaded when the newest is
+    /// corrupt; its folder must exist.
     #[arg(long, env = "EXPECTD_SNAPSHOT")]
     pub snapshot: Option<PathBuf>,
+    /// On start, when neither generation of the snapshot is valid.
+    #[arg(long, env = "EXPECTD_SNAPSHOT_RECOVER", value_enum, default_value_t = SnapshotRecover::Refuse)]
+    pub snapshot_recover: SnapshotRecover,
     /// Seconds between snapshots while running (0: only on shutdown).
     #[arg(long, env = "EXPECTD_SNAPSHOT_EVERY", default_value_t = DEFAULT_SNAPSHOT_EVERY_SECONDS)]
     pub snapshot_every: u64,
@@ -107,6 +124,7 @@ pub struct ServerConfig {
     pub snapshot: Option<PathBuf>,
     /// `None`: only on shutdown.
     pub snapshot_every: Option<Duration>,
+    pub snapshot_recover: SnapshotRecover,
     pub store: StoreConfig,
     pub max_body: usize,
     pub max_inflight: usize,
@@ -122,6 +140,7 @@ impl Default for ServerConfig {
             models_dir: None,
             snapshot: None,
             snapshot_every: Some(Duration::from_secs(DEFAULT_SNAPSHOT_EVERY_SECONDS)),
+            snapshot_recover: SnapshotRecover::Refuse,
             store: StoreConfig {
                 max_streams: DEFAULT_MAX_STREAMS,
                 idle_ttl: Duration::from_secs(DEFAULT_IDLE_TTL_SECONDS),
@@ -144,6 +163,7 @@ impl From<&ServeArgs> for ServerConfig {
             models_dir: a.models.clone(),
             snapshot: a.snapshot.clone(),
             snapshot_every: (a.snapshot_every > 0).then(|| Duration::from_secs(a.snapshot_every)),
+            snapshot_recover: a.snapshot_recover,
             store: StoreConfig { max_streams: a.max_streams, idle_ttl: Duration::from_secs(a.idle_ttl), ..defaults.store },
             max_body: a.max_body,
             max_inflight: a.max_inflight,
@@ -160,6 +180,8 @@ pub enum ServerError {
     Models(#[from] ModelFileError),
     #[error(transparent)]
     Snapshot(#[from] SnapshotError),
+    #[error("{0}; --snapshot-recover empty moves them aside and starts with no streams")]
+    NoValidSnapshot(SnapshotError),
     #[error("metrics: {0}")]
     Metrics(String),
     #[error("{what}: {source}")]
@@ -178,6 +200,8 @@ pub struct App {
     image_limits: ImageLimits,
     /// Turns at decoding an image: each decode holds up to its pixel budget in memory.
     decodes: Arc<Semaphore>,
+    /// Periodic snapshots that have failed since the last that succeeded.
+    snapshot_failures: AtomicU32,
     /// Becomes `true` when shutdown begins.
     shutdown: watch::Receiver<bool>,
 }
@@ -221,9 +245,8 @@ pub async fn run(
     }
     let catalog = Catalog::new(builtin::models(config.models_dir.as_deref())?)?;
     let store = Store::new(config.store);
-    if let Some(path) = config.snapshot.as_ref().filter(|p| p.exists()) {
-        let load = store.load_snapshot(path, &catalog)?;
-        info!(path = %path.display(), restored = load.restored, dropped = load.dropped, "Snapshot loaded.");
+    if let Some(path) = &config.snapshot {
+        restore(&store, path, &catalog, config.snapshot_recover)?;
     }
     let metrics = metrics::Metrics::new(&catalog).map_err(ServerError::Metrics)?;
     let (stop, stopping) = watch::channel(false);
@@ -235,6 +258,7 @@ pub async fn run(
         inflight: Semaphore::new(config.max_inflight),
         image_limits: config.image_limits,
         decodes: Arc::new(Semaphore::new(config.image_decodes)),
+        snapshot_failures: AtomicU32::new(0),
         shutdown: stopping.clone(),
     });
     let addr = listener.local_addr().map_err(|source| ServerError::Io { what: "listener".into(), source })?;
@@ -242,11 +266,11 @@ pub async fn run(
 
     let sweeper = tokio::spawn(sweep_every(store.clone(), sweep_interval(config.store.idle_ttl), stopping.clone()));
     let snapshotter = match (&config.snapshot, config.snapshot_every) {
-        (Some(path), Some(every)) => Some(tokio::spawn(snapshot_every(store.clone(), path.clone(), every, stopping.clone()))),
+        (Some(path), Some(every)) => Some(tokio::spawn(snapshot_every(app.clone(), path.clone(), every, stopping.clone()))),
         _ => None,
     };
 
-    let server = axum::serve(listener, router(app)).with_graceful_shutdown(stopped(stopping.clone())).into_future();
+    let server = axum::serve(listener, router(app.clone())).with_graceful_shutdown(stopped(stopping.clone())).into_future();
     tokio::pin!(server);
     tokio::select! {
         result = &mut server => {
@@ -292,7 +316,32 @@ async fn sweep_every(store: Store, every: Duration, stopping: watch::Receiver<bo
     }
 }
 
-async fn snapshot_every(store: Store, path: PathBuf, every: Duration, stopping: watch::Receiver<bool>) {
+/// Loads the newest valid generation of the snapshot at `path`, after checking that snapshots
+/// can be written there.
+fn restore(store: &Store, path: &std::path::Path, catalog: &Catalog, recover: SnapshotRecover) -> Result<(), ServerError> {
+    check_writable(path)?;
+    let on_invalid = match recover {
+        SnapshotRecover::Refuse => OnInvalid::Refuse,
+        SnapshotRecover::Empty => OnInvalid::StartEmpty,
+    };
+    let restored = store.restore_snapshot(path, catalog, on_invalid).map_err(|e| match e {
+        SnapshotError::NoValidGeneration(_) => ServerError::NoValidSnapshot(e),
+        e => ServerError::Snapshot(e),
+    })?;
+    for aside in &restored.set_aside {
+        warn!(error = %aside.error, moved_to = %aside.to.display(), "Invalid snapshot moved aside.");
+    }
+    match &restored.loaded {
+        Some((from, load)) => {
+            info!(path = %from.display(), restored = load.restored, dropped = load.dropped, "Snapshot loaded.")
+        }
+        None if !restored.set_aside.is_empty() => warn!(path = %path.display(), "Starting with no streams."),
+        None => {}
+    }
+    Ok(())
+}
+
+async fn snapshot_every(app: Arc<App>, path: PathBuf, every: Duration, stopping: watch::Receiver<bool>) {
     let mut tick = tokio::time::interval(every);
     tick.tick().await;
     loop {
@@ -300,8 +349,14 @@ async fn snapshot_every(store: Store, path: PathBuf, every: Duration, stopping: 
             _ = tick.tick() => {}
             _ = stopped(stopping.clone()) => return,
         }
-        if let Err(e) = write_snapshot(store.clone(), path.clone()).await {
-            error!(error = %e, "Snapshot failed.");
+        let written = write_snapshot(app.store.clone(), path.clone()).await;
+        app.metrics.snapshot(written.is_ok());
+        match written {
+            Ok(_) => app.snapshot_failures.store(0, Ordering::Relaxed),
+            Err(e) => {
+                let in_a_row = app.snapshot_failures.fetch_add(1, Ordering::Relaxed) + 1;
+                error!(error = %e, in_a_row, "Snapshot failed.");
+            }
         }
     }
 }

@@ -221,6 +221,9 @@ pub async fn readyz(State(app): State<Arc<App>>) -> Result<Response, ApiError> {
     if !app.store.reachable() {
         return Err(ApiError::NotReady("stream store unreachable"));
     }
+    if app.snapshot_failures.load(std::sync::atomic::Ordering::Relaxed) >= super::SNAPSHOT_FAILURES_NOT_READY {
+        return Err(ApiError::NotReady("snapshots are failing"));
+    }
     to_json(&serde_json::json!({"status": "ready", "models": app.catalog.len(), "streams": app.store.len()}))
 }
 

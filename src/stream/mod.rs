@@ -16,7 +16,7 @@ mod catalog;
 mod snapshot;
 
 pub use catalog::{Catalog, CatalogModel};
-pub use snapshot::{SnapshotError, SnapshotLoad};
+pub use snapshot::{check_writable, OnInvalid, Restored, SetAside, SnapshotError, SnapshotLoad};
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};

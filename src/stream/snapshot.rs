@@ -1,16 +1,24 @@
 //! All stream state in one file, so a restarted server continues every stream.
 //!
 //! Layout: the magic `EXPSNAP\0`, a format version (u16 LE), then one record per stream — its
-//! length (u32 LE), CRC-32 (u32 LE) and a postcard body — and a zero length to end. The file is
-//! written beside its target and renamed over it, so a reader never sees half a snapshot.
+//! length (u32 LE), CRC-32 (u32 LE) and a postcard body — and a zero length to end, the last
+//! bytes of the file. A reader checks every length against the bytes left before it allocates.
+//!
+//! Generations: the newest snapshot is at the target path and the one before it beside it as
+//! `NAME.prev`. A snapshot is written to `NAME.tmp` (the name with a suffix, so it can never be
+//! the target), synced, the newest renamed to `.prev`, the new one renamed to the target and the
+//! folder synced, so that a power cut leaves either generation whole. A write that fails
+//! removes its temp file. On start the newest valid generation is loaded.
 
 use std::borrow::Cow;
+use std::ffi::OsString;
+use std::fs::File;
 use std::io::{BufReader, BufWriter, Read, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicUsize;
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, UNIX_EPOCH};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
 
@@ -31,6 +39,11 @@ pub enum SnapshotError {
     Format { path: String },
     #[error("snapshot {path} is corrupt: {what}")]
     Corrupt { path: String, what: String },
+    #[error("snapshot path {path} does not name a file")]
+    NotAFile { path: String },
+    /// Every generation on disk failed to load (each error names its file).
+    #[error("no snapshot generation is valid: {}", .0.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))]
+    NoValidGeneration(Vec<SnapshotError>),
 }
 
 /// What loading a snapshot did.
@@ -39,6 +52,69 @@ pub struct SnapshotLoad {
     pub restored: usize,
     /// Streams whose model is gone or was replaced by a different version, or over capacity.
     pub dropped: usize,
+}
+
+/// What to do on start when no generation of the snapshot is valid.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OnInvalid {
+    /// Refuse to start ([`SnapshotError::NoValidGeneration`]).
+    Refuse,
+    /// Move every invalid generation aside and start with no streams.
+    StartEmpty,
+}
+
+/// What starting from the generations on disk did.
+#[derive(Debug, Default)]
+pub struct Restored {
+    /// The generation loaded and what it held; `None` when none was loaded.
+    pub loaded: Option<(PathBuf, SnapshotLoad)>,
+    /// Invalid generations, moved aside so that the next write does not rotate them over a good one.
+    pub set_aside: Vec<SetAside>,
+}
+
+#[derive(Debug)]
+pub struct SetAside {
+    pub to: PathBuf,
+    pub error: SnapshotError,
+}
+
+/// `path` with `suffix` appended to its file name.
+fn beside(path: &Path, suffix: &str) -> Result<PathBuf, SnapshotError> {
+    let name = path.file_name().ok_or_else(|| SnapshotError::NotAFile { path: path.display().to_string() })?;
+    let mut name = OsString::from(name);
+    name.push(suffix);
+    Ok(path.with_file_name(name))
+}
+
+/// The generation before the newest.
+fn previous(path: &Path) -> Result<PathBuf, SnapshotError> {
+    beside(path, ".prev")
+}
+
+/// The folder holding `path` ("." for a bare file name).
+fn folder(path: &Path) -> &Path {
+    path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."))
+}
+
+/// Removes the temp file unless the write got as far as renaming it.
+struct TempFile<'a>(Option<&'a Path>);
+
+impl Drop for TempFile<'_> {
+    fn drop(&mut self) {
+        if let Some(path) = self.0 {
+            let _ = std::fs::remove_file(path);
+        }
+    }
+}
+
+/// Checks that snapshots can be written to `path` (its folder exists and takes a file), by
+/// making and removing the temp file: a typo in the path is refused on start, not found at
+/// shutdown.
+pub fn check_writable(path: &Path) -> Result<(), SnapshotError> {
+    let tmp = beside(path, ".tmp")?;
+    let io = |source| SnapshotError::Io { path: path.display().to_string(), source };
+    File::create(&tmp).map_err(io)?;
+    std::fs::remove_file(&tmp).map_err(io)
 }
 
 #[derive(Serialize, Deserialize)]
@@ -111,12 +187,37 @@ impl<'a> StreamV2<'a> {
 }
 
 impl Store {
-    /// Writes every stream to `path`; returns how many.
+    /// Writes every stream to `path`, the newest generation (see the module notes); returns how many.
     pub fn save_snapshot(&self, path: &Path) -> Result<usize, SnapshotError> {
-        let io = |source| SnapshotError::Io { path: path.display().to_string(), source };
-        let tmp = path.with_extension("tmp");
-        let mut out = BufWriter::new(std::fs::File::create(&tmp).map_err(io)?);
-        out.write_all(MAGIC).and_then(|_| out.write_all(&VERSION.to_le_bytes())).map_err(io)?;
+        let tmp = beside(path, ".tmp")?;
+        let previous = previous(path)?;
+        let at = |p: &Path| {
+            let p = p.display().to_string();
+            move |source| SnapshotError::Io { path: p, source }
+        };
+        let mut guard = TempFile(Some(&tmp));
+        let file = File::create(&tmp).map_err(at(&tmp))?;
+        let (file, written) = self.write_streams(BufWriter::new(file)).map_err(|e| match e {
+            Written::Io(source) => SnapshotError::Io { path: tmp.display().to_string(), source },
+            Written::Encode(what) => SnapshotError::Corrupt { path: tmp.display().to_string(), what },
+        })?;
+        file.sync_all().map_err(at(&tmp))?;
+        drop(file);
+        match std::fs::rename(path, &previous) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(at(path)(e)),
+            _ => {}
+        }
+        std::fs::rename(&tmp, path).map_err(at(path))?;
+        guard.0 = None;
+        // The renames are entries of the folder: synced, they survive a power cut.
+        let dir = folder(path);
+        File::open(dir).and_then(|d| d.sync_all()).map_err(at(dir))?;
+        Ok(written)
+    }
+
+    fn write_streams(&self, mut out: BufWriter<File>) -> Result<(File, usize), Written> {
+        out.write_all(MAGIC)?;
+        out.write_all(&VERSION.to_le_bytes())?;
         let mut written = 0;
         let mut body = Vec::new();
         for shard in self.shared.shards.iter() {
@@ -128,66 +229,68 @@ impl Store {
                     let SlotState::Live(stream) = &*state else { continue };
                     let record =
                         StreamV3 { base: StreamV2::of(&id, stream), prev_pair: stream.prev.pair.as_deref().map(PairV3::of) };
-                    body = postcard::to_extend(&record, std::mem::take(&mut body))
-                        .map_err(|e| SnapshotError::Corrupt { path: path.display().to_string(), what: e.to_string() })?;
+                    body = postcard::to_extend(&record, std::mem::take(&mut body)).map_err(|e| Written::Encode(e.to_string()))?;
                 }
-                out.write_all(&(body.len() as u32).to_le_bytes())
-                    .and_then(|_| out.write_all(&crc32fast::hash(&body).to_le_bytes()))
-                    .and_then(|_| out.write_all(&body))
-                    .map_err(io)?;
+                out.write_all(&(body.len() as u32).to_le_bytes())?;
+                out.write_all(&crc32fast::hash(&body).to_le_bytes())?;
+                out.write_all(&body)?;
                 written += 1;
             }
         }
-        out.write_all(&0u32.to_le_bytes()).map_err(io)?;
-        let file = out.into_inner().map_err(|e| io(e.into_error()))?;
-        file.sync_all().map_err(io)?;
-        std::fs::rename(&tmp, path).map_err(io)?;
-        Ok(written)
+        out.write_all(&0u32.to_le_bytes())?;
+        Ok((out.into_inner().map_err(|e| e.into_error())?, written))
     }
 
-    /// Restores the streams in `path` whose model `catalog` still serves at the same version.
-    /// The store should be empty; streams are restored in their last-seen order, so the least
-    /// recently used stream is still the first evicted, and only the most recent
-    /// `max_streams` are kept.
+    /// Starts from the newest valid generation of the snapshot at `path`: the newest, else the
+    /// one before it (the newest is then moved aside as `NAME.corrupt-UNIXTIME`). With neither
+    /// on disk the store stays empty. When every generation on disk is invalid, `on_invalid`
+    /// decides: refuse, or move them aside and start empty.
+    pub fn restore_snapshot(&self, path: &Path, catalog: &Catalog, on_invalid: OnInvalid) -> Result<Restored, SnapshotError> {
+        let mut restored = Restored::default();
+        let mut invalid = Vec::new();
+        for generation in [path.to_path_buf(), previous(path)?] {
+            if !generation.exists() {
+                continue;
+            }
+            match self.load_snapshot(&generation, catalog) {
+                Ok(load) => {
+                    restored.loaded = Some((generation, load));
+                    break;
+                }
+                Err(error) => invalid.push((generation, error)),
+            }
+        }
+        if restored.loaded.is_none() && !invalid.is_empty() && on_invalid == OnInvalid::Refuse {
+            return Err(SnapshotError::NoValidGeneration(invalid.into_iter().map(|(_, e)| e).collect()));
+        }
+        let stamp = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        for (file, error) in invalid {
+            let to = beside(&file, &format!(".corrupt-{stamp}"))?;
+            std::fs::rename(&file, &to).map_err(|source| SnapshotError::Io { path: file.display().to_string(), source })?;
+            restored.set_aside.push(SetAside { to, error });
+        }
+        Ok(restored)
+    }
+
+    /// Restores the streams in the snapshot file `path` whose model `catalog` still serves at
+    /// the same version; nothing when the file is invalid. The store should be empty; streams
+    /// are restored in their last-seen order, so the least recently used stream is still the
+    /// first evicted, and only the most recent `max_streams` are kept.
     pub fn load_snapshot(&self, path: &Path, catalog: &Catalog) -> Result<SnapshotLoad, SnapshotError> {
         let p = || path.display().to_string();
         let io = |source| SnapshotError::Io { path: p(), source };
-        let corrupt = |what: &str| SnapshotError::Corrupt { path: p(), what: what.to_string() };
-        let mut input = BufReader::new(std::fs::File::open(path).map_err(io)?);
-        let mut head = [0u8; 10];
-        input.read_exact(&mut head).map_err(|_| SnapshotError::Format { path: p() })?;
-        let version = u16::from_le_bytes([head[8], head[9]]);
-        if &head[..8] != MAGIC || !(OLDEST_VERSION..=VERSION).contains(&version) {
-            return Err(SnapshotError::Format { path: p() });
-        }
-        let mut load = SnapshotLoad::default();
-        let mut streams = Vec::new();
-        let mut body = Vec::new();
-        loop {
-            let mut len = [0u8; 4];
-            input.read_exact(&mut len).map_err(|_| corrupt("truncated"))?;
-            let len = u32::from_le_bytes(len) as usize;
-            if len == 0 {
-                break;
-            }
-            let mut crc = [0u8; 4];
-            input.read_exact(&mut crc).map_err(|_| corrupt("truncated"))?;
-            body.resize(len, 0);
-            input.read_exact(&mut body).map_err(|_| corrupt("truncated"))?;
-            if crc32fast::hash(&body) != u32::from_le_bytes(crc) {
-                return Err(corrupt("checksum mismatch"));
-            }
-            let record = if version == 2 {
-                postcard::from_bytes(&body).map(|base| StreamV3 { base, prev_pair: None })
-            } else {
-                postcard::from_bytes(&body)
-            }
-            .map_err(|e| corrupt(&e.to_string()))?;
-            match restore(record, catalog) {
-                Some(stream) => streams.push(stream),
-                None => load.dropped += 1,
-            }
-        }
+        let file = File::open(path).map_err(io)?;
+        let len = file.metadata().map_err(io)?.len();
+        let (streams, dropped) = read_streams(BufReader::new(file), len, catalog).map_err(|e| match e {
+            Undecoded::Io(source) => SnapshotError::Io { path: p(), source },
+            Undecoded::Format => SnapshotError::Format { path: p() },
+            Undecoded::Corrupt(what) => SnapshotError::Corrupt { path: p(), what },
+        })?;
+        Ok(self.insert_restored(streams, dropped))
+    }
+
+    fn insert_restored(&self, mut streams: Vec<(StreamId, Stream)>, dropped: usize) -> SnapshotLoad {
+        let mut load = SnapshotLoad { restored: 0, dropped };
         streams.sort_by_key(|(_, s)| s.last_seen);
         let skip = streams.len().saturating_sub(self.shared.config.max_streams);
         load.dropped += skip;
@@ -207,8 +310,82 @@ impl Store {
             shard.order.insert(tick, id);
             load.restored += 1;
         }
-        Ok(load)
+        load
     }
+}
+
+enum Written {
+    Io(std::io::Error),
+    Encode(String),
+}
+
+impl From<std::io::Error> for Written {
+    fn from(e: std::io::Error) -> Self {
+        Written::Io(e)
+    }
+}
+
+/// Why a snapshot's bytes did not decode (the caller names the file).
+enum Undecoded {
+    Io(std::io::Error),
+    Format,
+    Corrupt(String),
+}
+
+/// The streams of a snapshot of `len` bytes whose models `catalog` serves, and how many records
+/// were dropped. Every length is checked against the bytes left before anything is allocated,
+/// and nothing may follow the end marker.
+fn read_streams(mut input: impl Read, len: u64, catalog: &Catalog) -> Result<(Vec<(StreamId, Stream)>, usize), Undecoded> {
+    let mut head = [0u8; 10];
+    input.read_exact(&mut head).map_err(|_| Undecoded::Format)?;
+    let version = u16::from_le_bytes([head[8], head[9]]);
+    if &head[..8] != MAGIC || !(OLDEST_VERSION..=VERSION).contains(&version) {
+        return Err(Undecoded::Format);
+    }
+    let mut left = len.saturating_sub(head.len() as u64);
+    let corrupt = |what: String| Undecoded::Corrupt(what);
+    let truncated = |e: std::io::Error| match e.kind() {
+        std::io::ErrorKind::UnexpectedEof => Undecoded::Corrupt("truncated".into()),
+        _ => Undecoded::Io(e),
+    };
+    let (mut streams, mut dropped) = (Vec::new(), 0);
+    let mut body = Vec::new();
+    for record in 0.. {
+        let mut word = [0u8; 4];
+        if left < 4 {
+            return Err(corrupt(format!("truncated before record {record}'s length")));
+        }
+        input.read_exact(&mut word).map_err(truncated)?;
+        left -= 4;
+        let size = u32::from_le_bytes(word);
+        if size == 0 {
+            break;
+        }
+        if u64::from(size) + 4 > left {
+            return Err(corrupt(format!("record {record} says {size} bytes, but only {} are left", left.saturating_sub(4))));
+        }
+        input.read_exact(&mut word).map_err(truncated)?;
+        body.resize(size as usize, 0);
+        input.read_exact(&mut body).map_err(truncated)?;
+        left -= u64::from(size) + 4;
+        if crc32fast::hash(&body) != u32::from_le_bytes(word) {
+            return Err(corrupt(format!("record {record}: checksum mismatch")));
+        }
+        let decoded = if version == 2 {
+            postcard::from_bytes(&body).map(|base| StreamV3 { base, prev_pair: None })
+        } else {
+            postcard::from_bytes(&body)
+        };
+        match restore(decoded.map_err(|e| corrupt(format!("record {record}: {e}")))?, catalog) {
+            Some(stream) => streams.push(stream),
+            None => dropped += 1,
+        }
+    }
+    // The file may have grown since its length was read: the end marker must end it.
+    if left > 0 || input.read(&mut [0u8; 1]).map_err(Undecoded::Io)? > 0 {
+        return Err(corrupt(format!("{} bytes after the end marker", left.max(1))));
+    }
+    Ok((streams, dropped))
 }
 
 /// A stream from its record, if its model is still served at the same version and the record

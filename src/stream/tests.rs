@@ -22,7 +22,7 @@ fn stream_names_are_checked() {
     for good in ["a", "cam-1.left_2~x", &"x".repeat(MAX_ID_LEN)] {
         assert!(StreamId::parse(good).is_ok(), "{good}");
     }
-    for bad in ["", "a b", "a/b", "é", &"x".repeat(MAX_ID_LEN + 1)] {
+    for bad in ["", ".", "..", "a b", "a/b", "é", &"x".repeat(MAX_ID_LEN + 1)] {
         assert!(matches!(StreamId::parse(bad), Err(StreamError::BadId { .. })), "{bad}");
     }
 }
@@ -152,6 +152,107 @@ fn a_snapshot_restores_streams_that_continue_as_if_never_stopped() {
     // Version 1 held expectations, not their basis: refused, not misread.
     std::fs::write(&path, b"EXPSNAP\0\x01\x00\x00\x00\x00\x00").expect("write");
     assert!(matches!(store(10).load_snapshot(&path, &catalog), Err(SnapshotError::Format { .. })));
+}
+
+/// A snapshot of two cross streams, as bytes.
+fn two_stream_snapshot(dir: &std::path::Path) -> Vec<u8> {
+    let catalog = catalog();
+    let cross = catalog.get("cross").expect("cross");
+    let path = dir.join("two.snap");
+    let store = store(10);
+    store.submit(&id("a"), cross, None, &frame(0)).expect("frame");
+    store.submit(&id("b"), cross, None, &frame(1)).expect("frame");
+    store.save_snapshot(&path).expect("save");
+    std::fs::read(&path).expect("read")
+}
+
+#[test]
+fn a_snapshot_is_read_only_as_far_as_its_bytes_go_and_no_further() {
+    let catalog = catalog();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let good = two_stream_snapshot(dir.path());
+    let path = dir.path().join("state.snap");
+    let load = |bytes: &[u8]| {
+        std::fs::write(&path, bytes).expect("write");
+        let store = store(10);
+        let result = store.load_snapshot(&path, &catalog);
+        assert!(result.is_ok() || store.is_empty(), "a refused snapshot restored streams");
+        result
+    };
+    assert_eq!(load(&good).expect("load"), SnapshotLoad { restored: 2, dropped: 0 });
+    // A record length of 0xffffffff is refused before anything is allocated for it.
+    let mut huge = good.clone();
+    huge[10..14].copy_from_slice(&u32::MAX.to_le_bytes());
+    let message = load(&huge).expect_err("huge length").to_string();
+    assert!(message.contains("4294967295 bytes, but only") && message.contains("state.snap"), "{message}");
+    for trailing in [&b"\0"[..], b"garbage", &good] {
+        let mut longer = good.clone();
+        longer.extend_from_slice(trailing);
+        let message = load(&longer).expect_err("trailing bytes").to_string();
+        assert!(message.contains("after the end marker"), "{message}");
+    }
+    for cut in [11, 14, 18, good.len() / 2, good.len() - 1] {
+        assert!(matches!(load(&good[..cut]), Err(SnapshotError::Corrupt { .. })), "cut at {cut}");
+    }
+}
+
+#[test]
+fn a_snapshot_is_written_beside_its_target_and_keeps_the_generation_before() {
+    let catalog = catalog();
+    let cross = catalog.get("cross").expect("cross");
+    let dir = tempfile::tempdir().expect("temp dir");
+    // A target whose own name ends in .tmp is not its temp file.
+    let path = dir.path().join("x.tmp");
+    let first = store(10);
+    first.submit(&id("a"), cross, None, &frame(0)).expect("frame");
+    first.save_snapshot(&path).expect("first");
+    first.submit(&id("b"), cross, None, &frame(1)).expect("frame");
+    first.save_snapshot(&path).expect("second");
+    let mut names: Vec<String> =
+        std::fs::read_dir(dir.path()).expect("dir").map(|e| e.expect("entry").file_name().to_string_lossy().into()).collect();
+    names.sort();
+    assert_eq!(names, ["x.tmp", "x.tmp.prev"], "no temp file is left");
+    let count = |p: &std::path::Path| store_from(p, &catalog).len();
+    assert_eq!((count(&path), count(&dir.path().join("x.tmp.prev"))), (2, 1));
+
+    // The newest corrupt: the one before is loaded and the newest moved aside.
+    std::fs::write(&path, b"EXPSNAP\0\x03\x00\x10\x00").expect("corrupt");
+    let restarted = store(10);
+    let restored = restarted.restore_snapshot(&path, &catalog, OnInvalid::Refuse).expect("restore");
+    assert_eq!(restored.loaded.as_ref().map(|(p, l)| (p.clone(), l.restored)), Some((dir.path().join("x.tmp.prev"), 1)));
+    assert_eq!(restored.set_aside.len(), 1);
+    assert!(!path.exists() && restored.set_aside[0].to.exists());
+    assert_eq!(restarted.len(), 1);
+
+    // Both corrupt: refused, naming both files; or moved aside and started empty.
+    std::fs::write(&path, b"nonsense").expect("corrupt");
+    std::fs::write(dir.path().join("x.tmp.prev"), b"nonsense").expect("corrupt");
+    let refused = store(10).restore_snapshot(&path, &catalog, OnInvalid::Refuse).expect_err("refused").to_string();
+    assert!(refused.contains("x.tmp is not") && refused.contains("x.tmp.prev is not"), "{refused}");
+    let empty = store(10);
+    let restored = empty.restore_snapshot(&path, &catalog, OnInvalid::StartEmpty).expect("start empty");
+    assert!(restored.loaded.is_none() && restored.set_aside.len() == 2 && empty.is_empty());
+    assert!(!path.exists() && !dir.path().join("x.tmp.prev").exists());
+    // Nothing on disk is a first start.
+    assert!(store(10).restore_snapshot(&path, &catalog, OnInvalid::Refuse).expect("first start").loaded.is_none());
+}
+
+fn store_from(path: &std::path::Path, catalog: &Catalog) -> Store {
+    let s = store(10);
+    s.load_snapshot(path, catalog).expect("load");
+    s
+}
+
+#[test]
+fn a_snapshot_needs_a_folder_that_exists_and_a_file_name() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let missing = dir.path().join("no-such-folder").join("state.snap");
+    assert!(store(10).save_snapshot(&missing).is_err());
+    let message = check_writable(&missing).expect_err("no folder").to_string();
+    assert!(message.contains("no-such-folder"), "{message}");
+    assert!(matches!(store(10).save_snapshot(std::path::Path::new("/")), Err(SnapshotError::NotAFile { .. })));
+    assert!(check_writable(&dir.path().join("state.snap")).is_ok());
+    assert_eq!(std::fs::read_dir(dir.path()).expect("dir").count(), 0, "the check leaves nothing behind");
 }
 
 #[test]

@@ -31,8 +31,17 @@ pub struct Exit {
     pub log: String,
 }
 
-fn command(args: &[&str]) -> Command {
-    let mut command = Command::new(env!("CARGO_BIN_EXE_expectd"));
+/// `expectd serve ARGS`, through `sh -c SHELL` first when given (to set limits the process
+/// inherits, as `ulimit` does).
+fn command(shell: Option<&str>, args: &[&str]) -> Command {
+    let mut command = match shell {
+        Some(shell) => {
+            let mut c = Command::new("sh");
+            c.args(["-c", &format!("{shell}; exec \"$0\" \"$@\""), env!("CARGO_BIN_EXE_expectd")]);
+            c
+        }
+        None => Command::new(env!("CARGO_BIN_EXE_expectd")),
+    };
     command
         .args(["serve", "--addr", "127.0.0.1:0", "--log-format", "json", "--workers", "2"])
         .args(args)
@@ -54,7 +63,19 @@ impl ServerProcess {
     /// Starts `expectd serve ARGS` and waits until it answers `/healthz`; `Err` with its exit
     /// when it stops instead.
     pub async fn try_start(args: &[&str]) -> Result<ServerProcess, Exit> {
-        let mut child = command(args).spawn().expect("spawn expectd");
+        Self::try_start_in(None, args).await
+    }
+
+    /// As [`ServerProcess::start`], run by `sh -c "SHELL; exec expectd serve ARGS"`.
+    pub async fn start_in_shell(shell: &str, args: &[&str]) -> ServerProcess {
+        match Self::try_start_in(Some(shell), args).await {
+            Ok(server) => server,
+            Err(exit) => panic!("the server did not start: {exit:?}"),
+        }
+    }
+
+    async fn try_start_in(shell: Option<&str>, args: &[&str]) -> Result<ServerProcess, Exit> {
+        let mut child = command(shell, args).spawn().expect("spawn expectd");
         let stderr = child.stderr.take().expect("stderr");
         let log = Arc::new(Mutex::new(Vec::new()));
         let (found, addr) = mpsc::channel();
