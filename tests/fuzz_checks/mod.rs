@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use expectd::dataset::{decode_image, image_to_input, ImageLimits};
 use expectd::filter::{self, InputRange, Shape, StepResult, StreamState, TaskOutput};
-use expectd::server::wire::FrameRequest;
+use expectd::server::codec::FrameRequest;
 use expectd::stream::{Catalog, CatalogModel, Store, StoreConfig, StreamId};
 
 fn catalog() -> &'static Catalog {

@@ -1,6 +1,5 @@
 //! The real server on 127.0.0.1:0, in-process or as its own process (`process`), and a small
 //! HTTP client for it.
-#![allow(dead_code)]
 
 pub mod process;
 

@@ -2,13 +2,11 @@
 //! broken pictures, values that overflow a model, reused seqs, and snapshots that are missing,
 //! unwritable or corrupt.
 
-mod server_common;
-
 use std::io::Write;
 
+use crate::common::process::{self, ServerProcess};
+use crate::common::*;
 use hyper::{Method, StatusCode};
-use server_common::process::{self, ServerProcess};
-use server_common::*;
 
 /// A grey PNG of `side` × `side` zeros: 400 megapixels at 20000, in about 2 MB.
 fn zeros_png(side: u32) -> Vec<u8> {
