@@ -24,7 +24,10 @@ paths:
           schema: { type: string }
         - name: seq
           in: query
-          description: Sequence number (binary and image bodies). Must grow; the last seq again replays the last reply.
+          description: >-
+            Sequence number (binary and image bodies). Must grow; the last seq with the same frame
+            again replays the last reply (`"replayed": true`), with another frame it is `409
+            seq_reused`; an older seq is `409 stale_seq`.
           schema: { type: integer, format: int64, minimum: 0 }
         - $ref: "#/components/parameters/fields"
       requestBody:
@@ -49,6 +52,13 @@ paths:
         "409": { $ref: "#/components/responses/Error" }
         "413": { $ref: "#/components/responses/Error" }
         "415": { $ref: "#/components/responses/Error" }
+        "422":
+          description: >-
+            not_finite_result: the frame is finite, but its step is not (values far outside the
+            model's input range overflow its network). The stream is left as it was.
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/Error" }
         "503": { $ref: "#/components/responses/Overloaded" }
   /v1/streams/{stream}/ws:
     get:
@@ -211,6 +221,10 @@ components:
         seq: { type: integer, format: int64 }
         model: { type: string }
         gap: { type: boolean, description: "The seq skipped ahead: the stale expectation was not used." }
+        replayed:
+          type: boolean
+          enum: [true]
+          description: Sent only on a retry (the last seq and frame again), whose reply is the earlier one; nothing was stepped.
         output:
           type: object
           description: |
@@ -285,8 +299,9 @@ components:
           properties:
             code:
               type: string
-              enum: [bad_stream_name, model_conflict, stale_seq, shape_mismatch, not_finite, overloaded, unknown_model,
-                     model_required, malformed_json, bad_query, bad_path, unsupported_media_type, bad_image,
-                     body_too_large, bad_body, stream_not_found, layer_unavailable, not_found, method_not_allowed,
-                     not_websocket, not_ready, internal]
+              enum: [bad_stream_name, model_conflict, stale_seq, seq_reused, shape_mismatch, not_finite,
+                     not_finite_result, overloaded, unknown_model, model_required, malformed_json, bad_query,
+                     bad_path, unsupported_media_type, bad_image, image_too_large, body_too_large, bad_body,
+                     stream_not_found, layer_unavailable, not_found, method_not_allowed, not_websocket, not_ready,
+                     internal]
             message: { type: string }

@@ -5,6 +5,8 @@
 //! - One stream is strictly serial (its own mutex, held only for the step itself); different
 //!   streams never wait for each other except for a short map lookup in one of [`SHARDS`] shards.
 //! - A rejected frame leaves the stream exactly as it was.
+//! - Every value a stream holds or replies with is a finite number: a frame whose step is not
+//!   all numbers is refused (`finite`).
 //! - A stream keeps the state *before* its last frame and the last frame itself: the reply to a
 //!   retried seq and the maps of `view.png` are that step run again (it is pure), and the state
 //!   after the last frame is cached while the stream is active and dropped when it idles. A state
@@ -13,6 +15,7 @@
 //! - Lock order: a shard, then a stream; never the reverse.
 
 mod catalog;
+mod finite;
 mod seq;
 mod snapshot;
 
@@ -76,6 +79,10 @@ pub enum StreamError {
     ModelConflict { bound: String, requested: String },
     #[error("seq {seq} is older than the stream's last seq {last}")]
     StaleSeq { seq: u64, last: u64 },
+    #[error("seq {seq} is the stream's last seq, sent with another frame; send the next seq, or the same frame to retry")]
+    SeqReused { seq: u64 },
+    #[error("this frame's {part} is not a finite number, so it is refused; {model} expects values in [{low}, {high}]")]
+    NotFiniteResult { part: &'static str, model: String, low: f32, high: f32 },
     #[error(transparent)]
     Frame(#[from] FrameError),
     #[error("too many frames are waiting for this stream")]
@@ -191,10 +198,12 @@ impl Stream {
         if self.model.model.name != model.model.name {
             return Err(StreamError::ModelConflict { bound: self.model.model.name.clone(), requested: model.model.name.clone() });
         }
-        match seq::decide(self.last_seq, requested) {
+        let same_frame = || self.last_frame.iter().map(|v| v.to_bits()).eq(frame.iter().map(|v| v.to_bits()));
+        match seq::decide(self.last_seq, requested, same_frame) {
             Decision::Replay => {
                 Ok(Processed { seq: self.last_seq, gap: self.gap, replayed: true, result: self.replay()?.result })
             }
+            Decision::Reused { seq } => Err(StreamError::SeqReused { seq }),
             Decision::Stale { seq } => Err(StreamError::StaleSeq { seq, last: self.last_seq }),
             Decision::Step { seq, gap } => self.step(model, seq, gap, frame),
         }
@@ -207,7 +216,7 @@ impl Stream {
             self.next = Some(self.recompute_next());
         }
         let from = if gap { &fresh } else { self.next.as_ref().unwrap_or(&fresh) };
-        let step = filter::step(&model.model, from, frame)?;
+        let step = checked_step(&model.model, from, frame)?;
         self.prev = if gap { fresh } else { self.next.take().unwrap_or_default() };
         // Same model, so the same length (step checked it); reuse the allocation.
         match self.last_frame.len() == frame.len() {
@@ -231,6 +240,18 @@ impl Stream {
             frames_seen: self.frames_seen,
             last_seen: self.last_seen,
             last_fault_score: self.last_fault_score,
+        }
+    }
+}
+
+/// `filter::step`, refusing a step that is not all numbers (see `finite`): a stream only ever
+/// holds finite state, and a reply only finite values.
+fn checked_step(model: &filter::Model, from: &StreamState, frame: &[f32]) -> Result<filter::Step, StreamError> {
+    let step = filter::step(model, from, frame)?;
+    match finite::non_finite_part(&step) {
+        None => Ok(step),
+        Some(part) => {
+            Err(StreamError::NotFiniteResult { part, model: model.name.clone(), low: model.range.low, high: model.range.high })
         }
     }
 }
@@ -362,7 +383,7 @@ impl Store {
         loop {
             let Some(slot) = self.touch(id) else {
                 if first.is_none() {
-                    first = Some(filter::step(&model.model, &StreamState::default(), frame)?);
+                    first = Some(checked_step(&model.model, &StreamState::default(), frame)?);
                 }
                 if let Some(processed) = self.create(id, model, seq, frame, &mut first) {
                     self.enforce_capacity(id);

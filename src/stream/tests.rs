@@ -49,7 +49,7 @@ fn a_stream_matches_the_pure_step_frame_by_frame_even_after_compaction() {
 }
 
 #[test]
-fn seq_retry_replays_stale_conflicts_and_gap_drops_the_expectation() {
+fn seq_retry_replays_reuse_and_stale_conflict_and_gap_drops_the_expectation() {
     let catalog = catalog();
     let cross = catalog.get("cross").expect("cross");
     let store = store(10);
@@ -57,9 +57,13 @@ fn seq_retry_replays_stale_conflicts_and_gap_drops_the_expectation() {
     store.submit(&s, cross, Some(5), &frame(0)).expect("first");
     let second = store.submit(&s, cross, Some(6), &frame(1)).expect("second");
     assert!(second.result.expectation.is_some() && !second.gap);
-    let retry = store.submit(&s, cross, Some(6), &frame(9)).expect("retry");
+    let retry = store.submit(&s, cross, Some(6), &frame(1)).expect("retry");
     assert!(retry.replayed);
     assert_eq!(retry.result, second.result);
+    assert_eq!(store.submit(&s, cross, Some(6), &frame(9)).err(), Some(StreamError::SeqReused { seq: 6 }));
+    let mut one_bit_off = frame(1);
+    one_bit_off[99] = f32::from_bits(one_bit_off[99].to_bits() + 1);
+    assert_eq!(store.submit(&s, cross, Some(6), &one_bit_off).err(), Some(StreamError::SeqReused { seq: 6 }));
     assert_eq!(store.submit(&s, cross, Some(4), &frame(2)).err(), Some(StreamError::StaleSeq { seq: 4, last: 6 }));
     let gap = store.submit(&s, cross, Some(9), &frame(2)).expect("gap");
     assert!(gap.gap && gap.result.expectation.is_none());
@@ -81,6 +85,29 @@ fn a_bad_frame_changes_nothing_and_does_not_create_a_stream() {
     assert!(matches!(store.submit(&s, cross, None, &nan), Err(StreamError::Frame(FrameError::NotFinite { index: 3 }))));
     assert_eq!(store.last_frame(&s).map(|l| l.result), before);
     assert_eq!(store.summary(&s).map(|x| x.frames_seen), Some(1));
+}
+
+#[test]
+fn a_frame_whose_step_overflows_is_refused_and_changes_nothing() {
+    let catalog = catalog();
+    let wafer = catalog.get("wafer").expect("wafer");
+    let n = wafer.model.shape.len();
+    let store = store(10);
+    let s = id("s");
+    // Finite, but far outside the model's range: the network's sums overflow.
+    let huge = vec![1e38_f32; n];
+    let refused = store.submit(&s, wafer, None, &huge).expect_err("first frame");
+    assert!(matches!(refused, StreamError::NotFiniteResult { .. }), "{refused:?}");
+    assert!(store.is_empty(), "a refused first frame makes no stream");
+    let normal = |i: usize| (0..n).map(|j| ((i * 7 + j * 3) % 20) as f32 / 20.0).collect::<Vec<f32>>();
+    store.submit(&s, wafer, None, &normal(0)).expect("normal");
+    let before = (store.summary(&s), store.last_frame(&s).map(|l| l.result));
+    assert!(matches!(store.submit(&s, wafer, None, &huge), Err(StreamError::NotFiniteResult { .. })));
+    assert_eq!((store.summary(&s), store.last_frame(&s).map(|l| l.result)), before);
+    for i in 1..5 {
+        let next = store.submit(&s, wafer, None, &normal(i)).expect("normal");
+        assert!(next.result.fault_score.is_finite() && finite::non_finite_part(&filter::Step { result: next.result, state: StreamState::default() }).is_none());
+    }
 }
 
 #[test]

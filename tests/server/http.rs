@@ -395,8 +395,11 @@ async fn the_openapi_contract_matches_the_router() {
     };
     let keys = |v: &Value| -> BTreeSet<String> { v.as_object().into_iter().flatten().map(|(k, _)| k.clone()).collect() };
     let schemas = &spec["components"]["schemas"];
-    let reply = server.frame("s", "cross", None, &frame(1)).await.json();
+    let stepped = server.frame("s", "cross", None, &frame(1)).await.json();
+    // A retry's reply is the only one marked `replayed`.
+    let reply = server.frame("s", "cross", stepped["seq"].as_u64(), &frame(1)).await.json();
     assert_eq!(keys(&reply), members(&schemas["FrameReply"]));
+    assert_eq!(keys(&stepped), &keys(&reply) - &BTreeSet::from(["replayed".to_string()]));
     assert_eq!(keys(&server.get("/v1/streams/s").await.json()), members(&schemas["StreamSummary"]));
     assert_eq!(keys(&server.get("/v1/models").await.json()["models"][0]), members(&schemas["Model"]));
     for file in ["frame_request", "frame_reply", "error"] {

@@ -190,7 +190,7 @@ async fn a_corrupt_snapshot_falls_back_to_the_generation_before_or_is_moved_asid
     assert!(log.contains("moved aside") && log.contains("4294967295 bytes"), "{log}");
     assert!(server.terminate().await.status.success());
     let names = files_in(dir.path());
-    assert!(names.len() == 3 && names[0].starts_with("state.tmp.corrupt-"), "{names:?}");
+    assert!(names.len() == 3 && names[1].starts_with("state.tmp.corrupt-"), "{names:?}");
 
     // Trailing bytes make a snapshot invalid; with both generations invalid the server refuses
     // to start, naming each file, and starts empty only when told to.
@@ -210,4 +210,78 @@ async fn a_corrupt_snapshot_falls_back_to_the_generation_before_or_is_moved_asid
     let names = files_in(dir.path());
     assert_eq!(names.iter().filter(|n| n.contains(".corrupt-")).count(), 3, "{names:?}");
     assert!(server.terminate().await.status.success());
+}
+
+/// A wafer trace (140 values) within `[low, high]`.
+fn wafer_frame(i: usize, (low, high): (f32, f32)) -> Vec<f32> {
+    (0..140).map(|j| low + (high - low) * ((i * 11 + j * 5) % 40) as f32 / 40.0).collect()
+}
+
+/// A model's input range, as `GET /v1/models` gives it.
+async fn input_range(server: &Http, model: &str) -> (f32, f32) {
+    let models = server.get("/v1/models").await.json();
+    let range = models["models"].as_array().and_then(|m| m.iter().find(|m| m["name"] == model)).map(|m| m["input"]["range"].clone());
+    let bound = |i: usize| range.as_ref().and_then(|r| r[i].as_f64()).expect("a range") as f32;
+    (bound(0), bound(1))
+}
+
+#[tokio::test]
+async fn a_frame_that_overflows_its_model_is_refused_and_the_stream_is_not_poisoned() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("state.snap");
+    let args = ["--snapshot", path.to_str().expect("path"), "--snapshot-every", "0"];
+    let server = ServerProcess::start(&args).await;
+    let range = input_range(&server, "wafer").await;
+    assert_eq!(server.frame("w", "wafer", None, &wafer_frame(0, range)).await.status, StatusCode::OK);
+    let summary = |s: serde_json::Value| (s["last_seq"].clone(), s["frames_seen"].clone(), s["last_fault_score"].clone());
+    let before = summary(server.get("/v1/streams/w").await.json());
+
+    // 140 values of 1e38 are finite, but overflow the network's sums.
+    let huge = vec![1e38_f32; 140];
+    for name in ["w", "fresh"] {
+        let reply = server.frame(name, "wafer", None, &huge).await;
+        assert_eq!((reply.status, reply.code().as_str()), (StatusCode::UNPROCESSABLE_ENTITY, "not_finite_result"), "{:?}", reply.body);
+        let message = reply.json()["error"]["message"].as_str().unwrap_or("").to_string();
+        assert!(message.contains(&format!("wafer expects values in [{}, {}]", range.0, range.1)), "{message}");
+    }
+    assert_eq!(summary(server.get("/v1/streams/w").await.json()), before, "the stream is as it was");
+    assert_eq!(server.get("/v1/streams/fresh").await.status, StatusCode::NOT_FOUND, "no stream was made");
+
+    for i in 1..=50 {
+        let reply = server.frame("w", "wafer", None, &wafer_frame(i, range)).await;
+        assert_eq!(reply.status, StatusCode::OK);
+        let score = reply.json()["fault_score"].as_f64();
+        assert!(score.is_some_and(|s| (0.0..=1.0).contains(&s)), "frame {i}: fault_score {score:?}");
+    }
+    assert!(server.terminate().await.status.success());
+
+    // The stream survives a restart whole.
+    let server = ServerProcess::start(&args).await;
+    assert_eq!(server.get("/v1/streams/w").await.json()["frames_seen"], 51);
+    let log = server.log().join("\n");
+    assert!(log.contains("\"dropped\":0"), "{log}");
+}
+
+#[tokio::test]
+async fn the_same_seq_with_another_frame_is_refused_and_a_retry_is_marked_replayed() {
+    let server = ServerProcess::start(&[]).await;
+    let path = "/v1/streams/cam/frames?model=cross&seq=2";
+    let binary = |f: &[f32]| f.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>();
+    // The README's order: seq 1, a frame without seq (so seq 2), then seq 2 again.
+    assert_eq!(server.frame("cam", "cross", Some(1), &frame(0)).await.status, StatusCode::OK);
+    let second = server.frame("cam", "cross", None, &frame(1)).await;
+    assert_eq!((second.status, &second.json()["seq"]), (StatusCode::OK, &serde_json::json!(2)));
+    assert_eq!(second.json().get("replayed"), None, "a stepped frame is not marked");
+
+    let reused = server.request(Method::POST, path, Some("application/octet-stream"), binary(&frame(2))).await;
+    assert_eq!((reused.status, reused.code().as_str()), (StatusCode::CONFLICT, "seq_reused"), "{:?}", reused.body);
+    let retry = server.request(Method::POST, path, Some("application/octet-stream"), binary(&frame(1))).await;
+    assert_eq!(retry.status, StatusCode::OK);
+    let (mut retried, mut first) = (retry.json(), second.json());
+    assert_eq!(retried["replayed"], true);
+    retried.as_object_mut().expect("object").remove("replayed");
+    first.as_object_mut().expect("object").remove("replayed");
+    assert_eq!(retried, first, "a retry is the earlier reply");
+    assert_eq!(server.get("/v1/streams/cam").await.json()["frames_seen"], 2, "neither stepped");
+    assert_eq!(server.frame("cam", "cross", Some(3), &frame(2)).await.status, StatusCode::OK);
 }

@@ -1,5 +1,5 @@
-//! The reply to one frame, as JSON text: `stream`, `seq`, `model`, `gap`, then the members
-//! `?fields=` asks for. The small members go through serde; the float arrays, nearly all of a
+//! The reply to one frame, as JSON text: `stream`, `seq`, `model`, `gap`, `replayed: true` when
+//! it answers a retry, then the members `?fields=` asks for. The small members go through serde; the float arrays, nearly all of a
 //! full reply, are written straight into the buffer (see [`floats`]).
 
 use serde::ser::{SerializeMap, Serializer};
@@ -114,6 +114,9 @@ impl Serialize for ReplyHead<'_, '_> {
         map.serialize_entry("seq", &reply.processed.seq)?;
         map.serialize_entry("model", &reply.model.name)?;
         map.serialize_entry("gap", &reply.processed.gap)?;
+        if reply.processed.replayed {
+            map.serialize_entry("replayed", &true)?;
+        }
         if reply.fields.output {
             map.serialize_entry("output", &OutputWire::of(reply.model, &reply.processed.result))?;
         }
