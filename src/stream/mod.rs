@@ -139,6 +139,9 @@ struct Shared {
     clock: AtomicU64,
     epoch: Instant,
     counters: StoreCounters,
+    /// Held while a snapshot is written: a periodic one still running at shutdown would
+    /// otherwise write the same temp file as the last.
+    saving: Mutex<()>,
 }
 
 #[derive(Default)]
@@ -281,6 +284,7 @@ impl Store {
                 clock: AtomicU64::new(1),
                 epoch: Instant::now(),
                 counters: StoreCounters::default(),
+                saving: Mutex::new(()),
             }),
         }
     }

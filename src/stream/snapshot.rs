@@ -189,6 +189,7 @@ impl<'a> StreamV2<'a> {
 impl Store {
     /// Writes every stream to `path`, the newest generation (see the module notes); returns how many.
     pub fn save_snapshot(&self, path: &Path) -> Result<usize, SnapshotError> {
+        let _saving = lock(&self.shared.saving);
         let tmp = beside(path, ".tmp")?;
         let previous = previous(path)?;
         let at = |p: &Path| {

@@ -106,7 +106,10 @@ fn a_frame_whose_step_overflows_is_refused_and_changes_nothing() {
     assert_eq!((store.summary(&s), store.last_frame(&s).map(|l| l.result)), before);
     for i in 1..5 {
         let next = store.submit(&s, wafer, None, &normal(i)).expect("normal");
-        assert!(next.result.fault_score.is_finite() && finite::non_finite_part(&filter::Step { result: next.result, state: StreamState::default() }).is_none());
+        assert!(
+            next.result.fault_score.is_finite()
+                && finite::non_finite_part(&filter::Step { result: next.result, state: StreamState::default() }).is_none()
+        );
     }
 }
 

@@ -220,7 +220,8 @@ fn wafer_frame(i: usize, (low, high): (f32, f32)) -> Vec<f32> {
 /// A model's input range, as `GET /v1/models` gives it.
 async fn input_range(server: &Http, model: &str) -> (f32, f32) {
     let models = server.get("/v1/models").await.json();
-    let range = models["models"].as_array().and_then(|m| m.iter().find(|m| m["name"] == model)).map(|m| m["input"]["range"].clone());
+    let range =
+        models["models"].as_array().and_then(|m| m.iter().find(|m| m["name"] == model)).map(|m| m["input"]["range"].clone());
     let bound = |i: usize| range.as_ref().and_then(|r| r[i].as_f64()).expect("a range") as f32;
     (bound(0), bound(1))
 }
@@ -240,7 +241,12 @@ async fn a_frame_that_overflows_its_model_is_refused_and_the_stream_is_not_poiso
     let huge = vec![1e38_f32; 140];
     for name in ["w", "fresh"] {
         let reply = server.frame(name, "wafer", None, &huge).await;
-        assert_eq!((reply.status, reply.code().as_str()), (StatusCode::UNPROCESSABLE_ENTITY, "not_finite_result"), "{:?}", reply.body);
+        assert_eq!(
+            (reply.status, reply.code().as_str()),
+            (StatusCode::UNPROCESSABLE_ENTITY, "not_finite_result"),
+            "{:?}",
+            reply.body
+        );
         let message = reply.json()["error"]["message"].as_str().unwrap_or("").to_string();
         assert!(message.contains(&format!("wafer expects values in [{}, {}]", range.0, range.1)), "{message}");
     }
