@@ -8,8 +8,16 @@ info:
     prediction made at the previous frame. Errors are `{"error":{"code":..,"message":..}}` with
     a stable `code`. The WebSocket messages are described in `schemas/*.schema.json`.
     Numbers in replies are f32 values written as the shortest decimal that reads back to the
-    same f32 (a value that is not finite is `null`); JSON frames are read as JSON numbers and
-    rounded to f32.
+    same f32; JSON frames are read as JSON numbers and rounded to f32.
+
+    Input ranges: each model expects its frame's values in its `input.range` (`GET /v1/models`).
+    The built-in models: `cross` [0, 1] (10×10 picture), `hand` and `hands` [0, 1] (48×48
+    difference image), `lane` [-1, 1] (30×32 grey road picture; image bodies are scaled to it),
+    `wafer` [-0.0565, 1.789] (140 sensor values: the range of its training traces). Values
+    outside the range are stepped as they are; a frame whose step is not all finite numbers
+    (values far outside the range overflow the network) is refused with `422 not_finite_result`
+    and the stream is left as it was, so no reply holds a value that is not a number and
+    `fault_score` is always in [0, 1].
 servers:
   - url: http://127.0.0.1:8080
 paths:
@@ -159,7 +167,7 @@ paths:
         "200": { description: Alive. }
   /readyz:
     get:
-      summary: Models loaded, state store reachable, not shutting down.
+      summary: Models loaded, state store reachable, not shutting down, and periodic snapshots not failing (three in a row make it 503 until one succeeds).
       responses:
         "200": { description: Ready. }
         "503": { $ref: "#/components/responses/Overloaded" }
@@ -172,7 +180,9 @@ paths:
             expectd_http_request_duration_seconds{route,method,status} (histogram),
             expectd_ws_message_duration_seconds, expectd_frames_total{model,transport},
             expectd_frames_rejected_total{reason}, expectd_fault_alarms_total{model},
-            expectd_active_streams, expectd_stream_evictions_total{reason}, expectd_ws_connections.
+            expectd_active_streams, expectd_stream_evictions_total{reason}, expectd_ws_connections,
+            expectd_snapshots_total{result="ok"|"error"} (periodic snapshots),
+            expectd_snapshot_last_success_timestamp_seconds (when the last of them succeeded).
           content:
             text/plain:
               schema: { type: string }
@@ -277,7 +287,12 @@ components:
             rows: { type: integer }
             cols: { type: integer }
             len: { type: integer }
-            range: { type: array, items: { type: number }, minItems: 2, maxItems: 2 }
+            range:
+              type: array
+              description: "[low, high]: the values the model was trained on (see Input ranges above)."
+              items: { type: number }
+              minItems: 2
+              maxItems: 2
         role: { type: string, enum: [deemphasize, emphasize, saliency, saliency_pair, observe] }
         expectation: { type: string, enum: [task_hidden, predictor, a_priori] }
         version: { type: string, description: "CRC-32 of the model file." }

@@ -50,20 +50,17 @@ const JPEG_MAGIC: &[u8] = b"\xff\xd8\xff";
 
 /// Decodes PNG or JPEG bytes (told apart by their first bytes) within `limits`.
 pub fn decode_image(bytes: &[u8], what: &str, limits: ImageLimits) -> Result<DynamicImage, DatasetError> {
-    let bad = |message: String| DatasetError::Image { what: what.to_string(), message };
-    if bytes.starts_with(PNG_MAGIC) {
-        decode_png(bytes, what, limits).map_err(|e| match e {
-            Decoded::Limit(e) => e,
-            Decoded::Bad(message) => bad(message),
-        })
+    let decoded = if bytes.starts_with(PNG_MAGIC) {
+        decode_png(bytes, what, limits)
     } else if bytes.starts_with(JPEG_MAGIC) {
-        decode_jpeg(bytes, what, limits).map_err(|e| match e {
-            Decoded::Limit(e) => e,
-            Decoded::Bad(message) => bad(message),
-        })
+        decode_jpeg(bytes, what, limits)
     } else {
-        Err(bad("not a PNG or JPEG image".to_string()))
-    }
+        Err(bad("not a PNG or JPEG image"))
+    };
+    decoded.map_err(|e| match e {
+        Decoded::Limit(e) => e,
+        Decoded::Bad(message) => DatasetError::Image { what: what.to_string(), message },
+    })
 }
 
 enum Decoded {

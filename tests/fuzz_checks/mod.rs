@@ -137,7 +137,8 @@ pub fn image(data: &[u8]) {
 }
 
 /// A snapshot file: byte 0 odd means "fix every record's checksum" (so that record decoding is
-/// reached), the rest is the file. Whatever loads gives streams that each take a frame.
+/// reached), the rest is the file. Whatever loads is exactly its records and the end marker, and
+/// gives streams that each take a frame.
 pub fn snapshot(data: &[u8]) {
     let [mode, file @ ..] = data else { return };
     let mut file = file.to_vec();
@@ -153,6 +154,7 @@ pub fn snapshot(data: &[u8]) {
         assert!(store.is_empty(), "a refused snapshot left streams behind");
         return;
     }
+    assert_eq!(records_end(&file), Some(file.len()), "a snapshot loaded with bytes after its end marker");
     for summary in store.list(None, usize::MAX) {
         let model = store.model_of(&summary.id).expect("a listed stream has a model");
         let frame = middle_frame(model.model.shape, model.model.range);
@@ -162,18 +164,35 @@ pub fn snapshot(data: &[u8]) {
     }
 }
 
-/// Walks a snapshot's records as the loader does (magic and version, then length, CRC, body)
-/// and sets each CRC to its body's.
-fn fix_snapshot_checksums(file: &mut [u8]) {
+/// Each record of a snapshot's framing (after the 10-byte magic and version: a length, a CRC,
+/// a body; a zero length ends it), as (where its CRC is, its body's range); then where the end
+/// marker ends, if the records reach one.
+fn records(file: &[u8]) -> (Vec<(usize, std::ops::Range<usize>)>, Option<usize>) {
+    let mut found = Vec::new();
     let mut at = 10;
-    while at + 8 <= file.len() {
+    while at + 4 <= file.len() {
         let len = u32::from_le_bytes([file[at], file[at + 1], file[at + 2], file[at + 3]]) as usize;
-        let body = at + 8;
-        if len == 0 || body + len > file.len() {
-            return;
+        if len == 0 {
+            return (found, Some(at + 4));
         }
-        let crc = crc32fast::hash(&file[body..body + len]);
-        file[at + 4..body].copy_from_slice(&crc.to_le_bytes());
+        let body = at + 8;
+        if body + len > file.len() {
+            break;
+        }
+        found.push((at + 4, body..body + len));
         at = body + len;
+    }
+    (found, None)
+}
+
+fn records_end(file: &[u8]) -> Option<usize> {
+    records(file).1
+}
+
+/// Sets each record's CRC to its body's.
+fn fix_snapshot_checksums(file: &mut [u8]) {
+    for (crc_at, body) in records(file).0 {
+        let crc = crc32fast::hash(&file[body]);
+        file[crc_at..crc_at + 4].copy_from_slice(&crc.to_le_bytes());
     }
 }
