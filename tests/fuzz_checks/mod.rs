@@ -81,7 +81,7 @@ pub fn frame_binary(data: &[u8]) {
     let id = StreamId::parse("fuzz").expect("name");
     for (i, seq) in seqs.iter().enumerate() {
         let frame: Vec<f32> = (0..n).map(|j| pool[(i * n + j) % pool.len()]).collect();
-        let seq = (*seq >= 128).then_some(u64::from(*seq - 128) / 4);
+        let seq = seq.checked_sub(128).map(|s| u64::from(s) / 4);
         let before = store.summary(&id);
         match store.submit(&id, model, seq, &frame) {
             Ok(processed) => assert_finite_result(&processed.result),
