@@ -266,7 +266,14 @@ impl Store {
         }
         let stamp = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
         for (file, error) in invalid {
-            let to = beside(&file, &format!(".corrupt-{stamp}"))?;
+            // A file set aside earlier in the same second keeps its name: this one takes the next.
+            let mut to = beside(&file, &format!(".corrupt-{stamp}"))?;
+            for n in 1.. {
+                if !to.exists() {
+                    break;
+                }
+                to = beside(&file, &format!(".corrupt-{stamp}.{n}"))?;
+            }
             std::fs::rename(&file, &to).map_err(|source| SnapshotError::Io { path: file.display().to_string(), source })?;
             restored.set_aside.push(SetAside { to, error });
         }

@@ -263,6 +263,12 @@ fn a_snapshot_is_written_beside_its_target_and_keeps_the_generation_before() {
     let restored = empty.restore_snapshot(&path, &catalog, OnInvalid::StartEmpty).expect("start empty");
     assert!(restored.loaded.is_none() && restored.set_aside.len() == 2 && empty.is_empty());
     assert!(!path.exists() && !dir.path().join("x.tmp.prev").exists());
+    // Set aside in the same second as the first, no file set aside overwrites another.
+    let aside = std::fs::read_dir(dir.path())
+        .expect("dir")
+        .filter(|e| e.as_ref().is_ok_and(|e| e.file_name().to_string_lossy().contains(".corrupt-")))
+        .count();
+    assert_eq!(aside, 3);
     // Nothing on disk is a first start.
     assert!(store(10).restore_snapshot(&path, &catalog, OnInvalid::Refuse).expect("first start").loaded.is_none());
 }

@@ -32,15 +32,17 @@ pub struct Exit {
 }
 
 /// `expectd serve ARGS`, through `sh -c SHELL` first when given (to set limits the process
-/// inherits, as `ulimit` does).
+/// inherits, as `ulimit` does). `EXPECTD_BIN` runs another build instead (to see these tests
+/// fail on an older one).
 fn command(shell: Option<&str>, args: &[&str]) -> Command {
+    let binary = std::env::var_os("EXPECTD_BIN").unwrap_or_else(|| env!("CARGO_BIN_EXE_expectd").into());
     let mut command = match shell {
         Some(shell) => {
             let mut c = Command::new("sh");
-            c.args(["-c", &format!("{shell}; exec \"$0\" \"$@\""), env!("CARGO_BIN_EXE_expectd")]);
+            c.args(["-c".as_ref(), format!("{shell}; exec \"$0\" \"$@\"").as_ref(), binary.as_os_str()]);
             c
         }
-        None => Command::new(env!("CARGO_BIN_EXE_expectd")),
+        None => Command::new(binary),
     };
     command
         .args(["serve", "--addr", "127.0.0.1:0", "--log-format", "json", "--workers", "2"])
