@@ -8,8 +8,16 @@ info:
     prediction made at the previous frame. Errors are `{"error":{"code":..,"message":..}}` with
     a stable `code`. The WebSocket messages are described in `schemas/*.schema.json`.
     Numbers in replies are f32 values written as the shortest decimal that reads back to the
-    same f32 (a value that is not finite is `null`); JSON frames are read as JSON numbers and
-    rounded to f32.
+    same f32; JSON frames are read as JSON numbers and rounded to f32.
+
+    Input ranges: each model expects its frame's values in its `input.range` (`GET /v1/models`).
+    The built-in models: `cross` [0, 1] (10×10 picture), `hand` and `hands` [0, 1] (48×48
+    difference image), `lane` [-1, 1] (30×32 grey road picture; image bodies are scaled to it),
+    `wafer` [-0.0565, 1.789] (140 sensor values: the range of its training traces). Values
+    outside the range are stepped as they are; a frame whose step is not all finite numbers
+    (values far outside the range overflow the network) is refused with `422 not_finite_result`
+    and the stream is left as it was, so no reply holds a value that is not a number and
+    `fault_score` is always in [0, 1].
 
     Access (see the README's "Running it safely"): with `--auth-tokens`, every route but
     `/healthz` and `/readyz` needs `Authorization: Bearer TOKEN` (a WebSocket upgrade may
@@ -41,7 +49,10 @@ paths:
           schema: { type: string }
         - name: seq
           in: query
-          description: Sequence number (binary and image bodies). Must grow; the last seq again replays the last reply.
+          description: >-
+            Sequence number (binary and image bodies). Must grow; the last seq with the same frame
+            again replays the last reply (`"replayed": true`), with another frame it is `409
+            seq_reused`; an older seq is `409 stale_seq`.
           schema: { type: integer, format: int64, minimum: 0 }
         - $ref: "#/components/parameters/fields"
       requestBody:
@@ -70,6 +81,13 @@ paths:
         "413": { $ref: "#/components/responses/Error" }
         "414": { $ref: "#/components/responses/Error" }
         "415": { $ref: "#/components/responses/Error" }
+        "422":
+          description: >-
+            not_finite_result: the frame is finite, but its step is not (values far outside the
+            model's input range overflow its network). The stream is left as it was.
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/Error" }
         "429": { $ref: "#/components/responses/RateLimited" }
         "503": { $ref: "#/components/responses/Overloaded" }
   /v1/streams/{stream}/ws:
@@ -192,7 +210,7 @@ paths:
         "200": { description: Alive. }
   /readyz:
     get:
-      summary: Models loaded, state store reachable, not shutting down. Needs no token; also served on --admin-addr.
+      summary: Models loaded, state store reachable, not shutting down, and periodic snapshots not failing (three in a row make it 503 until one succeeds). Needs no token; also served on --admin-addr.
       responses:
         "200": { description: Ready. }
         "503": { $ref: "#/components/responses/Overloaded" }
@@ -208,7 +226,9 @@ paths:
             expectd_active_streams, expectd_stream_evictions_total{reason}, expectd_ws_connections,
             expectd_step_queue (frames waiting for a step thread),
             expectd_connections{listener}, expectd_connections_refused_total{listener},
-            expectd_connections_closed_total{listener,reason}.
+            expectd_connections_closed_total{listener,reason},
+            expectd_snapshots_total{result="ok"|"error"} (periodic snapshots),
+            expectd_snapshot_last_success_timestamp_seconds (when the last of them succeeded).
           content:
             text/plain:
               schema: { type: string }
@@ -283,6 +303,10 @@ components:
         seq: { type: integer, format: int64 }
         model: { type: string }
         gap: { type: boolean, description: "The seq skipped ahead: the stale expectation was not used." }
+        replayed:
+          type: boolean
+          enum: [true]
+          description: Sent only on a retry (the last seq and frame again), whose reply is the earlier one; nothing was stepped.
         output:
           type: object
           description: |
@@ -335,7 +359,12 @@ components:
             rows: { type: integer }
             cols: { type: integer }
             len: { type: integer }
-            range: { type: array, items: { type: number }, minItems: 2, maxItems: 2 }
+            range:
+              type: array
+              description: "[low, high]: the values the model was trained on (see Input ranges above)."
+              items: { type: number }
+              minItems: 2
+              maxItems: 2
         role: { type: string, enum: [deemphasize, emphasize, saliency, saliency_pair, observe] }
         expectation: { type: string, enum: [task_hidden, predictor, a_priori] }
         version: { type: string, description: "CRC-32 of the model file." }
@@ -357,10 +386,10 @@ components:
           properties:
             code:
               type: string
-              enum: [bad_stream_name, model_conflict, stale_seq, shape_mismatch, not_finite, overloaded, unknown_model,
-                     model_required, malformed_json, bad_query, bad_path, unsupported_media_type, bad_image,
-                     body_too_large, bad_body, stream_not_found, layer_unavailable, not_found, method_not_allowed,
-                     not_websocket, not_ready, internal, unauthorized, forbidden, origin_not_allowed,
-                     host_not_allowed, rate_limited, too_many_connections, body_timeout, bad_request,
-                     uri_too_long, headers_too_large]
+              enum: [bad_stream_name, model_conflict, stale_seq, seq_reused, shape_mismatch, not_finite,
+                     not_finite_result, overloaded, unknown_model, model_required, malformed_json, bad_query,
+                     bad_path, unsupported_media_type, bad_image, image_too_large, body_too_large, bad_body,
+                     stream_not_found, layer_unavailable, not_found, method_not_allowed, not_websocket, not_ready,
+                     internal, unauthorized, forbidden, origin_not_allowed, host_not_allowed, rate_limited,
+                     too_many_connections, body_timeout, bad_request, uri_too_long, headers_too_large]
             message: { type: string }

@@ -2,14 +2,16 @@
 //! pool and the limits. Built once by `run`; the handlers only read it (the store, metrics and
 //! token table lock inside).
 
+use std::sync::atomic::AtomicU32;
 use std::sync::Arc;
 use std::time::Duration;
 
-use tokio::sync::watch;
+use tokio::sync::{watch, Semaphore};
 
 use super::access::Access;
 use super::metrics::Metrics;
 use super::pool::StepPool;
+use crate::dataset::ImageLimits;
 use crate::stream::{Catalog, Store};
 
 pub struct App {
@@ -25,6 +27,11 @@ pub struct App {
     pub max_body: usize,
     pub body_timeout: Duration,
     pub ws_idle_timeout: Duration,
+    pub image_limits: ImageLimits,
+    /// Turns at decoding an image: each decode holds up to its pixel budget in memory.
+    pub decodes: Arc<Semaphore>,
+    /// Periodic snapshots that have failed since the last that succeeded.
+    pub snapshot_failures: AtomicU32,
     /// Becomes `true` when shutdown begins.
     pub shutdown: watch::Receiver<bool>,
 }

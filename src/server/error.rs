@@ -35,6 +35,8 @@ pub enum ApiError {
     UnsupportedMediaType(String),
     #[error("{0}")]
     BadImage(String),
+    #[error("{0}")]
+    ImageTooLarge(String),
     #[error("body is larger than the limit of {limit} bytes")]
     BodyTooLarge { limit: usize },
     #[error("cannot read the body: {0}")]
@@ -86,6 +88,8 @@ impl ApiError {
             ApiError::Stream(StreamError::BadId { .. }) => ("bad_stream_name", S::BAD_REQUEST),
             ApiError::Stream(StreamError::ModelConflict { .. }) => ("model_conflict", S::CONFLICT),
             ApiError::Stream(StreamError::StaleSeq { .. }) => ("stale_seq", S::CONFLICT),
+            ApiError::Stream(StreamError::SeqReused { .. }) => ("seq_reused", S::CONFLICT),
+            ApiError::Stream(StreamError::NotFiniteResult { .. }) => ("not_finite_result", S::UNPROCESSABLE_ENTITY),
             ApiError::Stream(StreamError::Frame(FrameError::Length { .. })) => ("shape_mismatch", S::BAD_REQUEST),
             ApiError::Stream(StreamError::Frame(FrameError::NotFinite { .. })) => ("not_finite", S::BAD_REQUEST),
             ApiError::Stream(StreamError::Busy) => ("overloaded", S::SERVICE_UNAVAILABLE),
@@ -97,6 +101,7 @@ impl ApiError {
             ApiError::BadPath(_) => ("bad_path", S::BAD_REQUEST),
             ApiError::UnsupportedMediaType(_) => ("unsupported_media_type", S::UNSUPPORTED_MEDIA_TYPE),
             ApiError::BadImage(_) => ("bad_image", S::BAD_REQUEST),
+            ApiError::ImageTooLarge(_) => ("image_too_large", S::PAYLOAD_TOO_LARGE),
             ApiError::BodyTooLarge { .. } => ("body_too_large", S::PAYLOAD_TOO_LARGE),
             ApiError::BadBody(_) => ("bad_body", S::BAD_REQUEST),
             ApiError::StreamNotFound(_) => ("stream_not_found", S::NOT_FOUND),
@@ -186,6 +191,8 @@ mod tests {
             stream(StreamError::BadId { len: 0 }),
             stream(StreamError::ModelConflict { bound: "a".into(), requested: "b".into() }),
             stream(StreamError::StaleSeq { seq: 1, last: 2 }),
+            stream(StreamError::SeqReused { seq: 1 }),
+            stream(StreamError::NotFiniteResult { part: "output", model: "m".into(), low: 0.0, high: 1.0 }),
             stream(StreamError::Frame(FrameError::Length { model: "m".into(), expected: 2, got: 1 })),
             stream(StreamError::Frame(FrameError::NotFinite { index: 0 })),
             stream(StreamError::Busy),
@@ -198,6 +205,7 @@ mod tests {
             ApiError::BadPath("x".into()),
             ApiError::UnsupportedMediaType("x".into()),
             ApiError::BadImage("x".into()),
+            ApiError::ImageTooLarge("x".into()),
             ApiError::BodyTooLarge { limit: 1 },
             ApiError::BadBody("x".into()),
             ApiError::StreamNotFound("s".into()),

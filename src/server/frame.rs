@@ -8,7 +8,7 @@ use super::app::App;
 use super::codec::{Fields, FrameReply, FrameRequest};
 use super::error::ApiError;
 use super::metrics::Transport;
-use crate::dataset::{decode_image, image_to_input};
+use crate::dataset::{decode_image, image_to_input, DatasetError};
 use crate::stream::{CatalogModel, StreamId};
 
 /// A frame as it arrived, before it is made into the model's input.
@@ -59,7 +59,10 @@ pub fn process(
             bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
         }
         FrameBody::Image(bytes) => {
-            let img = decode_image(bytes, "request body").map_err(|e| ApiError::BadImage(e.to_string()))?;
+            let img = decode_image(bytes, "request body", app.image_limits).map_err(|e| match e {
+                DatasetError::ImageTooLarge { .. } => ApiError::ImageTooLarge(e.to_string()),
+                _ => ApiError::BadImage(e.to_string()),
+            })?;
             image_to_input(&img, shape, model.model.range())
         }
     };

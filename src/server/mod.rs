@@ -37,11 +37,12 @@ use std::io::IsTerminal;
 use std::net::SocketAddr;
 use std::num::NonZeroU32;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
 use tokio::net::TcpListener;
-use tokio::sync::watch;
+use tokio::sync::{watch, Semaphore};
 use tracing::{error, info, warn};
 
 use self::app::{stopped, App};
@@ -49,8 +50,9 @@ use self::listen::{Listener, Timeouts};
 use self::tls::{Tls, TlsError};
 use crate::auth::TokenFileError;
 use crate::builtin;
+use crate::dataset::ImageLimits;
 use crate::modelfile::ModelFileError;
-use crate::stream::{Catalog, SnapshotError, Store, StoreConfig};
+use crate::stream::{check_writable, Catalog, OnInvalid, SnapshotError, Store, StoreConfig};
 
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8080";
 pub const DEFAULT_MAX_STREAMS: usize = 100_000;
@@ -73,9 +75,20 @@ pub const DEFAULT_SNAPSHOT_EVERY_SECONDS: u64 = 60;
 pub const DEFAULT_SHUTDOWN_GRACE_SECONDS: u64 = 10;
 /// Frames of one stream that may wait for it at once before more get 503.
 pub const MAX_PENDING_PER_STREAM: usize = 64;
+/// Periodic snapshots that fail this many times in a row make `/readyz` fail until one succeeds.
+pub const SNAPSHOT_FAILURES_NOT_READY: u32 = 3;
 /// An active stream keeps its next state cached; one idle this long drops it (see `stream`).
 /// Short, because the cost of compacting an active stream is one extra step per sweep.
 pub const COMPACT_AFTER: Duration = Duration::from_secs(10);
+
+/// What to do on start when no generation of the snapshot is valid.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum SnapshotRecover {
+    /// Refuse to start, naming each file and what is wrong with it.
+    Refuse,
+    /// Move the invalid files aside (`NAME.corrupt-UNIXTIME`) and start with no streams.
+    Empty,
+}
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum LogFormat {
@@ -94,8 +107,13 @@ pub struct ServeArgs {
     #[arg(long, env = "EXPECTD_MODELS")]
     pub models: Option<PathBuf>,
     /// State file: loaded on start if present, written on shutdown and every --snapshot-every.
+    /// The generation before the newest is kept as PATH.prev and loaded when the newest is
+    /// corrupt; its folder must exist.
     #[arg(long, env = "EXPECTD_SNAPSHOT")]
     pub snapshot: Option<PathBuf>,
+    /// On start, when neither generation of the snapshot is valid.
+    #[arg(long, env = "EXPECTD_SNAPSHOT_RECOVER", value_enum, default_value_t = SnapshotRecover::Refuse)]
+    pub snapshot_recover: SnapshotRecover,
     /// Seconds between snapshots while running (0: only on shutdown).
     #[arg(long, env = "EXPECTD_SNAPSHOT_EVERY", default_value_t = DEFAULT_SNAPSHOT_EVERY_SECONDS)]
     pub snapshot_every: u64,
@@ -163,6 +181,13 @@ pub struct ServeArgs {
     /// 429 with Retry-After.
     #[arg(long, env = "EXPECTD_RATE_LIMIT")]
     pub rate_limit: Option<NonZeroU32>,
+    /// Largest image frame, in pixels (width × height), checked from its header before it is
+    /// decoded; larger ones get 413 image_too_large.
+    #[arg(long, env = "EXPECTD_MAX_IMAGE_PIXELS", default_value_t = ImageLimits::SERVER.max_pixels)]
+    pub max_image_pixels: u64,
+    /// Most image frames decoded at once (default: one per core); more wait for a turn.
+    #[arg(long, env = "EXPECTD_IMAGE_DECODES")]
+    pub image_decodes: Option<usize>,
     /// Seconds in-flight requests get to finish on SIGTERM/SIGINT.
     #[arg(long, env = "EXPECTD_SHUTDOWN_GRACE", default_value_t = DEFAULT_SHUTDOWN_GRACE_SECONDS)]
     pub shutdown_grace: u64,
@@ -188,10 +213,14 @@ pub struct ServerConfig {
     pub snapshot: Option<PathBuf>,
     /// `None`: only on shutdown.
     pub snapshot_every: Option<Duration>,
+    pub snapshot_recover: SnapshotRecover,
     pub store: StoreConfig,
     pub max_body: usize,
     pub max_inflight: usize,
     pub step_threads: usize,
+    pub image_limits: ImageLimits,
+    /// Image frames decoded at once.
+    pub image_decodes: usize,
     pub shutdown_grace: Duration,
     pub auth_tokens: Option<PathBuf>,
     pub insecure_no_auth: bool,
@@ -218,6 +247,7 @@ impl Default for ServerConfig {
             models_dir: None,
             snapshot: None,
             snapshot_every: Some(Duration::from_secs(DEFAULT_SNAPSHOT_EVERY_SECONDS)),
+            snapshot_recover: SnapshotRecover::Refuse,
             store: StoreConfig {
                 max_streams: DEFAULT_MAX_STREAMS,
                 idle_ttl: Duration::from_secs(DEFAULT_IDLE_TTL_SECONDS),
@@ -227,6 +257,8 @@ impl Default for ServerConfig {
             max_body: DEFAULT_MAX_BODY,
             max_inflight: DEFAULT_MAX_INFLIGHT,
             step_threads: cores(),
+            image_limits: ImageLimits::SERVER,
+            image_decodes: cores(),
             shutdown_grace: Duration::from_secs(DEFAULT_SHUTDOWN_GRACE_SECONDS),
             auth_tokens: None,
             insecure_no_auth: false,
@@ -251,10 +283,13 @@ impl From<&ServeArgs> for ServerConfig {
             models_dir: a.models.clone(),
             snapshot: a.snapshot.clone(),
             snapshot_every: (a.snapshot_every > 0).then(|| Duration::from_secs(a.snapshot_every)),
+            snapshot_recover: a.snapshot_recover,
             store: StoreConfig { max_streams: a.max_streams, idle_ttl: Duration::from_secs(a.idle_ttl), ..defaults.store },
             max_body: a.max_body,
             max_inflight: a.max_inflight,
             step_threads: a.step_threads.filter(|&n| n > 0).unwrap_or(defaults.step_threads),
+            image_limits: ImageLimits { max_pixels: a.max_image_pixels },
+            image_decodes: a.image_decodes.unwrap_or(defaults.image_decodes),
             shutdown_grace: Duration::from_secs(a.shutdown_grace),
             auth_tokens: a.auth_tokens.clone(),
             insecure_no_auth: a.insecure_no_auth,
@@ -278,11 +313,13 @@ pub enum ServerError {
     Models(#[from] ModelFileError),
     #[error(transparent)]
     Snapshot(#[from] SnapshotError),
+    #[error("{0}; --snapshot-recover empty moves them aside and starts with no streams")]
+    NoValidSnapshot(SnapshotError),
     #[error("metrics: {0}")]
     Metrics(String),
     #[error("{what}: {source}")]
     Io { what: String, source: std::io::Error },
-    #[error("--max-streams, --max-body, --max-inflight and --max-connections must be at least 1")]
+    #[error("--max-streams, --max-body, --max-inflight, --max-connections, --max-image-pixels and --image-decodes must be at least 1")]
     Config,
     #[error(transparent)]
     Tokens(#[from] TokenFileError),
@@ -329,7 +366,13 @@ pub async fn run(
     config: ServerConfig,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<(), ServerError> {
-    if config.store.max_streams == 0 || config.max_body == 0 || config.max_inflight == 0 || config.max_connections == 0 {
+    if config.store.max_streams == 0
+        || config.max_body == 0
+        || config.max_inflight == 0
+        || config.max_connections == 0
+        || config.image_limits.max_pixels == 0
+        || config.image_decodes == 0
+    {
         return Err(ServerError::Config);
     }
     let addr = listener.local_addr().map_err(|source| ServerError::Io { what: "listener".into(), source })?;
@@ -350,9 +393,8 @@ pub async fn run(
     };
     let catalog = Catalog::new(builtin::models(config.models_dir.as_deref())?)?;
     let store = Store::new(config.store);
-    if let Some(path) = config.snapshot.as_ref().filter(|p| p.exists()) {
-        let load = store.load_snapshot(path, &catalog)?;
-        info!(path = %path.display(), restored = load.restored, dropped = load.dropped, "Snapshot loaded.");
+    if let Some(path) = &config.snapshot {
+        restore(&store, path, &catalog, config.snapshot_recover)?;
     }
     let metrics = metrics::Metrics::new(&catalog).map_err(ServerError::Metrics)?;
     let (stop, stopping) = watch::channel(false);
@@ -383,6 +425,9 @@ pub async fn run(
         max_body: config.max_body,
         body_timeout: config.body_timeout,
         ws_idle_timeout: config.ws_idle_timeout,
+        image_limits: config.image_limits,
+        decodes: Arc::new(Semaphore::new(config.image_decodes)),
+        snapshot_failures: AtomicU32::new(0),
         shutdown: stopping.clone(),
     });
     let admin_addr = admin.as_ref().and_then(|a| a.tcp.local_addr().ok());
@@ -398,7 +443,7 @@ pub async fn run(
 
     let sweeper = tokio::spawn(sweep_every(app.clone(), sweep_interval(config.store.idle_ttl), stopping.clone()));
     let snapshotter = match (&config.snapshot, config.snapshot_every) {
-        (Some(path), Some(every)) => Some(tokio::spawn(snapshot_every(store.clone(), path.clone(), every, stopping.clone()))),
+        (Some(path), Some(every)) => Some(tokio::spawn(snapshot_every(app.clone(), path.clone(), every, stopping.clone()))),
         _ => None,
     };
     let reloader = tokio::spawn(reload_on_change(app.clone(), tls, stopping.clone()));
@@ -491,7 +536,32 @@ async fn sweep_every(app: Arc<App>, every: Duration, stopping: watch::Receiver<b
     }
 }
 
-async fn snapshot_every(store: Store, path: PathBuf, every: Duration, stopping: watch::Receiver<bool>) {
+/// Loads the newest valid generation of the snapshot at `path`, after checking that snapshots
+/// can be written there.
+fn restore(store: &Store, path: &std::path::Path, catalog: &Catalog, recover: SnapshotRecover) -> Result<(), ServerError> {
+    check_writable(path)?;
+    let on_invalid = match recover {
+        SnapshotRecover::Refuse => OnInvalid::Refuse,
+        SnapshotRecover::Empty => OnInvalid::StartEmpty,
+    };
+    let restored = store.restore_snapshot(path, catalog, on_invalid).map_err(|e| match e {
+        SnapshotError::NoValidGeneration(_) => ServerError::NoValidSnapshot(e),
+        e => ServerError::Snapshot(e),
+    })?;
+    for aside in &restored.set_aside {
+        warn!(error = %aside.error, moved_to = %aside.to.display(), "Invalid snapshot moved aside.");
+    }
+    match &restored.loaded {
+        Some((from, load)) => {
+            info!(path = %from.display(), restored = load.restored, dropped = load.dropped, "Snapshot loaded.")
+        }
+        None if !restored.set_aside.is_empty() => warn!(path = %path.display(), "Starting with no streams."),
+        None => {}
+    }
+    Ok(())
+}
+
+async fn snapshot_every(app: Arc<App>, path: PathBuf, every: Duration, stopping: watch::Receiver<bool>) {
     let mut tick = tokio::time::interval(every);
     tick.tick().await;
     loop {
@@ -499,8 +569,14 @@ async fn snapshot_every(store: Store, path: PathBuf, every: Duration, stopping: 
             _ = tick.tick() => {}
             _ = stopped(stopping.clone()) => return,
         }
-        if let Err(e) = write_snapshot(store.clone(), path.clone()).await {
-            error!(error = %e, "Snapshot failed.");
+        let written = write_snapshot(app.store.clone(), path.clone()).await;
+        app.metrics.snapshot(written.is_ok());
+        match written {
+            Ok(_) => app.snapshot_failures.store(0, Ordering::Relaxed),
+            Err(e) => {
+                let in_a_row = app.snapshot_failures.fetch_add(1, Ordering::Relaxed) + 1;
+                error!(error = %e, in_a_row, "Snapshot failed.");
+            }
         }
     }
 }

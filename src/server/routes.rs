@@ -135,10 +135,22 @@ async fn post_frame(
             app.access.admit_frame(principal, peer.map(|Extension(p)| p.0.ip()))?;
         }
         let body = read_body(body, app.max_body, app.body_timeout).await?;
+        // An image takes a turn first, so that only so many pictures are in memory at once.
+        let image = headers.get(header::CONTENT_TYPE).is_some_and(|v| v.as_bytes().starts_with(b"image/"));
+        let turn = match image {
+            true => Some(app.decodes.clone().acquire_owned().await.map_err(|_| ApiError::Internal)?),
+            false => None,
+        };
         // Decoding, stepping and encoding run on the step pool; a full queue is a 503 now.
         let worker = app.clone();
         let parts = (path, query, headers, body);
-        let job = app.pool.try_run(move || frame_request(&worker, parts)).map_err(|_| ApiError::Overloaded)?;
+        let job = app
+            .pool
+            .try_run(move || {
+                let _turn = turn;
+                frame_request(&worker, parts)
+            })
+            .map_err(|_| ApiError::Overloaded)?;
         job.await.unwrap_or(Err(ApiError::Internal))
     }
     .await;
@@ -225,6 +237,9 @@ async fn readyz(State(app): State<Arc<App>>) -> Result<Response, ApiError> {
     }
     if !app.store.reachable() {
         return Err(ApiError::NotReady("stream store unreachable"));
+    }
+    if app.snapshot_failures.load(std::sync::atomic::Ordering::Relaxed) >= super::SNAPSHOT_FAILURES_NOT_READY {
+        return Err(ApiError::NotReady("snapshots are failing"));
     }
     to_json(&serde_json::json!({"status": "ready", "models": app.catalog.len(), "streams": app.store.len()}))
 }

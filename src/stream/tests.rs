@@ -49,7 +49,7 @@ fn a_stream_matches_the_pure_step_frame_by_frame_even_after_compaction() {
 }
 
 #[test]
-fn seq_retry_replays_stale_conflicts_and_gap_drops_the_expectation() {
+fn seq_retry_replays_reuse_and_stale_conflict_and_gap_drops_the_expectation() {
     let catalog = catalog();
     let cross = catalog.get("cross").expect("cross");
     let store = store(10);
@@ -57,9 +57,13 @@ fn seq_retry_replays_stale_conflicts_and_gap_drops_the_expectation() {
     store.submit(&s, cross, Some(5), &frame(0)).expect("first");
     let second = store.submit(&s, cross, Some(6), &frame(1)).expect("second");
     assert!(second.result.expectation.is_some() && !second.gap);
-    let retry = store.submit(&s, cross, Some(6), &frame(9)).expect("retry");
+    let retry = store.submit(&s, cross, Some(6), &frame(1)).expect("retry");
     assert!(retry.replayed);
     assert_eq!(retry.result, second.result);
+    assert_eq!(store.submit(&s, cross, Some(6), &frame(9)).err(), Some(StreamError::SeqReused { seq: 6 }));
+    let mut one_bit_off = frame(1);
+    one_bit_off[99] = f32::from_bits(one_bit_off[99].to_bits() + 1);
+    assert_eq!(store.submit(&s, cross, Some(6), &one_bit_off).err(), Some(StreamError::SeqReused { seq: 6 }));
     assert_eq!(store.submit(&s, cross, Some(4), &frame(2)).err(), Some(StreamError::StaleSeq { seq: 4, last: 6 }));
     let gap = store.submit(&s, cross, Some(9), &frame(2)).expect("gap");
     assert!(gap.gap && gap.result.expectation.is_none());
@@ -81,6 +85,32 @@ fn a_bad_frame_changes_nothing_and_does_not_create_a_stream() {
     assert!(matches!(store.submit(&s, cross, None, &nan), Err(StreamError::Frame(FrameError::NotFinite { index: 3 }))));
     assert_eq!(store.last_frame(&s).map(|l| l.result), before);
     assert_eq!(store.summary(&s).map(|x| x.frames_seen), Some(1));
+}
+
+#[test]
+fn a_frame_whose_step_overflows_is_refused_and_changes_nothing() {
+    let catalog = catalog();
+    let wafer = catalog.get("wafer").expect("wafer");
+    let n = wafer.model.shape().len();
+    let store = store(10);
+    let s = id("s");
+    // Finite, but far outside the model's range: the network's sums overflow.
+    let huge = vec![1e38_f32; n];
+    let refused = store.submit(&s, wafer, None, &huge).expect_err("first frame");
+    assert!(matches!(refused, StreamError::NotFiniteResult { .. }), "{refused:?}");
+    assert!(store.is_empty(), "a refused first frame makes no stream");
+    let normal = |i: usize| (0..n).map(|j| ((i * 7 + j * 3) % 20) as f32 / 20.0).collect::<Vec<f32>>();
+    store.submit(&s, wafer, None, &normal(0)).expect("normal");
+    let before = (store.summary(&s), store.last_frame(&s).map(|l| l.result));
+    assert!(matches!(store.submit(&s, wafer, None, &huge), Err(StreamError::NotFiniteResult { .. })));
+    assert_eq!((store.summary(&s), store.last_frame(&s).map(|l| l.result)), before);
+    for i in 1..5 {
+        let next = store.submit(&s, wafer, None, &normal(i)).expect("normal");
+        assert!(
+            next.result.fault_score.is_finite()
+                && finite::non_finite_part(&filter::Step { result: next.result, state: RoleState::new(&wafer.model) }).is_none()
+        );
+    }
 }
 
 #[test]
@@ -159,6 +189,113 @@ fn a_snapshot_restores_streams_that_continue_as_if_never_stopped() {
     // Version 1 held expectations, not their basis: refused, not misread.
     std::fs::write(&path, b"EXPSNAP\0\x01\x00\x00\x00\x00\x00").expect("write");
     assert!(matches!(store(10).load_snapshot(&path, &catalog), Err(SnapshotError::Format { .. })));
+}
+
+/// A snapshot of two cross streams, as bytes.
+fn two_stream_snapshot(dir: &std::path::Path) -> Vec<u8> {
+    let catalog = catalog();
+    let cross = catalog.get("cross").expect("cross");
+    let path = dir.join("two.snap");
+    let store = store(10);
+    store.submit(&id("a"), cross, None, &frame(0)).expect("frame");
+    store.submit(&id("b"), cross, None, &frame(1)).expect("frame");
+    store.save_snapshot(&path).expect("save");
+    std::fs::read(&path).expect("read")
+}
+
+#[test]
+fn a_snapshot_is_read_only_as_far_as_its_bytes_go_and_no_further() {
+    let catalog = catalog();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let good = two_stream_snapshot(dir.path());
+    let path = dir.path().join("state.snap");
+    let load = |bytes: &[u8]| {
+        std::fs::write(&path, bytes).expect("write");
+        let store = store(10);
+        let result = store.load_snapshot(&path, &catalog);
+        assert!(result.is_ok() || store.is_empty(), "a refused snapshot restored streams");
+        result
+    };
+    assert_eq!(load(&good).expect("load"), SnapshotLoad { restored: 2, dropped: 0 });
+    // A record length of 0xffffffff is refused before anything is allocated for it.
+    let mut huge = good.clone();
+    huge[10..14].copy_from_slice(&u32::MAX.to_le_bytes());
+    let message = load(&huge).expect_err("huge length").to_string();
+    assert!(message.contains("4294967295 bytes, but only") && message.contains("state.snap"), "{message}");
+    for trailing in [&b"\0"[..], b"garbage", &good] {
+        let mut longer = good.clone();
+        longer.extend_from_slice(trailing);
+        let message = load(&longer).expect_err("trailing bytes").to_string();
+        assert!(message.contains("after the end marker"), "{message}");
+    }
+    for cut in [11, 14, 18, good.len() / 2, good.len() - 1] {
+        assert!(matches!(load(&good[..cut]), Err(SnapshotError::Corrupt { .. })), "cut at {cut}");
+    }
+}
+
+#[test]
+fn a_snapshot_is_written_beside_its_target_and_keeps_the_generation_before() {
+    let catalog = catalog();
+    let cross = catalog.get("cross").expect("cross");
+    let dir = tempfile::tempdir().expect("temp dir");
+    // A target whose own name ends in .tmp is not its temp file.
+    let path = dir.path().join("x.tmp");
+    let first = store(10);
+    first.submit(&id("a"), cross, None, &frame(0)).expect("frame");
+    first.save_snapshot(&path).expect("first");
+    first.submit(&id("b"), cross, None, &frame(1)).expect("frame");
+    first.save_snapshot(&path).expect("second");
+    let mut names: Vec<String> =
+        std::fs::read_dir(dir.path()).expect("dir").map(|e| e.expect("entry").file_name().to_string_lossy().into()).collect();
+    names.sort();
+    assert_eq!(names, ["x.tmp", "x.tmp.prev"], "no temp file is left");
+    let count = |p: &std::path::Path| store_from(p, &catalog).len();
+    assert_eq!((count(&path), count(&dir.path().join("x.tmp.prev"))), (2, 1));
+
+    // The newest corrupt: the one before is loaded and the newest moved aside.
+    std::fs::write(&path, b"EXPSNAP\0\x03\x00\x10\x00").expect("corrupt");
+    let restarted = store(10);
+    let restored = restarted.restore_snapshot(&path, &catalog, OnInvalid::Refuse).expect("restore");
+    assert_eq!(restored.loaded.as_ref().map(|(p, l)| (p.clone(), l.restored)), Some((dir.path().join("x.tmp.prev"), 1)));
+    assert_eq!(restored.set_aside.len(), 1);
+    assert!(!path.exists() && restored.set_aside[0].to.exists());
+    assert_eq!(restarted.len(), 1);
+
+    // Both corrupt: refused, naming both files; or moved aside and started empty.
+    std::fs::write(&path, b"nonsense").expect("corrupt");
+    std::fs::write(dir.path().join("x.tmp.prev"), b"nonsense").expect("corrupt");
+    let refused = store(10).restore_snapshot(&path, &catalog, OnInvalid::Refuse).expect_err("refused").to_string();
+    assert!(refused.contains("x.tmp is not") && refused.contains("x.tmp.prev is not"), "{refused}");
+    let empty = store(10);
+    let restored = empty.restore_snapshot(&path, &catalog, OnInvalid::StartEmpty).expect("start empty");
+    assert!(restored.loaded.is_none() && restored.set_aside.len() == 2 && empty.is_empty());
+    assert!(!path.exists() && !dir.path().join("x.tmp.prev").exists());
+    // Set aside in the same second as the first, no file set aside overwrites another.
+    let aside = std::fs::read_dir(dir.path())
+        .expect("dir")
+        .filter(|e| e.as_ref().is_ok_and(|e| e.file_name().to_string_lossy().contains(".corrupt-")))
+        .count();
+    assert_eq!(aside, 3);
+    // Nothing on disk is a first start.
+    assert!(store(10).restore_snapshot(&path, &catalog, OnInvalid::Refuse).expect("first start").loaded.is_none());
+}
+
+fn store_from(path: &std::path::Path, catalog: &Catalog) -> Store {
+    let s = store(10);
+    s.load_snapshot(path, catalog).expect("load");
+    s
+}
+
+#[test]
+fn a_snapshot_needs_a_folder_that_exists_and_a_file_name() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let missing = dir.path().join("no-such-folder").join("state.snap");
+    assert!(store(10).save_snapshot(&missing).is_err());
+    let message = check_writable(&missing).expect_err("no folder").to_string();
+    assert!(message.contains("no-such-folder"), "{message}");
+    assert!(matches!(store(10).save_snapshot(std::path::Path::new("/")), Err(SnapshotError::NotAFile { .. })));
+    assert!(check_writable(&dir.path().join("state.snap")).is_ok());
+    assert_eq!(std::fs::read_dir(dir.path()).expect("dir").count(), 0, "the check leaves nothing behind");
 }
 
 #[test]

@@ -46,7 +46,7 @@ async fn replies_are_the_pure_step_for_every_content_type() {
 
     // Images are decoded, made grey and scaled to the model's range, exactly as `expectd filter` does.
     let png = encode_image(&frames[0], image::ImageFormat::Png);
-    let img = expectd::dataset::decode_image(&png, "test").expect("decode");
+    let img = expectd::dataset::decode_image(&png, "test", expectd::dataset::ImageLimits::SERVER).expect("decode");
     let input = expectd::dataset::image_to_input(&img, model.shape(), model.range());
     let reply = server.request(Method::POST, "/v1/streams/png/frames?model=cross&seq=7", Some("image/png"), png).await;
     assert_eq!(reply.status, StatusCode::OK, "{:?}", reply.body);
@@ -396,8 +396,11 @@ async fn the_openapi_contract_matches_the_router() {
     };
     let keys = |v: &Value| -> BTreeSet<String> { v.as_object().into_iter().flatten().map(|(k, _)| k.clone()).collect() };
     let schemas = &spec["components"]["schemas"];
-    let reply = server.frame("s", "cross", None, &frame(1)).await.json();
+    let stepped = server.frame("s", "cross", None, &frame(1)).await.json();
+    // A retry's reply is the only one marked `replayed`.
+    let reply = server.frame("s", "cross", stepped["seq"].as_u64(), &frame(1)).await.json();
     assert_eq!(keys(&reply), members(&schemas["FrameReply"]));
+    assert_eq!(keys(&stepped), &keys(&reply) - &BTreeSet::from(["replayed".to_string()]));
     assert_eq!(keys(&server.get("/v1/streams/s").await.json()), members(&schemas["StreamSummary"]));
     assert_eq!(keys(&server.get("/v1/models").await.json()["models"][0]), members(&schemas["Model"]));
     for file in ["frame_request", "frame_reply", "error"] {

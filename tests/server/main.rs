@@ -1,11 +1,12 @@
 //! The real server from outside: in-process on 127.0.0.1:0, its HTTP routes, its WebSocket and
-//! its bounded, snapshotted state; as a real `expectd serve` process (`process`), its network
-//! limits, tokens, TLS and logs (`net`). One test binary, since each binary linking the server
-//! costs its own optimised build of axum's generic code.
+//! its bounded, snapshotted state; as a real `expectd serve` process, its network limits, tokens,
+//! TLS and logs (`net`), and bad inputs and bad disks (`robust`). One test binary, since each
+//! binary linking the server costs its own optimised build of axum's generic code.
 
 mod common;
 mod http;
 mod net;
 mod process;
+mod robust;
 mod state;
 mod ws;
