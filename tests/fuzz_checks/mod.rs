@@ -7,7 +7,7 @@ use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
 use expectd::dataset::{decode_image, image_to_input, ImageLimits};
-use expectd::filter::{self, InputRange, Shape, StepResult, StreamState, TaskOutput};
+use expectd::filter::{self, InputRange, RoleOutput, RoleState, Shape, StepResult, TaskOutput, Track};
 use expectd::server::codec::FrameRequest;
 use expectd::stream::{Catalog, CatalogModel, Store, StoreConfig, StreamId};
 
@@ -58,7 +58,12 @@ fn assert_finite_result(result: &StepResult) {
     for part in [&result.expectation, &result.difference, &result.filtered] {
         assert!(part.as_deref().is_none_or(finite));
     }
-    if let Some(t) = &result.track {
+    let tracks: Vec<&Track> = match &result.role {
+        RoleOutput::Deemphasize | RoleOutput::Observe | RoleOutput::Emphasize => vec![],
+        RoleOutput::Saliency { track } => track.iter().collect(),
+        RoleOutput::Pair(pair) => pair.track.iter().chain(pair.partner.track.iter()).collect(),
+    };
+    for t in tracks {
         assert!(finite(&[t.x, t.y, t.radius]));
     }
 }
@@ -76,7 +81,7 @@ pub fn frame_binary(data: &[u8]) {
     if pool.is_empty() {
         return;
     }
-    let n = model.model.shape.len();
+    let n = model.model.shape().len();
     let store = store();
     let id = StreamId::parse("fuzz").expect("name");
     for (i, seq) in seqs.iter().enumerate() {
@@ -104,13 +109,14 @@ pub fn model_file(data: &[u8]) {
     if mode & 1 == 1 {
         fix_model_header(&mut file);
     }
-    let Ok(model) = expectd::modelfile::decode(&file) else { return };
-    assert!(model.validate().is_ok());
-    if let Ok(step) = filter::step(&model, &StreamState::default(), &middle_frame(model.shape, model.range)) {
+    // A model that decodes was built by its validating constructor.
+    let Ok(loaded) = expectd::modelfile::decode(&file) else { return };
+    let model = &loaded.model;
+    if let Ok(step) = filter::step(model, &RoleState::new(model), &middle_frame(model.shape(), model.range())) {
         assert_finite_result(&step.result);
     }
     // Compared as files: a model is not `Eq` (its floats).
-    let saved = expectd::modelfile::encode(&model).expect("a loaded model saves");
+    let saved = expectd::modelfile::encode(&loaded).expect("a loaded model saves");
     let again = expectd::modelfile::decode(&saved).expect("a saved model loads");
     assert_eq!(expectd::modelfile::encode(&again).expect("saves again"), saved);
 }
@@ -155,9 +161,9 @@ pub fn snapshot(data: &[u8]) {
         return;
     }
     assert_eq!(records_end(&file), Some(file.len()), "a snapshot loaded with bytes after its end marker");
-    for summary in store.list(None, usize::MAX) {
+    for summary in store.list(None, None, usize::MAX) {
         let model = store.model_of(&summary.id).expect("a listed stream has a model");
-        let frame = middle_frame(model.model.shape, model.model.range);
+        let frame = middle_frame(model.model.shape(), model.model.range());
         if let Ok(processed) = store.submit(&summary.id, &model, None, &frame) {
             assert_finite_result(&processed.result);
         }
