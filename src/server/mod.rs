@@ -319,7 +319,9 @@ pub enum ServerError {
     Metrics(String),
     #[error("{what}: {source}")]
     Io { what: String, source: std::io::Error },
-    #[error("--max-streams, --max-body, --max-inflight, --max-connections, --max-image-pixels and --image-decodes must be at least 1")]
+    #[error(
+        "--max-streams, --max-body, --max-inflight, --max-connections, --max-image-pixels and --image-decodes must be at least 1"
+    )]
     Config,
     #[error(transparent)]
     Tokens(#[from] TokenFileError),

@@ -5,8 +5,8 @@
 //! cannot go unchecked.
 
 use crate::filter::{
-    EmphasizeState, LearnedState, PairOutput, PairState, PartnerResult, RoleOutput, RoleState, SaliencyState, Step,
-    StepResult, TaskOutput, Track,
+    EmphasizeState, LearnedState, PairOutput, PairState, PartnerResult, RoleOutput, RoleState, SaliencyState, Step, StepResult,
+    TaskOutput, Track,
 };
 
 /// The first part of `step` that holds a value that is not a finite number, if any.
