@@ -111,7 +111,8 @@ mod tests {
         assert_eq!(non_finite_part(&pair_step()), None);
         assert_eq!(non_finite_part(&learned_step()), None);
         type Spoil = fn(&mut Step, f32);
-        let spoilt: [(fn() -> Step, &str, Spoil); 9] = [
+        type Case = (fn() -> Step, &'static str, Spoil);
+        let spoilt: [Case; 9] = [
             (pair_step, "fault score", |s, v| s.result.fault_score = v),
             (pair_step, "output", |s, v| {
                 if let TaskOutput::Position { units, .. } = &mut s.result.output {
