@@ -79,7 +79,11 @@ async fn seq_retries_replay_older_seqs_conflict_and_gaps_drop_the_expectation() 
     let second = server.frame("s", "cross", Some(11), &frame(1)).await;
     let retry = server.frame("s", "cross", Some(11), &frame(1)).await;
     assert_eq!(retry.status, StatusCode::OK);
-    assert_eq!(retry.body, second.body, "a retry returns the same reply");
+    let (mut again, first) = (retry.json(), second.json());
+    assert_eq!(again["replayed"].as_bool(), Some(true), "a retry is marked");
+    assert!(first.get("replayed").is_none(), "a first answer is not");
+    again.as_object_mut().expect("object").remove("replayed");
+    assert_eq!(again, first, "a retry returns the same reply");
     assert_eq!(server.get("/v1/streams/s").await.json()["frames_seen"], 2, "a retry does not step");
 
     let stale = server.frame("s", "cross", Some(9), &frame(2)).await;
