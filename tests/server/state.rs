@@ -98,10 +98,15 @@ async fn a_restarted_server_continues_every_stream_as_if_it_had_not_stopped() {
     }
     restarted.stop().await.expect("stop");
 
-    // A corrupt snapshot stops the server from starting rather than losing state silently.
+    // With every generation corrupt the server refuses to start rather than lose state
+    // silently (one corrupt generation falls back to the other: tests/server/robust.rs). A
+    // server that started anyway would serve forever, hence the timeout.
     std::fs::write(&path, b"not a snapshot").expect("write");
+    std::fs::write(dir.path().join("state.snap.prev"), b"not a snapshot either").expect("write");
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.expect("bind");
-    assert!(expectd::server::run(listener, with_snapshot(), std::future::pending()).await.is_err());
+    let run = expectd::server::run(listener, with_snapshot(), std::future::pending());
+    let started = tokio::time::timeout(Duration::from_secs(20), run).await;
+    assert!(matches!(started, Ok(Err(_))), "a server with no valid snapshot generation must not start");
 }
 
 #[tokio::test]
