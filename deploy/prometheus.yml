@@ -2,11 +2,11 @@
 global:
   scrape_interval: 15s
 scrape_configs:
-  # A server on this machine (expectd serve).
+  # A server on this machine (expectd serve --admin-addr 127.0.0.1:9090).
   - job_name: expectd
     metrics_path: /metrics
     static_configs:
-      - targets: ["127.0.0.1:8080"]
+      - targets: ["127.0.0.1:9090"]   # its --admin-addr (no token needed there)
   # Pods annotated prometheus.io/scrape=true (deploy/k8s/expectd.yaml).
   - job_name: expectd-kubernetes
     kubernetes_sd_configs:
