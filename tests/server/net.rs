@@ -8,7 +8,8 @@ use std::net::TcpStream;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use super::process::*;
+use crate::common::process::{in_shell, refusal, serve_command, ServerProcess};
+use crate::raw::*;
 use tokio_tungstenite::tungstenite::{self, client::IntoClientRequest, http::HeaderValue, Message};
 
 const ADMIN: &str = "admin-token-0123456789abcdef";
@@ -66,7 +67,7 @@ fn next_text(socket: &mut Socket) -> serde_json::Value {
 
 #[test]
 fn slow_headers_and_idle_connections_are_cut_off() {
-    let server = Serve::start(&["--header-timeout", "1", "--idle-timeout", "1"]);
+    let server = ServerProcess::start_blocking(&["--header-timeout", "1", "--idle-timeout", "1"]);
     // Slowloris: 20 connections sending their headers a byte at a time.
     let mut slow: Vec<(TcpStream, Option<Instant>)> = (0..20)
         .map(|_| {
@@ -103,7 +104,7 @@ fn slow_headers_and_idle_connections_are_cut_off() {
 
 #[test]
 fn a_stalled_body_gets_408_at_the_body_timeout() {
-    let server = Serve::start(&["--body-timeout", "1"]);
+    let server = ServerProcess::start_blocking(&["--body-timeout", "1"]);
     let stalled: Vec<TcpStream> = (0..50)
         .map(|_| {
             let mut s = TcpStream::connect(server.addr).expect("connect");
@@ -126,7 +127,7 @@ fn a_stalled_body_gets_408_at_the_body_timeout() {
 
 #[test]
 fn past_max_connections_a_new_connection_gets_503_and_the_admin_port_still_answers() {
-    let server = Serve::start(&["--max-connections", "3", "--admin-addr", "127.0.0.1:0"]);
+    let server = ServerProcess::start_blocking(&["--max-connections", "3", "--admin-addr", "127.0.0.1:0"]);
     let admin = server.admin.expect("admin address");
     let held: Vec<TcpStream> = (0..3).map(|_| TcpStream::connect(server.addr).expect("connect")).collect();
     std::thread::sleep(Duration::from_millis(200));
@@ -147,11 +148,8 @@ fn past_max_connections_a_new_connection_gets_503_and_the_admin_port_still_answe
 #[test]
 fn at_a_low_open_files_limit_websocket_clients_cannot_starve_the_probes() {
     // The finding: at `ulimit -n 256`, 400 WebSocket clients made /healthz time out.
-    let mut command = std::process::Command::new("sh");
-    command.arg("-c").arg("ulimit -n 256 && exec \"$0\" \"$@\"");
-    let inner = serve_command(&["--admin-addr", "127.0.0.1:0"]);
-    command.arg(inner.get_program()).args(inner.get_args()).env_remove("RUST_LOG");
-    let server = Serve::spawn(command);
+    let command = in_shell(Some("ulimit -n 256"), &["--admin-addr", "127.0.0.1:0"]);
+    let server = ServerProcess::spawn(command).expect("started");
     let admin = server.admin.expect("admin address");
     let mut open = Vec::new();
     let mut refused = 0;
@@ -177,7 +175,7 @@ fn at_a_low_open_files_limit_websocket_clients_cannot_starve_the_probes() {
 fn tokens_scopes_and_prefixes_decide_who_sees_and_touches_what() {
     let dir = tempfile::tempdir().expect("temp dir");
     let tokens = token_file(&dir);
-    let server = Serve::start(&["--auth-tokens", &tokens]);
+    let server = ServerProcess::start_blocking(&["--auth-tokens", &tokens]);
     let (admin, plant, reader) = (bearer(ADMIN), bearer(PLANT_A), bearer(READER));
     let (admin, plant, reader) =
         ([("authorization", admin.as_str())], [("authorization", plant.as_str())], [("authorization", reader.as_str())]);
@@ -263,13 +261,13 @@ fn tokens_scopes_and_prefixes_decide_who_sees_and_touches_what() {
 
 #[test]
 fn without_tokens_only_loopback_and_local_names_are_served() {
-    let (refused, stderr) = refused_within(serve_command(&["--addr", "0.0.0.0:0"]), Duration::from_secs(20));
-    assert!(refused && stderr.contains("--auth-tokens") && stderr.contains("--insecure-no-auth"), "{stderr}");
-    let insecure = Serve::start(&["--addr", "0.0.0.0:0", "--insecure-no-auth"]);
+    let stderr = refusal(serve_command(&["--addr", "0.0.0.0:0"])).log;
+    assert!(stderr.contains("--auth-tokens") && stderr.contains("--insecure-no-auth"), "{stderr}");
+    let insecure = ServerProcess::start_blocking(&["--addr", "0.0.0.0:0", "--insecure-no-auth"]);
     let local = std::net::SocketAddr::from(([127, 0, 0, 1], insecure.addr.port()));
     assert_eq!(get(local, "/healthz", &[]).status, 200);
 
-    let server = Serve::start(&["--allowed-origins", "https://ops.example"]);
+    let server = ServerProcess::start_blocking(&["--allowed-origins", "https://ops.example"]);
     let host = format!("localhost:{}", server.addr.port());
     assert_eq!(get(server.addr, "/v1/models", &[("host", &host)]).status, 200);
     let rebound = get(server.addr, "/v1/models", &[("host", "evil.example")]);
@@ -327,9 +325,15 @@ fn tls_serves_and_a_renewed_certificate_is_picked_up_on_change_and_on_sighup() {
         (made.cert.pem(), made.cert.der().to_vec())
     };
     let (first_pem, first_der) = issue();
-    let server = Serve::start(&["--tls-cert", cert_path.to_str().expect("path"), "--tls-key", key_path.to_str().expect("path")]);
+    let server = ServerProcess::start_blocking(&[
+        "--tls-cert",
+        cert_path.to_str().expect("path"),
+        "--tls-key",
+        key_path.to_str().expect("path"),
+    ]);
     assert_eq!(tls_get(server.addr, &first_pem, "/healthz"), Some((200, first_der)));
-    assert!(std::panic::catch_unwind(|| get(server.addr, "/healthz", &[])).map_or(true, |r| r.status != 200), "no plain HTTP");
+    let addr = server.addr;
+    assert!(std::panic::catch_unwind(|| get(addr, "/healthz", &[])).map_or(true, |r| r.status != 200), "no plain HTTP");
 
     // Renewed in place: served within a few seconds, without a signal.
     let (second_pem, second_der) = issue();
@@ -359,7 +363,7 @@ fn tls_serves_and_a_renewed_certificate_is_picked_up_on_change_and_on_sighup() {
 #[test]
 fn past_the_step_queue_frames_get_503_at_once_and_rate_limits_give_429() {
     // The finding: steps ran on the async workers, so --max-inflight 2 never answered 503.
-    let server = Serve::start(&["--max-inflight", "2"]);
+    let server = ServerProcess::start_blocking(&["--max-inflight", "2"]);
     let addr = server.addr;
     let body = Arc::new(frame_json("lane", 960, 0));
     let replies: Vec<(u16, String, Option<String>)> = std::thread::scope(|scope| {
@@ -390,7 +394,7 @@ fn past_the_step_queue_frames_get_503_at_once_and_rate_limits_give_429() {
     assert!(shed > 0 && done > 0 && shed + done == replies.len(), "{shed} shed, {done} done of {}", replies.len());
     assert!(replies.iter().filter(|r| r.0 == 503).all(|r| r.1 == "overloaded" && r.2.as_deref() == Some("1")));
 
-    let limited = Serve::start(&["--rate-limit", "5"]);
+    let limited = ServerProcess::start_blocking(&["--rate-limit", "5"]);
     let codes: Vec<u16> = (0..20).map(|i| post_frame(limited.addr, "r", &[], i).status).collect();
     assert!(codes[..5].iter().all(|&c| c == 200), "{codes:?}");
     let refused = post_frame(limited.addr, "r", &[], 99);
@@ -402,7 +406,7 @@ fn past_the_step_queue_frames_get_503_at_once_and_rate_limits_give_429() {
 fn rejections_deletes_and_sockets_get_one_info_line_each_and_accepted_frames_none() {
     let dir = tempfile::tempdir().expect("temp dir");
     let tokens = token_file(&dir);
-    let server = Serve::start(&["--auth-tokens", &tokens]);
+    let server = ServerProcess::start_blocking(&["--auth-tokens", &tokens]);
     let auth = bearer(ADMIN);
     let with = [("authorization", auth.as_str())];
     for i in 0..5 {
@@ -451,7 +455,7 @@ fn rejections_deletes_and_sockets_get_one_info_line_each_and_accepted_frames_non
 
 #[test]
 fn human_logs_into_a_pipe_carry_no_colour_codes_and_bad_model_files_are_named() {
-    let server = Serve::start(&["--log-format", "human"]);
+    let server = ServerProcess::start_blocking(&["--log-format", "human"]);
     assert_eq!(get(server.addr, "/v1/streams/nope", &[]).status, 404);
     let deadline = Instant::now() + Duration::from_secs(5);
     while !server.log().iter().any(|l| l.contains("Request rejected.")) {
@@ -462,14 +466,13 @@ fn human_logs_into_a_pipe_carry_no_colour_codes_and_bad_model_files_are_named() 
 
     let dir = tempfile::tempdir().expect("temp dir");
     std::fs::write(dir.path().join("broken.model"), b"EXPECTD\0garbage").expect("write");
-    let (refused, stderr) =
-        refused_within(serve_command(&["--models", dir.path().to_str().expect("path")]), Duration::from_secs(20));
-    assert!(refused && stderr.contains("broken.model"), "{stderr}");
+    let stderr = refusal(serve_command(&["--models", dir.path().to_str().expect("path")])).log;
+    assert!(stderr.contains("broken.model"), "{stderr}");
 }
 
 #[test]
 fn a_silent_websocket_is_closed_at_its_idle_timeout_and_pings_keep_one_open() {
-    let server = Serve::start(&["--ws-idle-timeout", "1"]);
+    let server = ServerProcess::start_blocking(&["--ws-idle-timeout", "1"]);
     let opened = Instant::now();
     let mut silent = websocket(server.addr, "/v1/streams/quiet/ws?model=cross", &[]).expect("upgraded");
     let mut pinged = websocket(server.addr, "/v1/streams/chatty/ws?model=cross", &[]).expect("upgraded");
@@ -498,7 +501,7 @@ fn a_silent_websocket_is_closed_at_its_idle_timeout_and_pings_keep_one_open() {
 fn the_names_dot_and_dot_dot_are_not_streams() {
     // A client or proxy normalises `.` and `..` away, so such a stream could not be reached by
     // the name it was created with.
-    let server = Serve::start(&[]);
+    let server = ServerProcess::start_blocking(&[]);
     for name in [".", "..", "%2E", "%2e%2E"] {
         let reply = request(
             server.addr,
@@ -517,7 +520,7 @@ fn the_names_dot_and_dot_dot_are_not_streams() {
 
 #[test]
 fn an_oversized_websocket_message_closes_with_1009_and_a_long_name_gets_414_json() {
-    let server = Serve::start(&["--max-body", "1000"]);
+    let server = ServerProcess::start_blocking(&["--max-body", "1000"]);
     let mut socket = websocket(server.addr, "/v1/streams/s/ws?model=cross", &[]).expect("upgraded");
     socket.send(Message::binary(vec![0u8; 4000])).expect("send");
     let close = loop {
