@@ -1,11 +1,10 @@
 //! JSON frame bodies: `{"model":..,"seq":..,"frame":[numbers]}`, the body of a POST and a
 //! WebSocket text message.
 //!
-//! serde_json's generic path costs about as much as the rest of a trimmed reply's work
-//! (`benches/wire.rs` times both). [`read_plain`] reads the shape clients send (keys without escapes, each
-//! once; numbers of ≤ 19 digits whose power of ten, fraction and exponent together, is within
-//! 10^±22) and gives up on anything else, which then goes to serde_json: so every body decodes to
-//! exactly what serde_json makes of it, errors included. Numbers are converted as serde_json
+//! Decoding is on every frame's path, so [`read_plain`] reads the shape clients send (keys
+//! without escapes, each once; numbers of ≤ 19 digits whose power of ten, fraction and exponent
+//! together, is within 10^±22) and gives up on anything else, which then goes to serde_json: so
+//! every body decodes to exactly what serde_json makes of it, errors included. Numbers are converted as serde_json
 //! converts them (significand as f64, times or divided by the f64 power of ten, then f32), so the
 //! fast path changes no bit of any frame (`tests` compare it with serde_json).
 
