@@ -52,7 +52,9 @@ paths:
           description: >-
             Sequence number (binary and image bodies). Must grow; the last seq with the same frame
             again replays the last reply (`"replayed": true`), with another frame it is `409
-            seq_reused`; an older seq is `409 stale_seq`.
+            seq_reused`; an older seq is `409 stale_seq`. With --state redis:// the same holds
+            across replicas, and a stream stepped with other weights of its model is `409
+            model_mismatch`.
           schema: { type: integer, format: int64, minimum: 0 }
         - $ref: "#/components/parameters/fields"
       requestBody:
@@ -144,10 +146,13 @@ paths:
   /v1/streams:
     get:
       summary: Streams in name order, one page at a time.
+      description: >-
+        With --state redis:// a page is one or more Redis SCAN batches (in name order within
+        the page), so it may hold a few more than `limit`, and `next` is a SCAN cursor.
       parameters:
         - name: after
           in: query
-          description: The `next` of the previous page.
+          description: The `next` of the previous page (opaque).
           schema: { type: string }
         - name: limit
           in: query
@@ -277,7 +282,8 @@ components:
     Overloaded:
       description: |
         Busy (overloaded: the step queue, --max-inflight, or the stream's own queue is full;
-        too_many_connections: past --max-connections) or not ready (not_ready); retry after the
+        too_many_connections: past --max-connections), not ready (not_ready), or with --state
+        redis://, Redis unreachable (state_unavailable: nothing was stepped); retry after the
         Retry-After header's seconds. Shedding answers at once, without waiting for a step.
       headers:
         Retry-After:
@@ -391,5 +397,6 @@ components:
                      bad_path, unsupported_media_type, bad_image, image_too_large, body_too_large, bad_body,
                      stream_not_found, layer_unavailable, not_found, method_not_allowed, not_websocket, not_ready,
                      internal, unauthorized, forbidden, origin_not_allowed, host_not_allowed, rate_limited,
-                     too_many_connections, body_timeout, bad_request, uri_too_long, headers_too_large]
+                     too_many_connections, body_timeout, bad_request, uri_too_long, headers_too_large,
+                     model_mismatch, state_unavailable]
             message: { type: string }

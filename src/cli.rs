@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 use crate::loadgen::{self, LoadError};
 use crate::server::{self, ServerError};
 use crate::tasks::{cross, filter_frames, hand, lane, score, wafer};
+use crate::transfer::{self, StateCommand, TransferError};
 
 /// What a command can fail with: the error of the module that ran it.
 #[derive(Debug, thiserror::Error)]
@@ -16,6 +17,8 @@ pub enum Error {
     Server(#[from] ServerError),
     #[error(transparent)]
     Load(#[from] LoadError),
+    #[error(transparent)]
+    Transfer(#[from] TransferError),
 }
 
 #[derive(Debug, Parser)]
@@ -41,6 +44,9 @@ pub enum Command {
     Serve(server::ServeArgs),
     /// Drive a running server with synthetic frames and report throughput and latency.
     Loadgen(loadgen::LoadgenArgs),
+    /// Move streams between Redis (`serve --state redis://`) and a snapshot file.
+    #[command(subcommand)]
+    State(StateCommand),
 }
 
 #[derive(Debug, Subcommand)]
@@ -80,6 +86,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
         Command::Score(args) => score::run(&args)?,
         Command::Serve(args) => server::serve(&args)?,
         Command::Loadgen(args) => loadgen::run(&args)?,
+        Command::State(command) => transfer::run(&command)?,
     }
     Ok(())
 }

@@ -17,5 +17,6 @@ pub mod report;
 pub mod server;
 pub mod stream;
 pub mod tasks;
+pub mod transfer;
 
 pub use expectd_core::{filter, net};

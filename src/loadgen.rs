@@ -31,6 +31,16 @@ pub enum Transport {
     Fill,
 }
 
+/// Which of several `--target`s a frame goes to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Routing {
+    /// Each connection's frames to the targets in turn (every frame of a stream may land on
+    /// another replica).
+    RoundRobin,
+    /// Every frame of a stream to the same target (by stream number), as a sticky balancer does.
+    Sticky,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Encoding {
     Json,
@@ -42,6 +52,14 @@ pub struct LoadgenArgs {
     /// Server address; must be a loopback address.
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub addr: SocketAddr,
+    /// Servers sharing the streams (`serve --state redis://`), instead of --addr; give it once
+    /// per replica. Each must be a loopback address.
+    #[arg(long = "target")]
+    pub targets: Vec<SocketAddr>,
+    /// How frames are spread over several --target (HTTP and fill; a WebSocket stays on its
+    /// stream's target).
+    #[arg(long, value_enum, default_value = "sticky")]
+    pub routing: Routing,
     #[arg(long, value_enum, default_value = "http")]
     pub transport: Transport,
     #[arg(long, value_enum, default_value = "json")]
@@ -140,9 +158,29 @@ impl Budget {
     }
 }
 
+impl LoadgenArgs {
+    /// The servers to load: the --target list, else --addr.
+    fn servers(&self) -> Vec<SocketAddr> {
+        if self.targets.is_empty() {
+            vec![self.addr]
+        } else {
+            self.targets.clone()
+        }
+    }
+
+    /// The server stream `stream`'s `n`-th frame of this connection goes to.
+    fn server_for(&self, stream: usize, n: usize) -> usize {
+        let count = self.targets.len().max(1);
+        match self.routing {
+            Routing::RoundRobin => n % count,
+            Routing::Sticky => stream % count,
+        }
+    }
+}
+
 pub fn run(args: &LoadgenArgs) -> Result<(), LoadError> {
-    if !args.addr.ip().is_loopback() {
-        return Err(LoadError::NotLoopback(args.addr));
+    if let Some(far) = args.servers().into_iter().find(|a| !a.ip().is_loopback()) {
+        return Err(LoadError::NotLoopback(far));
     }
     if args.streams == 0 || args.connections == 0 || args.window == 0 || args.frame_len == 0 {
         return Err(LoadError::Args("streams, connections, window and frame length must be positive"));
@@ -234,6 +272,7 @@ fn report(args: &LoadgenArgs, t: &Tally, elapsed: f64, rss: Option<(u64, u64)>) 
                 "transport": format!("{:?}", args.transport).to_lowercase(),
                 "encoding": format!("{:?}", args.encoding).to_lowercase(),
                 "streams": args.streams, "connections": args.connections, "window": args.window,
+                "targets": args.servers().len(), "routing": format!("{:?}", args.routing).to_lowercase(),
                 "frames": t.frames, "seconds": elapsed, "frames_per_second": rate,
                 "latency_ms": {"p50": q(0.5), "p99": q(0.99), "p999": q(0.999), "max": t.latency.max() as f64 / 1000.0},
                 "codes": t.by_code,
@@ -272,8 +311,35 @@ async fn http_connection(addr: SocketAddr) -> Result<Sender, LoadError> {
     Ok(sender)
 }
 
+/// One connection to each server, opened when first used.
+struct Connections {
+    servers: Vec<SocketAddr>,
+    senders: Vec<Option<Sender>>,
+}
+
+impl Connections {
+    fn new(args: &LoadgenArgs) -> Self {
+        let servers = args.servers();
+        Connections { senders: servers.iter().map(|_| None).collect(), servers }
+    }
+
+    /// Posts one frame to server `i`; a failed connection is opened again for the next frame.
+    async fn post(&mut self, i: usize, args: &LoadgenArgs, stream: usize, body: Bytes) -> Result<String, LoadError> {
+        let (addr, slot) = (self.servers[i], &mut self.senders[i]);
+        let sender = match slot {
+            Some(s) => s,
+            None => slot.insert(http_connection(addr).await?),
+        };
+        let code = post(sender, addr, args, stream, body).await;
+        if code == "io" {
+            *slot = None;
+        }
+        Ok(code)
+    }
+}
+
 /// Posts one frame; the reply's status code, or `io` when the connection failed.
-async fn post(sender: &mut Sender, args: &LoadgenArgs, stream: usize, body: Bytes) -> String {
+async fn post(sender: &mut Sender, addr: SocketAddr, args: &LoadgenArgs, stream: usize, body: Bytes) -> String {
     let content_type = match args.encoding {
         Encoding::Json => "application/json",
         Encoding::Binary => "application/octet-stream",
@@ -290,10 +356,8 @@ async fn post(sender: &mut Sender, args: &LoadgenArgs, stream: usize, body: Byte
     }
     let uri =
         if query.is_empty() { format!("/v1/streams/s{stream}/frames") } else { format!("/v1/streams/s{stream}/frames?{query}") };
-    let request = hyper::Request::post(uri)
-        .header("host", args.addr.to_string())
-        .header("content-type", content_type)
-        .body(Full::new(body));
+    let request =
+        hyper::Request::post(uri).header("host", addr.to_string()).header("content-type", content_type).body(Full::new(body));
     let Ok(request) = request else { return "bad_request".into() };
     match sender.send_request(request).await {
         Ok(response) => {
@@ -308,36 +372,33 @@ async fn post(sender: &mut Sender, args: &LoadgenArgs, stream: usize, body: Byte
 }
 
 async fn http_worker(args: &LoadgenArgs, worker: usize, bodies: &[Bytes], budget: &Budget) -> Result<Tally, LoadError> {
-    let mut sender = http_connection(args.addr).await?;
+    let mut connections = Connections::new(args);
     let mut rng = rng_from_seed(args.seed ^ worker as u64);
     let mut tally = Tally::new()?;
+    // Round-robin starts each connection on another server.
+    let mut n = worker;
     while budget.take() {
         let stream = rng.random_range(0..args.streams);
         let body = bodies[rng.random_range(0..bodies.len())].clone();
         let started = Instant::now();
-        let code = post(&mut sender, args, stream, body).await;
+        let code = connections.post(args.server_for(stream, n), args, stream, body).await?;
+        n += 1;
         tally.record(started, &code);
-        if code == "io" {
-            sender = http_connection(args.addr).await?;
-        }
     }
     Ok(tally)
 }
 
 /// Worker `w` of `c` fills streams w, w + c, w + 2c, ...
 async fn fill_worker(args: &LoadgenArgs, worker: usize, bodies: &[Bytes], budget: &Budget) -> Result<Tally, LoadError> {
-    let mut sender = http_connection(args.addr).await?;
+    let mut connections = Connections::new(args);
     let mut tally = Tally::new()?;
     let mut stream = worker;
     while stream < args.streams && budget.take() {
         // Two frames, so the stream holds a previous expectation as a long-running one does.
-        for body in [&bodies[stream % bodies.len()], &bodies[(stream + 1) % bodies.len()]] {
+        for (n, body) in [&bodies[stream % bodies.len()], &bodies[(stream + 1) % bodies.len()]].into_iter().enumerate() {
             let started = Instant::now();
-            let code = post(&mut sender, args, stream, body.clone()).await;
+            let code = connections.post(args.server_for(stream, n), args, stream, body.clone()).await?;
             tally.record(started, &code);
-            if code == "io" {
-                sender = http_connection(args.addr).await?;
-            }
         }
         stream += args.connections;
     }
@@ -346,11 +407,12 @@ async fn fill_worker(args: &LoadgenArgs, worker: usize, bodies: &[Bytes], budget
 
 async fn ws_worker(args: &LoadgenArgs, stream: usize, bodies: &[Bytes], budget: &Budget) -> Result<Tally, LoadError> {
     let extra = args.query.as_deref().map(|q| format!("&{q}")).unwrap_or_default();
-    let url = format!("ws://{}/v1/streams/s{stream}/ws?model={}{extra}", args.addr, args.model);
-    let tcp = connect(args.addr).await?;
-    let (mut ws, _) = tokio_tungstenite::client_async(url, tcp)
-        .await
-        .map_err(|e| LoadError::Connect { addr: args.addr, message: e.to_string() })?;
+    let servers = args.servers();
+    let addr = servers[stream % servers.len()];
+    let url = format!("ws://{addr}/v1/streams/s{stream}/ws?model={}{extra}", args.model);
+    let tcp = connect(addr).await?;
+    let (mut ws, _) =
+        tokio_tungstenite::client_async(url, tcp).await.map_err(|e| LoadError::Connect { addr, message: e.to_string() })?;
     let mut tally = Tally::new()?;
     let mut in_flight = std::collections::VecDeque::with_capacity(args.window);
     let mut next = stream;

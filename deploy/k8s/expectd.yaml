@@ -1,7 +1,7 @@
 # kubectl create secret generic expectd-tokens --from-file=tokens.txt   # see README, "Tokens"
 # kubectl apply -f deploy/k8s/expectd.yaml
 # One replica: stream state lives in the process (and its snapshot on the volume), so a stream
-# must always reach the same pod; scale out by sharding stream names across Deployments.
+# must always reach the same pod; to scale out, see expectd-redis.yaml (replicas sharing Redis).
 # The data port needs a token (the server refuses a non-loopback address without a token file);
 # probes and the scraper use the admin port, which needs none and answers however busy the data
 # port is. Keep the admin port off the Service: only the kubelet and Prometheus reach it.

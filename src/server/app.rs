@@ -12,11 +12,11 @@ use super::access::Access;
 use super::metrics::Metrics;
 use super::pool::StepPool;
 use crate::dataset::ImageLimits;
-use crate::stream::{Catalog, Store};
+use crate::stream::{Catalog, Streams};
 
 pub struct App {
     pub catalog: Catalog,
-    pub store: Store,
+    pub store: Streams,
     pub metrics: Metrics,
     pub access: Arc<Access>,
     /// Where frames are decoded and stepped: HTTP and WebSocket frames share its bounded queue

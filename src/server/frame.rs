@@ -41,9 +41,10 @@ pub fn process(
     fields: Fields,
     transport: Transport,
 ) -> Result<String, ApiError> {
+    let named = model.is_some();
     let model = match model {
         Some(m) => m.clone(),
-        None => app.store.model_of(id).ok_or(ApiError::ModelRequired)?,
+        None => app.store.model_of(id, &app.catalog)?.ok_or(ApiError::ModelRequired)?,
     };
     let shape = model.model.shape();
     let values = match body {
@@ -66,7 +67,7 @@ pub fn process(
             image_to_input(&img, shape, model.model.range())
         }
     };
-    let processed = app.store.submit(id, &model, seq, &values)?;
+    let processed = app.store.submit(id, &model, named, seq, &values, &app.catalog)?;
     let reply = FrameReply { stream: id.as_str(), model: &model.model, processed: &processed, fields };
     let json = reply.to_json().map_err(|_| ApiError::Internal)?;
     if !processed.replayed {

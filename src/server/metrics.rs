@@ -9,7 +9,8 @@ use std::sync::Arc;
 use metrics::{Counter, Gauge, Histogram, Key, Label, Metadata, Recorder};
 use metrics_exporter_prometheus::{PrometheusBuilder, PrometheusHandle, PrometheusRecorder};
 
-use crate::stream::{Catalog, Store};
+use crate::stream::redis::Observer;
+use crate::stream::{Catalog, Streams};
 
 /// A frame whose fault score reaches this counts as a fault alarm.
 pub const FAULT_ALARM_SCORE: f32 = 0.99;
@@ -166,12 +167,55 @@ impl Metrics {
     }
 
     /// The text exposition, with the store's and the step queue's figures read now.
-    pub fn render(&self, store: &Store, queued: usize) -> String {
+    pub fn render(&self, streams: &Streams, queued: usize) -> String {
         self.step_queue.set(queued as f64);
-        self.active_streams.set(store.len() as f64);
-        self.evicted_idle.absolute(store.counters().evicted_idle.load(Ordering::Relaxed));
-        self.evicted_capacity.absolute(store.counters().evicted_capacity.load(Ordering::Relaxed));
+        self.active_streams.set(streams.len() as f64);
+        if let Some(store) = streams.memory() {
+            self.evicted_idle.absolute(store.counters().evicted_idle.load(Ordering::Relaxed));
+            self.evicted_capacity.absolute(store.counters().evicted_capacity.load(Ordering::Relaxed));
+        }
         self.handle.render()
+    }
+
+    /// What the Redis backend reports: its round trips, lost compare-and-sets, errors by kind.
+    pub fn state(&self) -> Arc<StateMetrics> {
+        let errors = REDIS_ERRORS
+            .iter()
+            .map(|&kind| {
+                let key = Key::from_parts("expectd_state_errors_total", vec![Label::new("kind", kind)]);
+                (kind, self.recorder.register_counter(&key, &METADATA))
+            })
+            .collect();
+        Arc::new(StateMetrics {
+            round_trips: self.recorder.register_histogram(&Key::from_name("expectd_state_round_trip_seconds"), &METADATA),
+            conflicts: self.recorder.register_counter(&Key::from_name("expectd_state_conflicts_total"), &METADATA),
+            errors,
+        })
+    }
+}
+
+/// The kinds `stream::redis` names its errors by.
+const REDIS_ERRORS: &[&str] = &["timeout", "refused", "io", "server", "corrupt", "other"];
+
+pub struct StateMetrics {
+    round_trips: Histogram,
+    conflicts: Counter,
+    errors: Vec<(&'static str, Counter)>,
+}
+
+impl Observer for StateMetrics {
+    fn round_trip(&self, took: std::time::Duration) {
+        self.round_trips.record(took.as_secs_f64());
+    }
+
+    fn conflict(&self) {
+        self.conflicts.increment(1);
+    }
+
+    fn error(&self, kind: &'static str) {
+        if let Some((_, counter)) = self.errors.iter().find(|(k, _)| *k == kind) {
+            counter.increment(1);
+        }
     }
 }
 

@@ -52,7 +52,8 @@ use crate::auth::TokenFileError;
 use crate::builtin;
 use crate::dataset::ImageLimits;
 use crate::modelfile::ModelFileError;
-use crate::stream::{check_writable, Catalog, OnInvalid, SnapshotError, Store, StoreConfig};
+use crate::stream::redis::{RedisConfig, RedisSetupError, RedisState};
+use crate::stream::{check_writable, Catalog, OnInvalid, SnapshotError, StateLocation, Store, StoreConfig, Streams};
 
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8080";
 pub const DEFAULT_MAX_STREAMS: usize = 100_000;
@@ -102,6 +103,11 @@ pub struct ServeArgs {
     /// Address to listen on.
     #[arg(long, env = "EXPECTD_ADDR", default_value = DEFAULT_ADDR)]
     pub addr: SocketAddr,
+    /// Where streams live: `memory` (this process), or redis://[:PASSWORD@]HOST:PORT[/DB]
+    /// (rediss:// for TLS), shared by every replica given the same URL: any replica serves any
+    /// stream, and a frame is answered only once its state is in Redis.
+    #[arg(long, env = "EXPECTD_STATE", default_value = "memory", conflicts_with = "snapshot")]
+    pub state: StateLocation,
     /// A folder of extra or replacement `*.model` files (a model replaces the built-in one of
     /// the same name).
     #[arg(long, env = "EXPECTD_MODELS")]
@@ -209,6 +215,7 @@ fn seconds(text: &str) -> Result<f64, String> {
 /// What `run` needs; `ServeArgs` without the process-level parts (address, logging, threads).
 #[derive(Clone, Debug)]
 pub struct ServerConfig {
+    pub state: StateLocation,
     pub models_dir: Option<PathBuf>,
     pub snapshot: Option<PathBuf>,
     /// `None`: only on shutdown.
@@ -244,6 +251,7 @@ fn cores() -> usize {
 impl Default for ServerConfig {
     fn default() -> Self {
         ServerConfig {
+            state: StateLocation::Memory,
             models_dir: None,
             snapshot: None,
             snapshot_every: Some(Duration::from_secs(DEFAULT_SNAPSHOT_EVERY_SECONDS)),
@@ -280,6 +288,7 @@ impl From<&ServeArgs> for ServerConfig {
     fn from(a: &ServeArgs) -> Self {
         let defaults = ServerConfig::default();
         ServerConfig {
+            state: a.state.clone(),
             models_dir: a.models.clone(),
             snapshot: a.snapshot.clone(),
             snapshot_every: (a.snapshot_every > 0).then(|| Duration::from_secs(a.snapshot_every)),
@@ -334,6 +343,10 @@ pub enum ServerError {
     OpenToNetwork(SocketAddr),
     #[error("--admin-addr {0} is the data address")]
     AdminIsData(SocketAddr),
+    #[error(transparent)]
+    Redis(#[from] RedisSetupError),
+    #[error("--snapshot is for --state memory; Redis keeps the streams of --state redis://")]
+    SnapshotWithRedis,
 }
 
 /// The data listener's connection cap: `wanted`, or less if the open-files limit (raised to
@@ -399,6 +412,14 @@ pub async fn run(
         restore(&store, path, &catalog, config.snapshot_recover)?;
     }
     let metrics = metrics::Metrics::new(&catalog).map_err(ServerError::Metrics)?;
+    let streams = match &config.state {
+        StateLocation::Memory => Streams::Memory(store.clone()),
+        StateLocation::Redis(_) if config.snapshot.is_some() => return Err(ServerError::SnapshotWithRedis),
+        StateLocation::Redis(url) => {
+            let redis = RedisConfig { url: url.clone(), idle_ttl: config.store.idle_ttl, max_cached: config.store.max_streams };
+            Streams::Redis(RedisState::new(redis, metrics.state())?)
+        }
+    };
     let (stop, stopping) = watch::channel(false);
     let pool = pool::StepPool::new(config.step_threads, config.max_inflight)
         .map_err(|source| ServerError::Io { what: "step threads".into(), source })?;
@@ -419,7 +440,7 @@ pub async fn run(
     });
     let app = Arc::new(App {
         catalog,
-        store: store.clone(),
+        store: streams,
         metrics,
         access,
         pool,
@@ -437,6 +458,7 @@ pub async fn run(
         %addr,
         admin = admin_addr.map(|a| a.to_string()).unwrap_or_default(),
         tls = tls.is_some(),
+        state = %config.state,
         tokens = app.access.tokens().required(),
         max_connections = data.max_connections,
         models = app.catalog.len(),
@@ -529,7 +551,7 @@ async fn sweep_every(app: Arc<App>, every: Duration, stopping: watch::Receiver<b
             _ = stopped(stopping.clone()) => return,
         }
         app.access.forget_idle_clients();
-        let swept = app.store.clone();
+        let Some(swept) = app.store.memory().cloned() else { continue };
         if let Ok(forgotten) = tokio::task::spawn_blocking(move || swept.sweep()).await {
             if forgotten > 0 {
                 info!(forgotten, "Idle streams forgotten.");
@@ -564,6 +586,8 @@ fn restore(store: &Store, path: &std::path::Path, catalog: &Catalog, recover: Sn
 }
 
 async fn snapshot_every(app: Arc<App>, path: PathBuf, every: Duration, stopping: watch::Receiver<bool>) {
+    // Snapshots are of the in-memory store only (`--snapshot` conflicts with `--state redis://`).
+    let Some(store) = app.store.memory().cloned() else { return };
     let mut tick = tokio::time::interval(every);
     tick.tick().await;
     loop {
@@ -571,7 +595,7 @@ async fn snapshot_every(app: Arc<App>, path: PathBuf, every: Duration, stopping:
             _ = tick.tick() => {}
             _ = stopped(stopping.clone()) => return,
         }
-        let written = write_snapshot(app.store.clone(), path.clone()).await;
+        let written = write_snapshot(store.clone(), path.clone()).await;
         app.metrics.snapshot(written.is_ok());
         match written {
             Ok(_) => app.snapshot_failures.store(0, Ordering::Relaxed),

@@ -180,12 +180,12 @@ fn frame_request(app: &App, (path, query, headers, body): FrameParts) -> Result<
 }
 
 async fn get_stream(State(app): State<Arc<App>>, StreamPath(id): StreamPath) -> Result<Response, ApiError> {
-    let summary = app.store.summary(&id).ok_or_else(|| ApiError::StreamNotFound(id.as_str().to_string()))?;
+    let summary = app.store.summary(&id).await?.ok_or_else(|| ApiError::StreamNotFound(id.as_str().to_string()))?;
     to_json(&StreamWire::from(&summary))
 }
 
 async fn delete_stream(State(app): State<Arc<App>>, StreamPath(id): StreamPath) -> Result<Response, ApiError> {
-    if app.store.delete(&id) {
+    if app.store.delete(&id).await? {
         Ok(StatusCode::NO_CONTENT.into_response())
     } else {
         Err(ApiError::StreamNotFound(id.as_str().to_string()))
@@ -203,9 +203,8 @@ async fn list_streams(
     }
     // A token bound to a prefix lists only its own streams.
     let prefix = principal.as_ref().and_then(|Extension(p)| p.prefix());
-    let page = app.store.list(q.after.as_deref(), prefix, limit);
-    let next = if page.len() == limit { page.last().map(|s| s.id.as_str()) } else { None };
-    to_json(&StreamPage { streams: page.iter().map(StreamWire::from).collect(), next })
+    let (page, next) = app.store.list(q.after.as_deref(), prefix, limit).await?;
+    to_json(&StreamPage { streams: page.iter().map(StreamWire::from).collect(), next: next.as_deref() })
 }
 
 async fn view_png(
@@ -214,7 +213,7 @@ async fn view_png(
     QueryOf(q): QueryOf<ViewQuery>,
 ) -> Result<Response, ApiError> {
     let layer = Layer::parse(q.layer.as_deref())?;
-    let last = app.store.last_frame(&id).ok_or_else(|| ApiError::StreamNotFound(id.as_str().to_string()))?;
+    let last = app.store.last_frame(&id, &app.catalog).await?.ok_or_else(|| ApiError::StreamNotFound(id.as_str().to_string()))?;
     let png = view::render(&last, layer)
         .ok_or_else(|| ApiError::LayerUnavailable { stream: id.as_str().to_string(), layer: layer.name() })?;
     Ok(([(header::CONTENT_TYPE, HeaderValue::from_static("image/png"))], png).into_response())
@@ -235,7 +234,7 @@ async fn readyz(State(app): State<Arc<App>>) -> Result<Response, ApiError> {
     if app.catalog.is_empty() {
         return Err(ApiError::NotReady("no models loaded"));
     }
-    if !app.store.reachable() {
+    if !app.store.reachable().await {
         return Err(ApiError::NotReady("stream store unreachable"));
     }
     if app.snapshot_failures.load(std::sync::atomic::Ordering::Relaxed) >= super::SNAPSHOT_FAILURES_NOT_READY {

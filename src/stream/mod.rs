@@ -14,11 +14,14 @@
 //!   each), so an idle stream holds about one frame's worth of floats.
 //! - Lock order: a shard, then a stream; never the reverse.
 
+mod backend;
 mod catalog;
 mod finite;
+pub mod redis;
 mod seq;
 mod snapshot;
 
+pub use backend::{Page, StateLocation, Streams};
 pub use catalog::{Catalog, CatalogModel};
 pub use snapshot::{check_writable, OnInvalid, Restored, SetAside, SnapshotError, SnapshotLoad};
 
@@ -88,6 +91,18 @@ pub enum StreamError {
     Frame(#[from] FrameError),
     #[error("too many frames are waiting for this stream")]
     Busy,
+    /// The shared state holds this stream for a model of the same name with other weights.
+    #[error("stream was stepped with another version of model {model:?} than this replica serves ({held} here, {bound} there); serve the same model file everywhere")]
+    ModelMismatch { model: String, held: String, bound: String },
+    #[error("name a model (\"model\" in the JSON body or ?model=) for a stream's first frame")]
+    ModelRequired,
+    #[error("the stream state is unavailable: {0}")]
+    StateUnavailable(String),
+    #[error("after must be the `next` of the previous page, got {0:?}")]
+    BadCursor(String),
+    /// Other replicas kept winning the race for this stream.
+    #[error("too many replicas are writing this stream at once")]
+    Contended,
 }
 
 /// The outcome of one frame.
@@ -187,9 +202,31 @@ struct Stream {
 }
 
 impl Stream {
+    /// A new stream whose first frame, as `seq`, was stepped (from a fresh state) into `step`.
+    fn started(model: &Arc<CatalogModel>, seq: Option<u64>, frame: &[f32], step: filter::Step) -> (Stream, Processed) {
+        let seq = seq::first(seq);
+        let stream = Stream {
+            model: model.clone(),
+            last_seq: seq,
+            frames_seen: 1,
+            last_seen: SystemTime::now(),
+            last_fault_score: step.result.fault_score,
+            gap: false,
+            prev: RoleState::new(&model.model),
+            last_frame: frame.into(),
+            next: Some(step.state),
+        };
+        (stream, Processed { seq, gap: false, replayed: false, result: step.result })
+    }
+
     /// The last frame's step again (it is pure, and this frame was accepted before).
     fn replay(&self) -> Result<filter::Step, FrameError> {
         filter::step(&self.model.model, &self.prev, &self.last_frame)
+    }
+
+    fn last_frame(&self) -> Option<LastFrame> {
+        let step = self.replay().ok()?;
+        Some(LastFrame { model: self.model.clone(), frame: self.last_frame.clone(), result: step.result })
     }
 
     fn recompute_next(&self) -> RoleState {
@@ -356,24 +393,12 @@ impl Store {
         if shard.map.contains_key(id) {
             return None;
         }
-        let step = first.take()?;
-        let seq = seq::first(seq);
-        let stream = Stream {
-            model: model.clone(),
-            last_seq: seq,
-            frames_seen: 1,
-            last_seen: SystemTime::now(),
-            last_fault_score: step.result.fault_score,
-            gap: false,
-            prev: RoleState::new(&model.model),
-            last_frame: frame.into(),
-            next: Some(step.state),
-        };
+        let (stream, processed) = Stream::started(model, seq, frame, first.take()?);
         let slot = Arc::new(Slot { pending: AtomicUsize::new(0), state: Mutex::new(SlotState::Live(Box::new(stream))) });
         shard.map.insert(id.clone(), Entry { slot, tick, seen_ms });
         shard.order.insert(tick, id.clone());
         self.shared.len.fetch_add(1, Ordering::Relaxed);
-        Some(Processed { seq, gap: false, replayed: false, result: step.result })
+        Some(processed)
     }
 
     /// Runs one frame of stream `id` through `model`.
@@ -437,9 +462,7 @@ impl Store {
         let slot = self.peek(id)?;
         let state = lock(&slot.state);
         match &*state {
-            SlotState::Live(s) => {
-                s.replay().ok().map(|step| LastFrame { model: s.model.clone(), frame: s.last_frame.clone(), result: step.result })
-            }
+            SlotState::Live(s) => s.last_frame(),
             _ => None,
         }
     }

@@ -22,7 +22,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
 
-use super::{lock, Catalog, Entry, Slot, SlotState, Store, Stream, StreamId};
+use super::{lock, Catalog, Entry, Slot, SlotState, Store, Stream, StreamId, StreamSummary};
 use crate::filter::{Candidate, EmphasizeState, LearnedState, PairState, Role, RoleState, SaliencyState, Track};
 
 const MAGIC: &[u8; 8] = b"EXPSNAP\0";
@@ -223,7 +223,67 @@ impl<'a> StreamV3<'a> {
     }
 }
 
+/// Why one stream's record (a snapshot's, or the shared state's) was not made a stream.
+#[derive(Debug)]
+pub(super) enum RecordError {
+    Corrupt(String),
+    /// The record's model, or the version it was stepped with, is not the one served here.
+    Model {
+        model: String,
+        held: Option<String>,
+        bound: String,
+    },
+}
+
+/// One stream as a snapshot's record body: the Redis backend keeps these same bytes.
+pub(super) fn encode_record(id: &StreamId, stream: &Stream) -> Result<Vec<u8>, postcard::Error> {
+    postcard::to_allocvec(&StreamV3::of(id, stream))
+}
+
+/// A record body (of the current version) made a stream again, checked as a snapshot's is.
+pub(super) fn decode_record(body: &[u8], catalog: &Catalog) -> Result<(StreamId, Stream), RecordError> {
+    let record: StreamV3 = postcard::from_bytes(body).map_err(|e| RecordError::Corrupt(e.to_string()))?;
+    let served = catalog.get(&record.base.model);
+    if served.is_none_or(|m| m.version != record.base.model_version) {
+        return Err(RecordError::Model {
+            model: record.base.model.to_string(),
+            held: served.map(|m| m.version.clone()),
+            bound: record.base.model_version.to_string(),
+        });
+    }
+    restore(record, catalog).ok_or_else(|| RecordError::Corrupt("the record does not fit its model".into()))
+}
+
+/// What a record says about its stream, without its model (a listing names streams of every model).
+pub(super) fn record_summary(body: &[u8]) -> Option<StreamSummary> {
+    let record: StreamV3 = postcard::from_bytes(body).ok()?;
+    let r = record.base;
+    Some(StreamSummary {
+        id: StreamId::parse(&r.id).ok()?,
+        model: r.model.into_owned(),
+        last_seq: r.last_seq,
+        frames_seen: r.frames_seen,
+        last_seen: UNIX_EPOCH + Duration::from_millis(r.last_seen_unix_ms),
+        last_fault_score: r.last_fault_score,
+    })
+}
+
 impl Store {
+    /// Every stream's record and last seq, in no order (to move them to another backend).
+    pub(super) fn records(&self) -> Result<Vec<(StreamId, u64, Vec<u8>)>, postcard::Error> {
+        let mut out = Vec::new();
+        for shard in self.shared.shards.iter() {
+            let slots: Vec<_> = lock(shard).map.iter().map(|(id, e)| (id.clone(), e.slot.clone())).collect();
+            for (id, slot) in slots {
+                if let SlotState::Live(stream) = &*lock(&slot.state) {
+                    let body = encode_record(&id, stream)?;
+                    out.push((id, stream.last_seq, body));
+                }
+            }
+        }
+        Ok(out)
+    }
+
     /// Writes every stream to `path`, the newest generation (see the module notes); returns how many.
     pub fn save_snapshot(&self, path: &Path) -> Result<usize, SnapshotError> {
         let _saving = lock(&self.shared.saving);
@@ -333,7 +393,7 @@ impl Store {
         Ok(self.insert_restored(streams, dropped))
     }
 
-    fn insert_restored(&self, mut streams: Vec<(StreamId, Stream)>, dropped: usize) -> SnapshotLoad {
+    pub(super) fn insert_restored(&self, mut streams: Vec<(StreamId, Stream)>, dropped: usize) -> SnapshotLoad {
         let mut load = SnapshotLoad { restored: 0, dropped };
         streams.sort_by_key(|(_, s)| s.last_seen);
         let skip = streams.len().saturating_sub(self.shared.config.max_streams);

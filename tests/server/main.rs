@@ -1,13 +1,14 @@
 //! The real server from outside: in-process on 127.0.0.1:0, its HTTP routes, its WebSocket and
 //! its bounded, snapshotted state; as a real `expectd serve` process (`common::process`), its
-//! network limits, tokens, TLS and logs (`net`, with the raw-socket client of `raw`), and bad
-//! inputs and bad disks (`robust`). One test binary, since each
+//! network limits, tokens, TLS and logs (`net`, with the raw-socket client of `raw`), bad
+//! inputs and bad disks (`robust`), and replicas sharing a real `redis-server` (`redis`). One test binary, since each
 //! binary linking the server costs its own optimised build of axum's generic code.
 
 mod common;
 mod http;
 mod net;
 mod raw;
+mod redis;
 mod robust;
 mod state;
 mod ws;

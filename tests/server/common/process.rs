@@ -235,3 +235,102 @@ pub async fn refused(args: &[&str]) -> Exit {
     let command = serve_command(args);
     tokio::task::spawn_blocking(move || refusal(command)).await.expect("starter")
 }
+
+/// `expectd ARGS` (another command than `serve`), to its end: its exit status and output. One
+/// that runs for over 30 s is killed and the test fails.
+pub async fn expectd(args: &[&str]) -> std::process::Output {
+    let binary = std::env::var_os("EXPECTD_BIN").unwrap_or_else(|| env!("CARGO_BIN_EXE_expectd").into());
+    let mut command = Command::new(binary);
+    command.args(args).env_remove("RUST_LOG").stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
+    let child = command.spawn().expect("spawn expectd");
+    let pid = child.id();
+    let waited = tokio::task::spawn_blocking(move || child.wait_with_output());
+    match tokio::time::timeout(START_WITHIN, waited).await {
+        Ok(output) => output.expect("join").expect("output"),
+        Err(_) => {
+            if let Some(pid) = rustix::process::Pid::from_raw(pid as i32) {
+                let _ = rustix::process::kill_process(pid, rustix::process::Signal::KILL);
+            }
+            panic!("expectd {args:?} did not finish within {START_WITHIN:?}");
+        }
+    }
+}
+
+/// A `redis-server` of the test's own, on a loopback port, its files (the AOF) in a folder the
+/// test owns. Killed when dropped.
+pub struct RedisProcess {
+    pub port: u16,
+    child: Option<Child>,
+}
+
+/// How long a Redis may take to answer PING (loading its AOF included).
+const REDIS_WITHIN: Duration = Duration::from_secs(10);
+
+impl RedisProcess {
+    /// On a free port; `aof`: `appendonly yes` (fsync every second), else nothing persisted.
+    pub fn start(dir: &std::path::Path, aof: bool) -> RedisProcess {
+        let port = std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).expect("a free port").port();
+        Self::start_at(dir, port, aof)
+    }
+
+    /// On `port` (a restart where the replicas expect it), reading what `dir` holds.
+    pub fn start_at(dir: &std::path::Path, port: u16, aof: bool) -> RedisProcess {
+        let mut command = Command::new("redis-server");
+        let port_text = port.to_string();
+        let dir_text = dir.to_str().expect("a UTF-8 temp path");
+        command
+            .args(["--port", &port_text, "--bind", "127.0.0.1", "--dir", dir_text, "--save", ""])
+            .args(["--appendonly", if aof { "yes" } else { "no" }, "--daemonize", "no", "--loglevel", "warning"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null());
+        let child = command.spawn().expect("redis-server (apt-get install redis-server)");
+        let redis = RedisProcess { port, child: Some(child) };
+        let deadline = Instant::now() + REDIS_WITHIN;
+        while !redis.answers() {
+            assert!(Instant::now() < deadline, "redis-server did not answer PING within {REDIS_WITHIN:?}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        redis
+    }
+
+    pub fn url(&self) -> String {
+        format!("redis://127.0.0.1:{}", self.port)
+    }
+
+    /// A raw `PING` answered `+PONG` (not `-LOADING`).
+    fn answers(&self) -> bool {
+        use std::io::{Read, Write};
+        let Ok(mut socket) = std::net::TcpStream::connect(("127.0.0.1", self.port)) else { return false };
+        let _ = socket.set_read_timeout(Some(Duration::from_secs(1)));
+        let mut reply = [0u8; 7];
+        socket.write_all(b"PING\r\n").is_ok() && socket.read_exact(&mut reply).is_ok() && &reply == b"+PONG\r\n"
+    }
+
+    /// SIGTERM (Redis flushes its AOF and exits), waited for up to 10 s; returns its port.
+    pub fn stop(mut self) -> u16 {
+        let mut child = self.child.take().expect("running");
+        if let Some(pid) = rustix::process::Pid::from_raw(child.id() as i32) {
+            let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+        }
+        let deadline = Instant::now() + REDIS_WITHIN;
+        while child.try_wait().expect("wait").is_none() {
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!("redis-server did not stop within {REDIS_WITHIN:?}");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        self.port
+    }
+}
+
+impl Drop for RedisProcess {
+    fn drop(&mut self) {
+        if let Some(child) = self.child.as_mut() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
