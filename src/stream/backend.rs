@@ -135,3 +135,21 @@ impl Streams {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::StateLocation;
+
+    #[test]
+    fn a_state_location_is_memory_or_a_redis_url_and_shows_no_password() {
+        assert_eq!("memory".parse(), Ok(StateLocation::Memory));
+        for url in ["redis://127.0.0.1:6379", "rediss://:secret@host:6380/2"] {
+            let location: StateLocation = url.parse().expect("a Redis URL");
+            assert_eq!(location, StateLocation::Redis(url.into()));
+            assert_eq!(location.to_string(), "redis");
+        }
+        for bad in ["", "Memory", "redis:/x", "http://host:6379", "file:///tmp/x"] {
+            assert!(bad.parse::<StateLocation>().is_err(), "{bad:?}");
+        }
+    }
+}
