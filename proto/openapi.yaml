@@ -152,6 +152,10 @@ paths:
         - name: limit
           in: query
           schema: { type: integer, minimum: 1, maximum: 1000, default: 100 }
+        - name: prefix
+          in: query
+          description: Only streams whose names start with this (within a token's own prefix).
+          schema: { type: string }
       responses:
         "200":
           description: One page.
@@ -176,6 +180,10 @@ paths:
         - name: layer
           in: query
           schema: { type: string, enum: [input, expectation, difference, filtered], default: input }
+        - name: scale
+          in: query
+          description: Pixels per input value; without it, about 320 pixels on the longer side.
+          schema: { type: integer, minimum: 1, maximum: 32 }
       responses:
         "200":
           description: A PNG.
@@ -186,6 +194,52 @@ paths:
         "401": { $ref: "#/components/responses/Unauthorized" }
         "403": { $ref: "#/components/responses/Forbidden" }
         "404": { $ref: "#/components/responses/Error" }
+  /v1/streams/{stream}/events:
+    get:
+      summary: The stream's steps as Server-Sent Events, while it lives.
+      description: |
+        `event: step` per stepped frame (retries are not steps), its data
+        `{"stream","seq","gap","output","fault_score","statistic","alarm"}` (`output` as in a
+        frame's reply; `statistic` the mean difference, `null` without an expectation; `alarm`
+        is `fault_score >= 0.99`), and for a one-row model (a trace) `trace: {input,
+        expectation, difference}`. The stream ends with `event: deleted` or `event: evicted`.
+        Each event has an `id:`; a reconnect with `Last-Event-ID` is sent the events after it
+        that the server still holds (the last 512), after `event: lagged` with
+        `{"missed": N}` when some are gone. A client that falls behind the server's buffer
+        skips ahead and is sent `event: lagged` the same way; the stream never waits for it.
+        A comment line every 15 s keeps the connection alive.
+      parameters:
+        - $ref: "#/components/parameters/stream"
+        - $ref: "#/components/parameters/lastEventId"
+      responses:
+        "200":
+          description: The events.
+          content:
+            text/event-stream:
+              schema: { type: string }
+        "400": { $ref: "#/components/responses/Error" }
+        "401": { $ref: "#/components/responses/Unauthorized" }
+        "403": { $ref: "#/components/responses/Forbidden" }
+        "404": { $ref: "#/components/responses/Error" }
+  /v1/events:
+    get:
+      summary: Every stream's comings and goings, as Server-Sent Events, for an overview.
+      description: |
+        `created` and `stepped` (data: the stream's summary as `GET /v1/streams` lists it, plus
+        `alarm`; at most one per stream every 250 ms, with its newest state), `deleted` and
+        `evicted` (data: `{"stream"}`, and the eviction's `reason`: `idle` or `capacity`). A
+        token bound to a prefix is sent only its streams' events. `id:`, `Last-Event-ID`,
+        `lagged` and keep-alives as for a stream's events.
+      parameters:
+        - $ref: "#/components/parameters/lastEventId"
+      responses:
+        "200":
+          description: The events.
+          content:
+            text/event-stream:
+              schema: { type: string }
+        "401": { $ref: "#/components/responses/Unauthorized" }
+        "403": { $ref: "#/components/responses/Forbidden" }
   /v1/models:
     get:
       summary: The models served.
@@ -236,6 +290,11 @@ paths:
         "403": { $ref: "#/components/responses/Forbidden" }
 components:
   parameters:
+    lastEventId:
+      name: Last-Event-ID
+      in: header
+      description: The `id` of the last event received, to resume after it.
+      schema: { type: integer, minimum: 0 }
     stream:
       name: stream
       in: path

@@ -41,6 +41,8 @@ pub enum Command {
     Serve(server::ServeArgs),
     /// Drive a running server with synthetic frames and report throughput and latency.
     Loadgen(loadgen::LoadgenArgs),
+    /// Serve, with generated lane, hands and wafer streams flowing: open the page at `/`.
+    Demo(crate::demo::DemoArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -80,6 +82,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
         Command::Score(args) => score::run(&args)?,
         Command::Serve(args) => server::serve(&args)?,
         Command::Loadgen(args) => loadgen::run(&args)?,
+        Command::Demo(args) => crate::demo::run(&args)?,
     }
     Ok(())
 }

@@ -4,12 +4,13 @@
 //! The math (`net`, `filter`) is the `expectd-core` crate (`crates/core`), pure and knowing
 //! nothing of I/O, re-exported here; `tasks` reproduces the paper's
 //! applications on generated and user data; `stream` keeps per-stream state; `server` is the
-//! thin HTTP/WebSocket layer; `cli` is what `main.rs` dispatches to.
+//! thin HTTP/WebSocket layer; `demo` feeds generated streams to it; `cli` is what `main.rs` dispatches to.
 
 pub mod auth;
 pub mod builtin;
 pub mod cli;
 pub mod dataset;
+pub mod demo;
 pub mod loadgen;
 pub mod modelfile;
 pub mod progress;

@@ -42,6 +42,9 @@ pub fn scope_of(method: &Method, route: &str) -> Option<Scope> {
         "/metrics" => Some(Scope::Metrics),
         "/v1/models" | "/v1/streams" | "/v1/streams/{stream}/view.png" if read => Some(Scope::Read),
         "/v1/streams/{stream}" if read => Some(Scope::Read),
+        "/v1/events" | "/v1/streams/{stream}/events" if read => Some(Scope::Read),
+        // The page's files hold no data: it asks for the token, then the API checks it.
+        "/" | "/assets/{file}" if read => None,
         "/v1/streams/{stream}/frames" if method == Method::POST => Some(Scope::Write),
         WS_ROUTE if read => Some(Scope::Write),
         _ => Some(Scope::Admin),

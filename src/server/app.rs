@@ -9,6 +9,7 @@ use std::time::Duration;
 use tokio::sync::{watch, Semaphore};
 
 use super::access::Access;
+use super::events::Events;
 use super::metrics::Metrics;
 use super::pool::StepPool;
 use crate::dataset::ImageLimits;
@@ -18,6 +19,8 @@ pub struct App {
     pub catalog: Catalog,
     pub store: Store,
     pub metrics: Metrics,
+    /// What pages watching the streams are sent.
+    pub events: Events,
     pub access: Arc<Access>,
     /// Where frames are decoded and stepped: HTTP and WebSocket frames share its bounded queue
     /// (`--max-inflight`), and one that finds it full is `overloaded` at once.

@@ -66,11 +66,14 @@ pub fn process(
             image_to_input(&img, shape, model.model.range())
         }
     };
+    // Only a watched overview needs to tell a new stream from a stepped one.
+    let created = app.events.overview_watched() && app.store.model_of(id).is_none();
     let processed = app.store.submit(id, &model, seq, &values)?;
     let reply = FrameReply { stream: id.as_str(), model: &model.model, processed: &processed, fields };
     let json = reply.to_json().map_err(|_| ApiError::Internal)?;
     if !processed.replayed {
         app.metrics.frame(model.model.name(), transport, processed.result.fault_score);
+        app.events.stepped(id, &model.model, &values, &processed, created);
     }
     Ok(json)
 }

@@ -18,10 +18,12 @@ mod access_log;
 mod app;
 pub mod codec;
 mod error;
+mod events;
 mod extract;
 mod frame;
 mod listen;
 mod metrics;
+mod page;
 mod pool;
 mod routes;
 pub mod tls;
@@ -75,6 +77,8 @@ pub const DEFAULT_SNAPSHOT_EVERY_SECONDS: u64 = 60;
 pub const DEFAULT_SHUTDOWN_GRACE_SECONDS: u64 = 10;
 /// Frames of one stream that may wait for it at once before more get 503.
 pub const MAX_PENDING_PER_STREAM: usize = 64;
+/// Events a watcher may fall behind (see `events`).
+pub const DEFAULT_EVENT_BUFFER: usize = 256;
 /// Periodic snapshots that fail this many times in a row make `/readyz` fail until one succeeds.
 pub const SNAPSHOT_FAILURES_NOT_READY: u32 = 3;
 /// An active stream keeps its next state cached; one idle this long drops it (see `stream`).
@@ -235,6 +239,8 @@ pub struct ServerConfig {
     pub allowed_origins: Vec<String>,
     pub allowed_hosts: Vec<String>,
     pub rate_limit: Option<NonZeroU32>,
+    /// Events a page watching a stream may fall behind before it skips ahead (and is told).
+    pub event_buffer: usize,
 }
 
 fn cores() -> usize {
@@ -272,6 +278,7 @@ impl Default for ServerConfig {
             allowed_origins: Vec::new(),
             allowed_hosts: Vec::new(),
             rate_limit: None,
+            event_buffer: DEFAULT_EVENT_BUFFER,
         }
     }
 }
@@ -303,6 +310,7 @@ impl From<&ServeArgs> for ServerConfig {
             allowed_origins: a.allowed_origins.clone(),
             allowed_hosts: a.allowed_hosts.clone(),
             rate_limit: a.rate_limit,
+            event_buffer: defaults.event_buffer,
         }
     }
 }
@@ -399,6 +407,9 @@ pub async fn run(
         restore(&store, path, &catalog, config.snapshot_recover)?;
     }
     let metrics = metrics::Metrics::new(&catalog).map_err(ServerError::Metrics)?;
+    let events = events::Events::new(config.event_buffer);
+    let evicted = events.clone();
+    store.on_evict(move |id, why| evicted.removed(id, events::Removal::Evicted(why)));
     let (stop, stopping) = watch::channel(false);
     let pool = pool::StepPool::new(config.step_threads, config.max_inflight)
         .map_err(|source| ServerError::Io { what: "step threads".into(), source })?;
@@ -421,6 +432,7 @@ pub async fn run(
         catalog,
         store: store.clone(),
         metrics,
+        events,
         access,
         pool,
         log_throttle: access_log::Throttle::default(),
@@ -448,6 +460,7 @@ pub async fn run(
         (Some(path), Some(every)) => Some(tokio::spawn(snapshot_every(app.clone(), path.clone(), every, stopping.clone()))),
         _ => None,
     };
+    let flusher = tokio::spawn(events::flush_every(app.clone(), stopping.clone()));
     let reloader = tokio::spawn(reload_on_change(app.clone(), tls, stopping.clone()));
     let admin_server = admin.map(|admin| tokio::spawn(listen::serve(admin, routes::admin_router(app.clone()), stopping.clone())));
     let server = listen::serve(data, routes::router(app), stopping.clone());
@@ -464,6 +477,7 @@ pub async fn run(
     }
     let _ = stop.send(true);
     sweeper.abort();
+    flusher.abort();
     reloader.abort();
     if let Some(task) = admin_server {
         task.abort();
@@ -617,7 +631,7 @@ pub async fn shutdown_signal() {
 /// rustls, ...) only from WARN.
 pub const DEFAULT_LOG_FILTER: &str = "warn,expectd=info";
 
-fn init_tracing(format: LogFormat) {
+pub fn init_tracing(format: LogFormat) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG_FILTER));
     // Colour codes only for a person at a terminal, never into a file or a pipe.

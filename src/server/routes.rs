@@ -20,10 +20,12 @@ use super::access_log::{self, Line};
 use super::app::App;
 use super::codec::Fields;
 use super::error::{ApiError, ErrorCode};
+use super::events::{self, Removal};
 use super::extract::{QueryOf, StreamPath};
 use super::frame::{json_request, process, resolve_model, FrameBody};
 use super::listen::{read_body, Peer};
 use super::metrics::Transport;
+use super::page;
 use super::view::{self, Layer};
 use super::wire::{FrameQuery, ModelList, ModelWire, PageQuery, StreamPage, StreamWire, ViewQuery};
 use super::ws;
@@ -43,6 +45,9 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/v1/streams/{stream}", get(get_stream).delete(delete_stream))
         .route("/v1/streams", get(list_streams))
         .route("/v1/models", get(models))
+        .route("/v1/streams/{stream}/events", get(events::stream_events))
+        .route("/v1/events", get(events::overview_events))
+        .merge(page::routes())
         .merge(health_routes())
         .route_layer(axum::middleware::from_fn_with_state(app.access.clone(), access::admit));
     finish(routes, app)
@@ -186,6 +191,7 @@ async fn get_stream(State(app): State<Arc<App>>, StreamPath(id): StreamPath) -> 
 
 async fn delete_stream(State(app): State<Arc<App>>, StreamPath(id): StreamPath) -> Result<Response, ApiError> {
     if app.store.delete(&id) {
+        app.events.removed(&id, Removal::Deleted);
         Ok(StatusCode::NO_CONTENT.into_response())
     } else {
         Err(ApiError::StreamNotFound(id.as_str().to_string()))
@@ -201,8 +207,15 @@ async fn list_streams(
     if limit == 0 || limit > MAX_PAGE {
         return Err(ApiError::BadQuery(format!("limit must be 1 to {MAX_PAGE}")));
     }
-    // A token bound to a prefix lists only its own streams.
-    let prefix = principal.as_ref().and_then(|Extension(p)| p.prefix());
+    // A token bound to a prefix lists only its own streams: the asked prefix within it.
+    let bound = principal.as_ref().and_then(|Extension(p)| p.prefix());
+    let prefix = match (bound, q.prefix.as_deref()) {
+        (Some(b), Some(asked)) if !asked.starts_with(b) && !b.starts_with(asked) => {
+            return to_json(&StreamPage { streams: Vec::new(), next: None })
+        }
+        (Some(b), Some(asked)) => Some(if asked.len() > b.len() { asked } else { b }),
+        (bound, asked) => asked.or(bound),
+    };
     let page = app.store.list(q.after.as_deref(), prefix, limit);
     let next = if page.len() == limit { page.last().map(|s| s.id.as_str()) } else { None };
     to_json(&StreamPage { streams: page.iter().map(StreamWire::from).collect(), next })
@@ -214,8 +227,9 @@ async fn view_png(
     QueryOf(q): QueryOf<ViewQuery>,
 ) -> Result<Response, ApiError> {
     let layer = Layer::parse(q.layer.as_deref())?;
+    let scale = view::scale(q.scale)?;
     let last = app.store.last_frame(&id).ok_or_else(|| ApiError::StreamNotFound(id.as_str().to_string()))?;
-    let png = view::render(&last, layer)
+    let png = view::render(&last, layer, scale)
         .ok_or_else(|| ApiError::LayerUnavailable { stream: id.as_str().to_string(), layer: layer.name() })?;
     Ok(([(header::CONTENT_TYPE, HeaderValue::from_static("image/png"))], png).into_response())
 }

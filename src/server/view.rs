@@ -6,6 +6,16 @@ use crate::stream::LastFrame;
 
 /// Longest side of the picture, roughly, in pixels.
 const VIEW_SIDE: usize = 320;
+/// Most pixels per input.
+const MAX_SCALE: u32 = 32;
+
+/// `?scale=`: 1 to [`MAX_SCALE`] pixels per input (`None`: about [`VIEW_SIDE`] pixels a side).
+pub fn scale(asked: Option<u32>) -> Result<Option<u32>, ApiError> {
+    match asked {
+        Some(s) if !(1..=MAX_SCALE).contains(&s) => Err(ApiError::BadQuery(format!("scale must be 1 to {MAX_SCALE}"))),
+        s => Ok(s),
+    }
+}
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Layer {
@@ -40,7 +50,7 @@ impl Layer {
 
 /// The PNG bytes of `layer`, with the model's input range mapped to black..white (a difference
 /// of the whole range is white); `None` when the last frame has no such map.
-pub fn render(last: &LastFrame, layer: Layer) -> Option<Vec<u8>> {
+pub fn render(last: &LastFrame, layer: Layer, scale: Option<u32>) -> Option<Vec<u8>> {
     let model = &last.model.model;
     let result = &last.result;
     let values: &[f32] = match layer {
@@ -54,7 +64,7 @@ pub fn render(last: &LastFrame, layer: Layer) -> Option<Vec<u8>> {
     let low = if layer == Layer::Difference { 0.0 } else { model.range().low };
     let unit: Vec<f32> = values.iter().map(|v| (v - low) / span).collect();
     let (rows, cols) = (model.shape().rows(), model.shape().cols());
-    let scale = (VIEW_SIDE / rows.max(cols)).clamp(1, 32) as u32;
+    let scale = scale.unwrap_or_else(|| (VIEW_SIDE / rows.max(cols)).clamp(1, MAX_SCALE as usize) as u32);
     let mut png = Vec::new();
     grey_image(&unit, rows, cols, scale).write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).ok()?;
     Some(png)

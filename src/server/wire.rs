@@ -67,12 +67,16 @@ pub struct StreamPage<'a> {
 #[derive(Debug, Deserialize)]
 pub struct PageQuery {
     pub after: Option<String>,
+    /// Only streams whose names start with this.
+    pub prefix: Option<String>,
     pub limit: Option<usize>,
 }
 
 #[derive(Debug, Deserialize)]
 pub struct ViewQuery {
     pub layer: Option<String>,
+    /// Pixels per input; without it, about a 320-pixel picture.
+    pub scale: Option<u32>,
 }
 
 #[derive(Serialize)]

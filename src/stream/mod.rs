@@ -119,6 +119,18 @@ pub struct LastFrame {
     pub result: StepResult,
 }
 
+/// Why the store forgot a stream by itself.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Eviction {
+    /// Idle past the TTL.
+    Idle,
+    /// The least recently used, past `max_streams`.
+    Capacity,
+}
+
+/// Called with each stream the store evicts, after it is gone (the server tells watchers).
+type EvictHook = Box<dyn Fn(&StreamId, Eviction) + Send + Sync>;
+
 /// Counts kept by the store for the server to report.
 #[derive(Debug, Default)]
 pub struct StoreCounters {
@@ -143,6 +155,7 @@ struct Shared {
     /// Held while a snapshot is written: a periodic one still running at shutdown would
     /// otherwise write the same temp file as the last.
     saving: Mutex<()>,
+    on_evict: std::sync::OnceLock<EvictHook>,
 }
 
 #[derive(Default)]
@@ -288,8 +301,14 @@ impl Store {
                 epoch: Instant::now(),
                 counters: StoreCounters::default(),
                 saving: Mutex::new(()),
+                on_evict: std::sync::OnceLock::new(),
             }),
         }
+    }
+
+    /// Sets the one function told of each eviction (a second call is ignored).
+    pub fn on_evict(&self, hook: impl Fn(&StreamId, Eviction) + Send + Sync + 'static) {
+        let _ = self.shared.on_evict.set(Box::new(hook));
     }
 
     pub fn config(&self) -> &StoreConfig {
@@ -504,22 +523,26 @@ impl Store {
                 .filter_map(|(i, s)| lock(s).order.iter().find(|(_, id)| *id != keep).map(|(t, _)| (*t, i)))
                 .min();
             let Some((tick, shard)) = oldest else { return };
-            if self.evict(shard, tick) {
+            if self.evict(shard, tick, Eviction::Capacity) {
                 self.shared.counters.evicted_capacity.fetch_add(1, Ordering::Relaxed);
             }
         }
     }
 
     /// Removes the stream with `tick` from `shard` if it is still there.
-    fn evict(&self, shard: usize, tick: u64) -> bool {
-        let entry = {
+    fn evict(&self, shard: usize, tick: u64, why: Eviction) -> bool {
+        let (id, entry) = {
             let mut shard = lock(&self.shared.shards[shard]);
             let Some(id) = shard.order.remove(&tick) else { return false };
-            shard.map.remove(&id)
+            let entry = shard.map.remove(&id);
+            (id, entry)
         };
         let Some(entry) = entry else { return false };
         self.shared.len.fetch_sub(1, Ordering::Relaxed);
         *lock(&entry.slot.state) = SlotState::Gone;
+        if let Some(hook) = self.shared.on_evict.get() {
+            hook(&id, why);
+        }
         true
     }
 
@@ -539,7 +562,7 @@ impl Store {
                     .map_while(|(tick, id)| shard.map.get(id).filter(|e| now.saturating_sub(e.seen_ms) >= ttl_ms).map(|_| *tick))
                     .collect()
             };
-            forgotten += expired.into_iter().filter(|&tick| self.evict(index, tick)).count();
+            forgotten += expired.into_iter().filter(|&tick| self.evict(index, tick, Eviction::Idle)).count();
             let mut shard = lock(&self.shared.shards[index]);
             let shard = &mut *shard;
             let mut compacted_below = shard.compacted_below;

@@ -378,21 +378,23 @@ async fn the_openapi_contract_matches_the_router() {
             let method = method.as_str().expect("method").to_uppercase();
             documented.insert((method.clone(), path.to_string()));
             let concrete = path.replace("{stream}", "s");
-            let reply = server.request(method.parse().expect("method"), &concrete, None, Bytes::new()).await;
-            assert!(
-                !["not_found", "method_not_allowed"].contains(&reply.code().as_str()),
-                "{method} {path} is not served: {:?}",
-                reply.body
-            );
+            // An event stream does not end: only its head is read.
+            let (status, code) = match path.ends_with("/events") {
+                true => (crate::events::Events::open(server.addr, &concrete, &[]).await.status, String::new()),
+                false => {
+                    let reply = server.request(method.parse().expect("method"), &concrete, None, Bytes::new()).await;
+                    (reply.status, reply.code())
+                }
+            };
+            assert!(!["not_found", "method_not_allowed"].contains(&code.as_str()), "{method} {path} is not served: {code}");
             let documented_statuses = operations[method.to_lowercase().as_str()]["responses"].as_mapping().expect("responses");
             assert!(
-                documented_statuses.keys().any(|k| k.as_str() == Some(reply.status.as_str())),
-                "{method} {path} answered {} which is not documented",
-                reply.status
+                documented_statuses.keys().any(|k| k.as_str() == Some(status.as_str())),
+                "{method} {path} answered {status} which is not documented"
             );
         }
     }
-    assert_eq!(documented.len(), 10);
+    assert_eq!(documented.len(), 12);
 
     // A real reply, summary and error have exactly the documented members.
     let members = |schema: &serde_yaml::Value| -> BTreeSet<String> {

@@ -4,7 +4,9 @@
 //! inputs and bad disks (`robust`). One test binary, since each
 //! binary linking the server costs its own optimised build of axum's generic code.
 
+mod browser;
 mod common;
+mod events;
 mod http;
 mod net;
 mod raw;

@@ -7,4 +7,4 @@ mod frame_json;
 mod reply;
 
 pub use frame_json::FrameRequest;
-pub use reply::{Fields, FrameReply, UnknownField};
+pub use reply::{Fields, FrameReply, OutputWire, UnknownField};

@@ -127,7 +127,7 @@ impl Serialize for ReplyHead<'_, '_> {
 /// The task output, named by the model's readout: `{"class","label","probabilities"}`,
 /// `{"<axis>":..,"fit_errors","units"}` (a saliency model adds its `track`, a pair model its
 /// `partner` in the same shape), or `{"fault","fault_type","probabilities"}`.
-struct OutputWire<'a> {
+pub struct OutputWire<'a> {
     readout: Option<&'a Readout>,
     fault_types: &'a [String],
     output: &'a TaskOutput,
@@ -136,7 +136,7 @@ struct OutputWire<'a> {
 }
 
 impl<'a> OutputWire<'a> {
-    fn of(model: &'a Model, result: &'a StepResult) -> Self {
+    pub fn of(model: &'a Model, result: &'a StepResult) -> Self {
         let readout = model.task().map(|t| &t.readout);
         let (fault_types, track, partner): (&[String], _, _) = match (model.role(), &result.role) {
             (Role::Emphasize(e), _) => (e.detector().map_or(&[], |d| &d.fault_types), None, None),
