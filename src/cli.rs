@@ -47,6 +47,8 @@ pub enum Command {
     /// Move streams between Redis (`serve --state redis://`) and a snapshot file.
     #[command(subcommand)]
     State(StateCommand),
+    /// Serve, with generated lane, hands and wafer streams flowing: open the page at `/`.
+    Demo(crate::demo::DemoArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -87,6 +89,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
         Command::Serve(args) => server::serve(&args)?,
         Command::Loadgen(args) => loadgen::run(&args)?,
         Command::State(command) => transfer::run(&command)?,
+        Command::Demo(args) => crate::demo::run(&args)?,
     }
     Ok(())
 }
