@@ -167,6 +167,13 @@ impl Metrics {
     }
 
     /// The text exposition, with the store's and the step queue's figures read now.
+    /// Folds the histograms' pending samples into their buckets. The recorder is built without
+    /// the exporter's own upkeep task, and until a scrape it keeps every sample: without this,
+    /// memory grows with every request on a server nobody scrapes (0.5 MB a minute in the soak).
+    pub fn upkeep(&self) {
+        self.handle.run_upkeep();
+    }
+
     pub fn render(&self, streams: &Streams, queued: usize) -> String {
         self.step_queue.set(queued as f64);
         self.active_streams.set(streams.len() as f64);

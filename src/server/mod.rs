@@ -565,6 +565,7 @@ async fn sweep_every(app: Arc<App>, every: Duration, stopping: watch::Receiver<b
             _ = stopped(stopping.clone()) => return,
         }
         app.access.forget_idle_clients();
+        app.metrics.upkeep();
         let Some(swept) = app.store.memory().cloned() else { continue };
         if let Ok(forgotten) = tokio::task::spawn_blocking(move || swept.sweep()).await {
             if forgotten > 0 {
