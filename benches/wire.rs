@@ -22,7 +22,7 @@ fn bench_wire(c: &mut Criterion) {
 
     let first = step(model, &RoleState::new(model), &frame).expect("valid frame");
     let result = step(model, &first.state, &frame).expect("valid frame").result;
-    let processed = Processed { seq: 17, gap: false, replayed: false, result };
+    let processed = Processed { seq: 17, gap: false, replayed: false, created: false, result };
     for (name, fields) in [("full", None), ("output_fault_score", Some("output,fault_score"))] {
         let reply =
             FrameReply { stream: "cam1", model, processed: &processed, fields: Fields::parse(fields).expect("valid fields") };

@@ -186,8 +186,8 @@ impl Events {
         streams.get(id).filter(|c| c.active(self.now_ms())).cloned()
     }
 
-    /// After a frame of stream `id` stepped (not a replay). `created`: it was the stream's first.
-    pub fn stepped(&self, id: &StreamId, model: &Model, frame: &[f32], processed: &Processed, created: bool) {
+    /// After a frame of stream `id` stepped (not a replay); `processed.created` marks its first.
+    pub fn stepped(&self, id: &StreamId, model: &Model, frame: &[f32], processed: &Processed) {
         if let Some(channel) = self.stream_channel(id) {
             if let Ok(data) = serde_json::to_string(&StepEvent::new(id, model, frame, processed)) {
                 channel.publish("step", id, data);
@@ -195,7 +195,7 @@ impl Events {
         }
         if self.overview_watched() {
             let mut dirty = lock(&self.inner.dirty);
-            *dirty.entry(id.clone()).or_insert(false) |= created;
+            *dirty.entry(id.clone()).or_insert(false) |= processed.created;
         }
     }
 

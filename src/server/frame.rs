@@ -67,15 +67,12 @@ pub fn process(
             image_to_input(&img, shape, model.model.range())
         }
     };
-    // Only a watched overview needs to tell a new stream from a stepped one (with Redis, a
-    // stream another replica made counts as new here only if it is not in Redis either).
-    let created = app.events.overview_watched() && matches!(app.store.model_of(id, &app.catalog), Ok(None));
     let processed = app.store.submit(id, &model, named, seq, &values, &app.catalog)?;
     let reply = FrameReply { stream: id.as_str(), model: &model.model, processed: &processed, fields };
     let json = reply.to_json().map_err(|_| ApiError::Internal)?;
     if !processed.replayed {
         app.metrics.frame(model.model.name(), transport, processed.result.fault_score);
-        app.events.stepped(id, &model.model, &values, &processed, created);
+        app.events.stepped(id, &model.model, &values, &processed);
     }
     Ok(json)
 }

@@ -113,6 +113,8 @@ pub struct Processed {
     pub gap: bool,
     /// The seq was the last one again: this is the earlier reply, and nothing stepped.
     pub replayed: bool,
+    /// This frame started the stream.
+    pub created: bool,
     pub result: StepResult,
 }
 
@@ -229,7 +231,7 @@ impl Stream {
             last_frame: frame.into(),
             next: Some(step.state),
         };
-        (stream, Processed { seq, gap: false, replayed: false, result: step.result })
+        (stream, Processed { seq, gap: false, replayed: false, created: true, result: step.result })
     }
 
     /// The last frame's step again (it is pure, and this frame was accepted before).
@@ -256,7 +258,7 @@ impl Stream {
         let same_frame = || self.last_frame.iter().map(|v| v.to_bits()).eq(frame.iter().map(|v| v.to_bits()));
         match seq::decide(self.last_seq, requested, same_frame) {
             Decision::Replay => {
-                Ok(Processed { seq: self.last_seq, gap: self.gap, replayed: true, result: self.replay()?.result })
+                Ok(Processed { seq: self.last_seq, gap: self.gap, replayed: true, created: false, result: self.replay()?.result })
             }
             Decision::Reused { seq } => Err(StreamError::SeqReused { seq }),
             Decision::Stale { seq } => Err(StreamError::StaleSeq { seq, last: self.last_seq }),
@@ -284,7 +286,7 @@ impl Stream {
         self.frames_seen += 1;
         self.last_seen = SystemTime::now();
         self.last_fault_score = step.result.fault_score;
-        Ok(Processed { seq, gap, replayed: false, result: step.result })
+        Ok(Processed { seq, gap, replayed: false, created: false, result: step.result })
     }
 
     fn summary(&self, id: &StreamId) -> StreamSummary {

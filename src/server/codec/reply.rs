@@ -221,7 +221,7 @@ mod tests {
             fault_score: 0.25,
             role: RoleOutput::Observe,
         };
-        let processed = Processed { seq: 3, gap: false, replayed: false, result };
+        let processed = Processed { seq: 3, gap: false, replayed: false, created: false, result };
         let text = FrameReply { stream: "a \"quoted\" name", model, processed: &processed, fields }.to_json().expect("encodes");
         serde_json::from_str(&text).expect("the reply is valid JSON")
     }
