@@ -30,6 +30,10 @@ info:
     `--allowed-origins` is `403 origin_not_allowed`, and one whose `Host` is not served is
     `403 host_not_allowed`.
 
+    The Open Inference Protocol (the KServe "v2" protocol of Triton and KServe clients) is
+    served beside it under `/v2` (see those routes), and as gRPC on `--grpc-addr`
+    (`proto/grpc_service.proto`): its `sequence_id` is a native stream.
+
     Limits every route shares: past `--max-connections` a new connection gets
     `503 too_many_connections` (plain HTTP) with `Retry-After`; a request line over 64 KiB is
     `414 uri_too_long`, oversized headers `431 headers_too_large`, a malformed request
@@ -293,8 +297,143 @@ paths:
               schema: { type: string }
         "401": { $ref: "#/components/responses/Unauthorized" }
         "403": { $ref: "#/components/responses/Forbidden" }
+  /v2:
+    get:
+      summary: "Open Inference Protocol: server metadata (name, version, extensions: binary_tensor_data, sequence). Needs the read scope."
+      responses:
+        "200": { description: "`{\"name\":\"expectd\",\"version\":..,\"extensions\":[..]}`" }
+        "401": { $ref: "#/components/responses/OipError" }
+        "403": { $ref: "#/components/responses/OipError" }
+  /v2/health/live:
+    get:
+      summary: "Open Inference Protocol: live (200, empty body). Needs no token."
+      responses:
+        "200": { description: Live. }
+  /v2/health/ready:
+    get:
+      summary: "Open Inference Protocol: ready, as /readyz. Needs no token."
+      responses:
+        "200": { description: Ready. }
+        "503": { $ref: "#/components/responses/OipError" }
+  /v2/models/{model}:
+    get:
+      summary: "Open Inference Protocol: a model's metadata: versions (the model's `version`), platform `expectd`, the input `frame` (FP32, [rows, cols]) and the outputs with their datatypes and shapes."
+      parameters:
+        - $ref: "#/components/parameters/model"
+      responses:
+        "200": { description: "`{\"name\",\"versions\",\"platform\",\"inputs\":[{\"name\",\"datatype\",\"shape\"}],\"outputs\":[..]}`" }
+        "404": { $ref: "#/components/responses/OipError" }
+        "401": { $ref: "#/components/responses/OipError" }
+        "403": { $ref: "#/components/responses/OipError" }
+  /v2/models/{model}/versions/{version}:
+    get:
+      summary: "Open Inference Protocol: the same, for the version served (another is 404)."
+      parameters:
+        - $ref: "#/components/parameters/model"
+        - $ref: "#/components/parameters/version"
+      responses:
+        "200": { description: The model's metadata. }
+        "404": { $ref: "#/components/responses/OipError" }
+        "401": { $ref: "#/components/responses/OipError" }
+        "403": { $ref: "#/components/responses/OipError" }
+  /v2/models/{model}/ready:
+    get:
+      summary: "Open Inference Protocol: the model is served and the server ready (200, empty body)."
+      parameters:
+        - $ref: "#/components/parameters/model"
+      responses:
+        "200": { description: Ready. }
+        "404": { $ref: "#/components/responses/OipError" }
+        "503": { $ref: "#/components/responses/OipError" }
+        "401": { $ref: "#/components/responses/OipError" }
+        "403": { $ref: "#/components/responses/OipError" }
+  /v2/models/{model}/versions/{version}/ready:
+    get:
+      summary: "Open Inference Protocol: the same, for the version served."
+      parameters:
+        - $ref: "#/components/parameters/model"
+        - $ref: "#/components/parameters/version"
+      responses:
+        "200": { description: Ready. }
+        "404": { $ref: "#/components/responses/OipError" }
+        "503": { $ref: "#/components/responses/OipError" }
+        "401": { $ref: "#/components/responses/OipError" }
+        "403": { $ref: "#/components/responses/OipError" }
+  /v2/models/{model}/infer:
+    post:
+      summary: "Open Inference Protocol: one inference (the frame stepped as on /v1/streams/{stream}/frames). Needs the write scope."
+      description: |
+        The body is the protocol's inference request: one input `frame` of the model's shape
+        [rows, cols], FP32 (FP64, INT8..INT64 and UINT8..UINT64 are converted as JSON numbers
+        are), as `data` (flat or nested numbers) or, with the binary tensor data extension, as
+        little-endian binary data after the JSON (`Inference-Header-Content-Length` the JSON's
+        length, the input's `binary_data_size` parameter its bytes). Parameters:
+        `sequence_id` (a positive integer, named by its decimal text, or a stream name) is the
+        native stream of that name; `sequence_start: true` starts it fresh, `sequence_end: true`
+        removes it after the reply; without a sequence id the frame is stepped from a fresh state
+        and nothing is kept; `seq` is the native seq (retries replayed, older ones `409`).
+        `outputs` (each optionally `binary_data: true`; `binary_data_output: true` makes that the
+        default) selects among the model's outputs: `output` (the task output's numbers: a
+        position per axis, or the probabilities), `class` / `fault_type` (INT64; -1 normal),
+        `fit_errors`, `units`, `track` ([x, y, radius]), the pair's `partner_output`,
+        `partner_fit_errors`, `partner_units`, `partner_track`, `expectation`, `difference`
+        ([rows, cols]) and `fault_score` ([1]); a member the native reply has as null is left
+        out. The reply's parameters are `stream`, `seq`, `gap` and `replayed` (on a retry).
+        Errors are `{"error": MESSAGE}` with the native API's statuses.
+      parameters:
+        - $ref: "#/components/parameters/model"
+        - name: Inference-Header-Content-Length
+          in: header
+          description: Length of the JSON at the start of the body; binary tensor data follows it (also in the reply).
+          schema: { type: integer, minimum: 0 }
+      requestBody:
+        content:
+          application/json:
+            schema: { type: object }
+          application/octet-stream:
+            schema: { type: string, format: binary }
+      responses:
+        "200": { description: "The protocol's inference response (binary outputs after the JSON, `Inference-Header-Content-Length` its length)." }
+        "400": { $ref: "#/components/responses/OipError" }
+        "401": { $ref: "#/components/responses/OipError" }
+        "403": { $ref: "#/components/responses/OipError" }
+        "404": { $ref: "#/components/responses/OipError" }
+        "409": { $ref: "#/components/responses/OipError" }
+        "413": { $ref: "#/components/responses/OipError" }
+        "422": { $ref: "#/components/responses/OipError" }
+        "429": { $ref: "#/components/responses/OipError" }
+        "503": { $ref: "#/components/responses/OipError" }
+  /v2/models/{model}/versions/{version}/infer:
+    post:
+      summary: "Open Inference Protocol: the same, for the version served."
+      parameters:
+        - $ref: "#/components/parameters/model"
+        - $ref: "#/components/parameters/version"
+      responses:
+        "200": { description: The protocol's inference response. }
+        "400": { $ref: "#/components/responses/OipError" }
+        "401": { $ref: "#/components/responses/OipError" }
+        "403": { $ref: "#/components/responses/OipError" }
+        "404": { $ref: "#/components/responses/OipError" }
+        "409": { $ref: "#/components/responses/OipError" }
+        "413": { $ref: "#/components/responses/OipError" }
+        "422": { $ref: "#/components/responses/OipError" }
+        "429": { $ref: "#/components/responses/OipError" }
+        "503": { $ref: "#/components/responses/OipError" }
 components:
   parameters:
+    model:
+      name: model
+      in: path
+      required: true
+      description: A model's name (`GET /v1/models`).
+      schema: { type: string }
+    version:
+      name: version
+      in: path
+      required: true
+      description: The model's `version` (`GET /v1/models`).
+      schema: { type: string }
     lastEventId:
       name: Last-Event-ID
       in: header
@@ -312,6 +451,11 @@ components:
       description: Comma-separated subset of output, expectation, difference, fault_score (stream, seq, model and gap are always sent).
       schema: { type: string, example: "output,fault_score" }
   responses:
+    OipError:
+      description: An error of the Open Inference Protocol's routes, in its shape, with the native API's status.
+      content:
+        application/json:
+          schema: { $ref: "#/components/schemas/OipError" }
     Error:
       description: A client error.
       content:
@@ -351,6 +495,11 @@ components:
         application/json:
           schema: { $ref: "#/components/schemas/Error" }
   schemas:
+    OipError:
+      type: object
+      required: [error]
+      properties:
+        error: { type: string, description: The message (the native error's). }
     FrameRequest:
       type: object
       required: [frame]
@@ -457,5 +606,5 @@ components:
                      stream_not_found, layer_unavailable, not_found, method_not_allowed, not_websocket, not_ready,
                      internal, unauthorized, forbidden, origin_not_allowed, host_not_allowed, rate_limited,
                      too_many_connections, body_timeout, bad_request, uri_too_long, headers_too_large,
-                     model_mismatch, state_unavailable]
+                     model_mismatch, state_unavailable, bad_tensor]
             message: { type: string }

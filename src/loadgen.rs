@@ -1,5 +1,6 @@
-//! `expectd loadgen`: drives a running expectd over HTTP/1.1 keep-alive or WebSocket with
-//! synthetic frames, and reports throughput, latency percentiles and errors by code.
+//! `expectd loadgen`: drives a running expectd over HTTP/1.1 keep-alive, WebSocket, or the Open
+//! Inference Protocol (REST with binary tensors, gRPC streaming) with synthetic frames, and
+//! reports throughput, latency percentiles and errors by code.
 //!
 //! Loopback only, and bounded: it stops after `--duration` seconds or `--frames` frames,
 //! whichever comes first.
@@ -29,6 +30,12 @@ pub enum Transport {
     /// Two frames to each of `--streams` new streams over HTTP, then the server's resident
     /// memory per stream (needs `--server-pid`).
     Fill,
+    /// POST /v2/models/{model}/infer with the frame as binary tensor data and every output
+    /// asked for as binary data, `sequence_id` the stream, over keep-alive connections.
+    V2,
+    /// The Open Inference Protocol's gRPC ModelStreamInfer, one stream per `--streams` (at
+    /// --addr, the server's --grpc-addr), raw binary contents.
+    Grpc,
 }
 
 /// Which of several `--target`s a frame goes to.
@@ -70,13 +77,16 @@ pub struct LoadgenArgs {
     /// Values per frame (the model's input length).
     #[arg(long, default_value_t = 960)]
     pub frame_len: usize,
+    /// Rows of a frame, for the Open Inference Protocol's tensor shape (rows × frame-len/rows).
+    #[arg(long, default_value_t = 30)]
+    pub frame_rows: usize,
     /// Distinct streams the frames go to.
     #[arg(long, default_value_t = 1000)]
     pub streams: usize,
     /// Concurrent HTTP connections (WebSocket: one connection per stream).
     #[arg(long, default_value_t = 32)]
     pub connections: usize,
-    /// WebSocket frames in flight per stream before waiting for a reply.
+    /// WebSocket and gRPC stream frames in flight per stream before waiting for a reply.
     #[arg(long, default_value_t = 1)]
     pub window: usize,
     /// Query string added to each request, e.g. `fields=output,fault_score`.
@@ -185,6 +195,9 @@ pub fn run(args: &LoadgenArgs) -> Result<(), LoadError> {
     if args.streams == 0 || args.connections == 0 || args.window == 0 || args.frame_len == 0 {
         return Err(LoadError::Args("streams, connections, window and frame length must be positive"));
     }
+    if args.frame_rows == 0 || args.frame_len % args.frame_rows != 0 {
+        return Err(LoadError::Args("--frame-rows must divide --frame-len"));
+    }
     if !(args.duration > 0.0 && args.duration <= 600.0) {
         return Err(LoadError::Args("--duration must be in (0, 600] seconds"));
     }
@@ -203,6 +216,10 @@ fn frame_bodies(args: &LoadgenArgs) -> Vec<Bytes> {
         .map(|_| {
             let values: Vec<f32> = (0..args.frame_len).map(|_| rng.random_range(-1.0f32..1.0)).collect();
             match args.encoding {
+                // The Open Inference Protocol's transports send the frame as binary data.
+                _ if matches!(args.transport, Transport::V2 | Transport::Grpc) => {
+                    Bytes::from(values.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>())
+                }
                 Encoding::Json => {
                     let rounded: Vec<f64> = values.iter().map(|v| (f64::from(*v) * 1e4).round() / 1e4).collect();
                     Bytes::from(json!({"model": args.model, "frame": rounded}).to_string())
@@ -225,15 +242,16 @@ async fn drive(args: &LoadgenArgs) -> Result<(), LoadError> {
         })),
     };
     let workers = match args.transport {
-        Transport::Http | Transport::Fill => args.connections,
-        Transport::Ws => args.streams,
+        Transport::Http | Transport::Fill | Transport::V2 => args.connections,
+        Transport::Ws | Transport::Grpc => args.streams,
     };
     let mut tasks = Vec::with_capacity(workers);
     for worker in 0..workers {
         let (args, bodies, budget) = (args.clone(), bodies.clone(), budget.clone());
         tasks.push(tokio::spawn(async move {
             match args.transport {
-                Transport::Http => http_worker(&args, worker, &bodies, &budget).await,
+                Transport::Http | Transport::V2 => http_worker(&args, worker, &bodies, &budget).await,
+                Transport::Grpc => grpc_worker(&args, worker, &bodies, &budget).await,
                 Transport::Fill => fill_worker(&args, worker, &bodies, &budget).await,
                 Transport::Ws => ws_worker(&args, worker, &bodies, &budget).await,
             }
@@ -338,8 +356,35 @@ impl Connections {
     }
 }
 
+/// The Open Inference Protocol request for one binary frame of stream `s{stream}`: the JSON
+/// head, then the frame; and the head's length.
+fn v2_body(args: &LoadgenArgs, stream: usize, frame: &[u8]) -> (Bytes, usize) {
+    let head = json!({
+        "parameters": {"sequence_id": format!("s{stream}"), "binary_data_output": true},
+        "inputs": [{
+            "name": "frame", "datatype": "FP32", "shape": [args.frame_rows, args.frame_len / args.frame_rows],
+            "parameters": {"binary_data_size": frame.len()},
+        }],
+    })
+    .to_string();
+    let mut body = Vec::with_capacity(head.len() + frame.len());
+    body.extend_from_slice(head.as_bytes());
+    body.extend_from_slice(frame);
+    (Bytes::from(body), head.len())
+}
+
 /// Posts one frame; the reply's status code, or `io` when the connection failed.
 async fn post(sender: &mut Sender, addr: SocketAddr, args: &LoadgenArgs, stream: usize, body: Bytes) -> String {
+    if args.transport == Transport::V2 {
+        let (body, head) = v2_body(args, stream, &body);
+        let request = hyper::Request::post(format!("/v2/models/{}/infer", args.model))
+            .header("host", addr.to_string())
+            .header("content-type", "application/octet-stream")
+            .header("inference-header-content-length", head)
+            .body(Full::new(body));
+        let Ok(request) = request else { return "bad_request".into() };
+        return send(sender, request).await;
+    }
     let content_type = match args.encoding {
         Encoding::Json => "application/json",
         Encoding::Binary => "application/octet-stream",
@@ -359,6 +404,10 @@ async fn post(sender: &mut Sender, addr: SocketAddr, args: &LoadgenArgs, stream:
     let request =
         hyper::Request::post(uri).header("host", addr.to_string()).header("content-type", content_type).body(Full::new(body));
     let Ok(request) = request else { return "bad_request".into() };
+    send(sender, request).await
+}
+
+async fn send(sender: &mut Sender, request: hyper::Request<Full<Bytes>>) -> String {
     match sender.send_request(request).await {
         Ok(response) => {
             let status = response.status().as_u16().to_string();
@@ -450,6 +499,68 @@ async fn ws_worker(args: &LoadgenArgs, stream: usize, bodies: &[Bytes], budget: 
         }
     }
     let _ = ws.close(None).await;
+    Ok(tally)
+}
+
+async fn grpc_worker(args: &LoadgenArgs, stream: usize, bodies: &[Bytes], budget: &Budget) -> Result<Tally, LoadError> {
+    use crate::server::oip::proto::grpc_inference_service_client::GrpcInferenceServiceClient;
+    use crate::server::oip::proto::infer_parameter::ParameterChoice;
+    use crate::server::oip::proto::model_infer_request::InferInputTensor;
+    use crate::server::oip::proto::{InferParameter, ModelInferRequest};
+
+    let servers = args.servers();
+    let addr = servers[stream % servers.len()];
+    let failed = |e: &dyn std::fmt::Display| LoadError::Connect { addr, message: e.to_string() };
+    let mut client = GrpcInferenceServiceClient::connect(format!("http://{addr}")).await.map_err(|e| failed(&e))?;
+    let (requests, outgoing) = tokio::sync::mpsc::channel::<ModelInferRequest>(args.window);
+    let mut replies = client
+        .model_stream_infer(tokio_stream::wrappers::ReceiverStream::new(outgoing))
+        .await
+        .map_err(|e| failed(&e))?
+        .into_inner();
+    let sequence = InferParameter { parameter_choice: Some(ParameterChoice::StringParam(format!("s{stream}"))) };
+    let input = InferInputTensor {
+        name: "frame".into(),
+        datatype: "FP32".into(),
+        shape: vec![args.frame_rows as i64, (args.frame_len / args.frame_rows) as i64],
+        ..Default::default()
+    };
+    let mut tally = Tally::new()?;
+    let mut in_flight = std::collections::VecDeque::with_capacity(args.window);
+    let (mut next, mut more) = (stream, true);
+    loop {
+        while more && in_flight.len() < args.window {
+            if !budget.take() {
+                more = false;
+                break;
+            }
+            let request = ModelInferRequest {
+                model_name: args.model.clone(),
+                parameters: [("sequence_id".to_string(), sequence.clone())].into(),
+                inputs: vec![input.clone()],
+                raw_input_contents: vec![bodies[next % bodies.len()].to_vec()],
+                ..Default::default()
+            };
+            next += 1;
+            if requests.send(request).await.is_err() {
+                more = false;
+                break;
+            }
+            in_flight.push_back(Instant::now());
+        }
+        if in_flight.is_empty() {
+            break;
+        }
+        match replies.message().await {
+            Ok(Some(reply)) => {
+                let code = if reply.error_message.is_empty() { "ok" } else { "error" };
+                if let Some(sent) = in_flight.pop_front() {
+                    tally.record(sent, code);
+                }
+            }
+            Ok(None) | Err(_) => break,
+        }
+    }
     Ok(tally)
 }
 

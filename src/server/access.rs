@@ -47,6 +47,20 @@ pub fn scope_of(method: &Method, route: &str) -> Option<Scope> {
         "/" | "/assets/{file}" if read => None,
         "/v1/streams/{stream}/frames" if method == Method::POST => Some(Scope::Write),
         WS_ROUTE if read => Some(Scope::Write),
+        // The Open Inference Protocol's: probes open, metadata `read`, inference `write`.
+        "/v2/health/live" | "/v2/health/ready" if read => None,
+        "/v2"
+        | "/v2/models/{model}"
+        | "/v2/models/{model}/versions/{version}"
+        | "/v2/models/{model}/ready"
+        | "/v2/models/{model}/versions/{version}/ready"
+            if read =>
+        {
+            Some(Scope::Read)
+        }
+        "/v2/models/{model}/infer" | "/v2/models/{model}/versions/{version}/infer" if method == Method::POST => {
+            Some(Scope::Write)
+        }
         _ => Some(Scope::Admin),
     }
 }
@@ -251,6 +265,10 @@ mod tests {
         assert_eq!(scope_of(&post, "/v1/streams/{stream}/frames"), Some(Scope::Write));
         assert_eq!(scope_of(&get, WS_ROUTE), Some(Scope::Write));
         assert_eq!(scope_of(&post, "/v1/something/new"), Some(Scope::Admin));
+        assert_eq!(scope_of(&get, "/v2/health/ready"), None);
+        assert_eq!(scope_of(&get, "/v2/models/{model}"), Some(Scope::Read));
+        assert_eq!(scope_of(&post, "/v2/models/{model}/infer"), Some(Scope::Write));
+        assert_eq!(scope_of(&get, "/v2/models/{model}/infer"), Some(Scope::Admin));
     }
 
     #[test]

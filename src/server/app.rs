@@ -9,6 +9,7 @@ use std::time::Duration;
 use tokio::sync::{watch, Semaphore};
 
 use super::access::Access;
+use super::error::ApiError;
 use super::events::Events;
 use super::metrics::Metrics;
 use super::pool::StepPool;
@@ -37,6 +38,27 @@ pub struct App {
     pub snapshot_failures: AtomicU32,
     /// Becomes `true` when shutdown begins.
     pub shutdown: watch::Receiver<bool>,
+}
+
+impl App {
+    /// Whether the server serves frames now (`/readyz`, and the Open Inference Protocol's
+    /// readiness): not shutting down, models loaded, the stream store reachable, snapshots not
+    /// failing.
+    pub async fn ready(&self) -> Result<(), ApiError> {
+        if *self.shutdown.borrow() {
+            return Err(ApiError::NotReady("shutting down"));
+        }
+        if self.catalog.is_empty() {
+            return Err(ApiError::NotReady("no models loaded"));
+        }
+        if !self.store.reachable().await {
+            return Err(ApiError::NotReady("stream store unreachable"));
+        }
+        if self.snapshot_failures.load(std::sync::atomic::Ordering::Relaxed) >= super::SNAPSHOT_FAILURES_NOT_READY {
+            return Err(ApiError::NotReady("snapshots are failing"));
+        }
+        Ok(())
+    }
 }
 
 /// Resolves once shutdown has begun.

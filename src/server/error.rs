@@ -25,6 +25,13 @@ pub enum ApiError {
     BinaryLength { model: String, expected: usize, bytes: usize },
     #[error("malformed JSON: {0}")]
     MalformedJson(String),
+    /// An Open Inference Protocol request whose tensors or parameters are not what the model
+    /// takes (its datatype, its data, an unknown output).
+    #[error("{0}")]
+    BadTensor(String),
+    /// An Open Inference Protocol input of another shape than the model's.
+    #[error("{0}")]
+    TensorShape(String),
     #[error("bad query: {0}")]
     BadQuery(String),
     #[error("bad query: {0}")]
@@ -101,6 +108,8 @@ impl ApiError {
             ApiError::ModelRequired => ("model_required", S::BAD_REQUEST),
             ApiError::BinaryLength { .. } => ("shape_mismatch", S::BAD_REQUEST),
             ApiError::MalformedJson(_) => ("malformed_json", S::BAD_REQUEST),
+            ApiError::BadTensor(_) => ("bad_tensor", S::BAD_REQUEST),
+            ApiError::TensorShape(_) => ("shape_mismatch", S::BAD_REQUEST),
             ApiError::BadQuery(_) | ApiError::UnknownField(_) => ("bad_query", S::BAD_REQUEST),
             ApiError::BadPath(_) => ("bad_path", S::BAD_REQUEST),
             ApiError::UnsupportedMediaType(_) => ("unsupported_media_type", S::UNSUPPORTED_MEDIA_TYPE),
@@ -138,6 +147,29 @@ impl ApiError {
 
     pub fn status(&self) -> StatusCode {
         self.code_and_status().1
+    }
+
+    /// The status of the case on the Open Inference Protocol's gRPC service, from its HTTP
+    /// status (so the two transports refuse alike).
+    pub fn grpc_code(&self) -> tonic::Code {
+        use tonic::Code as C;
+        match self.status().as_u16() {
+            400 | 413 | 414 | 415 | 422 | 431 => C::InvalidArgument,
+            401 => C::Unauthenticated,
+            403 => C::PermissionDenied,
+            404 => C::NotFound,
+            405 => C::Unimplemented,
+            408 => C::DeadlineExceeded,
+            409 => C::FailedPrecondition,
+            429 => C::ResourceExhausted,
+            503 => C::Unavailable,
+            _ => C::Internal,
+        }
+    }
+
+    /// The Open Inference Protocol's error body, `{"error": MESSAGE}`.
+    pub fn to_oip_json(&self) -> String {
+        serde_json::json!({ "error": self.to_string() }).to_string()
     }
 
     /// The JSON body, also sent as a WebSocket message.
@@ -209,6 +241,8 @@ mod tests {
             ApiError::ModelRequired,
             ApiError::BinaryLength { model: "m".into(), expected: 2, bytes: 1 },
             ApiError::MalformedJson("x".into()),
+            ApiError::BadTensor("x".into()),
+            ApiError::TensorShape("x".into()),
             ApiError::BadQuery("x".into()),
             ApiError::UnknownField(UnknownField("x".into())),
             ApiError::BadPath("x".into()),
@@ -269,5 +303,20 @@ mod tests {
         assert_eq!(header(ApiError::Auth(AuthError::Missing), header::WWW_AUTHENTICATE).as_deref(), Some("Bearer"));
         let scope = header(ApiError::Auth(AuthError::Forbidden(Scope::Read)), header::WWW_AUTHENTICATE);
         assert!(scope.is_some_and(|v| v.contains("insufficient_scope")));
+    }
+
+    #[test]
+    fn every_case_is_a_grpc_error_and_retryable_ones_are_unavailable() {
+        for case in cases() {
+            let code = case.grpc_code();
+            assert_ne!(code, tonic::Code::Ok, "{}", case.code());
+            assert_eq!(code == tonic::Code::Unavailable, case.status() == StatusCode::SERVICE_UNAVAILABLE, "{}", case.code());
+        }
+        assert_eq!(ApiError::UnknownModel("m".into()).grpc_code(), tonic::Code::NotFound);
+        assert_eq!(ApiError::TensorShape("x".into()).grpc_code(), tonic::Code::InvalidArgument);
+        let stale = ApiError::Stream(StreamError::StaleSeq { seq: 1, last: 2 });
+        assert_eq!(stale.grpc_code(), tonic::Code::FailedPrecondition);
+        let body: serde_json::Value = serde_json::from_str(&stale.to_oip_json()).expect("JSON");
+        assert_eq!(body, serde_json::json!({"error": stale.to_string()}));
     }
 }

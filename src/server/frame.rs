@@ -1,6 +1,7 @@
 //! One frame of one stream, whichever transport brought it: the model resolved, the body made
-//! into the model's input, the stream stepped, the reply encoded. HTTP (`routes`) and the
-//! WebSocket (`ws`) differ only in how they read a request and send the reply.
+//! into the model's input, the stream stepped, the reply encoded. HTTP (`routes`), the
+//! WebSocket (`ws`) and the Open Inference Protocol (`oip`) differ only in how they read a
+//! request and send the reply.
 
 use std::sync::Arc;
 
@@ -9,7 +10,7 @@ use super::codec::{Fields, FrameReply, FrameRequest};
 use super::error::ApiError;
 use super::metrics::Transport;
 use crate::dataset::{decode_image, image_to_input, DatasetError};
-use crate::stream::{CatalogModel, StreamId};
+use crate::stream::{step_alone, CatalogModel, Processed, StreamId};
 
 /// A frame as it arrived, before it is made into the model's input.
 pub enum FrameBody<'a> {
@@ -30,21 +31,41 @@ pub fn resolve_model(app: &App, name: Option<&str>) -> Result<Option<Arc<Catalog
     name.map(|n| app.catalog.get(n).cloned().ok_or_else(|| ApiError::UnknownModel(n.to_string()))).transpose()
 }
 
-/// Steps stream `id` with the frame and returns the reply's JSON. Without a `model`, the
-/// stream's own; a new stream must name one. Counts the stepped frame; callers count rejections.
-pub fn process(
+/// Where a frame goes.
+#[derive(Clone, Copy, Debug)]
+pub enum Target<'a> {
+    /// The stream's next frame, by the seq rules.
+    Stream(&'a StreamId),
+    /// The stream started again: the frame, stepped from a fresh state, replaces it (a refused
+    /// frame leaves it as it was).
+    Restart(&'a StreamId),
+    /// One step from a fresh state, kept nowhere.
+    Alone,
+}
+
+/// A frame stepped: the model it went through, and what the step made of it.
+pub struct Stepped {
+    pub model: Arc<CatalogModel>,
+    pub processed: Processed,
+}
+
+/// Steps the frame into `target`. Without a `model`, the stream's own; a new stream (and a
+/// frame kept nowhere) must name one. Counts the stepped frame; callers count rejections.
+pub fn step(
     app: &App,
-    id: &StreamId,
+    target: Target<'_>,
     model: Option<&Arc<CatalogModel>>,
     seq: Option<u64>,
     body: FrameBody<'_>,
-    fields: Fields,
     transport: Transport,
-) -> Result<String, ApiError> {
+) -> Result<Stepped, ApiError> {
     let named = model.is_some();
-    let model = match model {
-        Some(m) => m.clone(),
-        None => app.store.model_of(id, &app.catalog)?.ok_or(ApiError::ModelRequired)?,
+    let model = match (model, target) {
+        (Some(m), _) => m.clone(),
+        (None, Target::Stream(id) | Target::Restart(id)) => {
+            app.store.model_of(id, &app.catalog)?.ok_or(ApiError::ModelRequired)?
+        }
+        (None, Target::Alone) => return Err(ApiError::ModelRequired),
     };
     let shape = model.model.shape();
     let values = match body {
@@ -67,12 +88,31 @@ pub fn process(
             image_to_input(&img, shape, model.model.range())
         }
     };
-    let processed = app.store.submit(id, &model, named, seq, &values, &app.catalog)?;
-    let reply = FrameReply { stream: id.as_str(), model: &model.model, processed: &processed, fields };
-    let json = reply.to_json().map_err(|_| ApiError::Internal)?;
+    let processed = match target {
+        Target::Stream(id) => app.store.submit(id, &model, named, seq, &values, &app.catalog)?,
+        Target::Restart(id) => app.store.restart(id, &model, seq, &values, &app.catalog)?,
+        Target::Alone => step_alone(&model, seq, &values)?,
+    };
     if !processed.replayed {
         app.metrics.frame(model.model.name(), transport, processed.result.fault_score);
-        app.events.stepped(id, &model.model, &values, &processed);
+        if let Target::Stream(id) | Target::Restart(id) = target {
+            app.events.stepped(id, &model.model, &values, &processed);
+        }
     }
-    Ok(json)
+    Ok(Stepped { model, processed })
+}
+
+/// Steps stream `id` with the frame and returns the reply's JSON (see [`step`]).
+pub fn process(
+    app: &App,
+    id: &StreamId,
+    model: Option<&Arc<CatalogModel>>,
+    seq: Option<u64>,
+    body: FrameBody<'_>,
+    fields: Fields,
+    transport: Transport,
+) -> Result<String, ApiError> {
+    let Stepped { model, processed } = step(app, Target::Stream(id), model, seq, body, transport)?;
+    let reply = FrameReply { stream: id.as_str(), model: &model.model, processed: &processed, fields };
+    reply.to_json().map_err(|_| ApiError::Internal)
 }

@@ -24,6 +24,8 @@ static METADATA: Metadata<'static> = Metadata::new(module_path!(), metrics::Leve
 pub enum Transport {
     Http,
     WebSocket,
+    /// The Open Inference Protocol's gRPC service (its REST routes count as `Http`).
+    Grpc,
 }
 
 impl Transport {
@@ -31,6 +33,7 @@ impl Transport {
         match self {
             Transport::Http => "http",
             Transport::WebSocket => "ws",
+            Transport::Grpc => "grpc",
         }
     }
 }
@@ -39,6 +42,7 @@ impl Transport {
 struct ModelCounters {
     http_frames: Counter,
     ws_frames: Counter,
+    grpc_frames: Counter,
     alarms: Counter,
 }
 
@@ -76,6 +80,7 @@ impl Metrics {
                 let counters = ModelCounters {
                     http_frames: frames(Transport::Http),
                     ws_frames: frames(Transport::WebSocket),
+                    grpc_frames: frames(Transport::Grpc),
                     alarms: counter("expectd_fault_alarms_total", vec![Label::new("model", name.clone())]),
                 };
                 (name, counters)
@@ -106,6 +111,7 @@ impl Metrics {
             match transport {
                 Transport::Http => c.http_frames.increment(1),
                 Transport::WebSocket => c.ws_frames.increment(1),
+                Transport::Grpc => c.grpc_frames.increment(1),
             }
             if fault_score >= FAULT_ALARM_SCORE {
                 c.alarms.increment(1);

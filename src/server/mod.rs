@@ -10,8 +10,9 @@
 //! (the step threads and their bounded queue); `error` (the one `ApiError` → HTTP mapping);
 //! `access` (Host, Origin, tokens and scopes, rate limits), `access_log` (what a log line says);
 //! `app` (the state handlers share); `listen` (connections: the cap, TLS, timeouts); `frame`
-//! (one frame, whichever transport), `extract` (checked path and query), `view`; `ws` and
-//! `routes` (the transports). This file only configures and runs them.
+//! (one frame, whichever transport), `extract` (checked path and query), `view`; `ws`, `oip`
+//! (the Open Inference Protocol's REST routes and gRPC service) and `routes` (the transports).
+//! This file only configures and runs them.
 
 mod access;
 mod access_log;
@@ -23,6 +24,7 @@ mod extract;
 mod frame;
 mod listen;
 mod metrics;
+pub mod oip;
 mod page;
 mod pool;
 mod routes;
@@ -162,6 +164,10 @@ pub struct ServeArgs {
     /// answers however busy the data port is.
     #[arg(long, env = "EXPECTD_ADMIN_ADDR")]
     pub admin_addr: Option<SocketAddr>,
+    /// A listener for the Open Inference Protocol's gRPC service (plain HTTP/2; the same tokens,
+    /// scopes and limits as the HTTP routes). Not with --tls-cert, which it would bypass.
+    #[arg(long, env = "EXPECTD_GRPC_ADDR", conflicts_with = "tls_cert")]
+    pub grpc_addr: Option<SocketAddr>,
     /// Most open connections on --addr, WebSockets included (kept below the open-files limit);
     /// more get 503.
     #[arg(long, env = "EXPECTD_MAX_CONNECTIONS", default_value_t = DEFAULT_MAX_CONNECTIONS)]
@@ -238,6 +244,8 @@ pub struct ServerConfig {
     /// Certificate chain and key files.
     pub tls: Option<(PathBuf, PathBuf)>,
     pub admin_addr: Option<SocketAddr>,
+    /// The Open Inference Protocol's gRPC listener.
+    pub grpc_addr: Option<SocketAddr>,
     pub max_connections: usize,
     pub header_timeout: Duration,
     pub body_timeout: Duration,
@@ -278,6 +286,7 @@ impl Default for ServerConfig {
             insecure_no_auth: false,
             tls: None,
             admin_addr: None,
+            grpc_addr: None,
             max_connections: DEFAULT_MAX_CONNECTIONS,
             header_timeout: Duration::from_secs_f64(DEFAULT_HEADER_TIMEOUT_SECONDS),
             body_timeout: Duration::from_secs_f64(DEFAULT_BODY_TIMEOUT_SECONDS),
@@ -311,6 +320,7 @@ impl From<&ServeArgs> for ServerConfig {
             insecure_no_auth: a.insecure_no_auth,
             tls: a.tls_cert.clone().zip(a.tls_key.clone()),
             admin_addr: a.admin_addr,
+            grpc_addr: a.grpc_addr,
             max_connections: a.max_connections,
             header_timeout: Duration::from_secs_f64(a.header_timeout),
             body_timeout: Duration::from_secs_f64(a.body_timeout),
@@ -351,6 +361,8 @@ pub enum ServerError {
     OpenToNetwork(SocketAddr),
     #[error("--admin-addr {0} is the data address")]
     AdminIsData(SocketAddr),
+    #[error("--grpc-addr serves plain HTTP/2, which would bypass --tls-cert; terminate TLS in front of it instead")]
+    GrpcWithTls,
     #[error(transparent)]
     Redis(#[from] RedisSetupError),
     #[error("--snapshot is for --state memory; Redis keeps the streams of --state redis://")]
@@ -405,13 +417,22 @@ pub async fn run(
         &config.allowed_hosts,
         config.rate_limit,
     )?);
-    if !access.tokens().required() && !addr.ip().is_loopback() && !config.insecure_no_auth {
-        return Err(ServerError::OpenToNetwork(addr));
+    if !access.tokens().required() && !config.insecure_no_auth {
+        if let Some(open) = [Some(addr), config.grpc_addr].into_iter().flatten().find(|a| !a.ip().is_loopback()) {
+            return Err(ServerError::OpenToNetwork(open));
+        }
+    }
+    if config.grpc_addr.is_some() && config.tls.is_some() {
+        return Err(ServerError::GrpcWithTls);
     }
     let tls = config.tls.as_ref().map(|(cert, key)| Tls::load(cert, key)).transpose()?.map(Arc::new);
     let admin = match config.admin_addr {
         Some(a) if a == addr => return Err(ServerError::AdminIsData(a)),
-        Some(a) => Some(TcpListener::bind(a).await.map_err(|source| ServerError::Io { what: format!("binding {a}"), source })?),
+        Some(a) => Some(bind(a).await?),
+        None => None,
+    };
+    let grpc = match config.grpc_addr {
+        Some(a) => Some(bind(a).await?),
         None => None,
     };
     let catalog = Catalog::new(builtin::models(config.models_dir.as_deref())?)?;
@@ -466,9 +487,11 @@ pub async fn run(
         shutdown: stopping.clone(),
     });
     let admin_addr = admin.as_ref().and_then(|a| a.tcp.local_addr().ok());
+    let grpc_addr = grpc.as_ref().and_then(|g| g.local_addr().ok());
     info!(
         %addr,
         admin = admin_addr.map(|a| a.to_string()).unwrap_or_default(),
+        grpc = grpc_addr.map(|a| a.to_string()).unwrap_or_default(),
         tls = tls.is_some(),
         state = %config.state,
         tokens = app.access.tokens().required(),
@@ -485,6 +508,14 @@ pub async fn run(
     let flusher = tokio::spawn(events::flush_every(app.clone(), stopping.clone()));
     let reloader = tokio::spawn(reload_on_change(app.clone(), tls, stopping.clone()));
     let admin_server = admin.map(|admin| tokio::spawn(listen::serve(admin, routes::admin_router(app.clone()), stopping.clone())));
+    let grpc_server = grpc.map(|tcp| {
+        let (oip, stopping) = (Arc::new(oip::Oip::new(app.clone())), stopping.clone());
+        tokio::spawn(async move {
+            if let Err(e) = oip::serve_grpc(tcp, oip, stopping).await {
+                error!(error = %e, "The gRPC listener failed.");
+            }
+        })
+    });
     let server = listen::serve(data, routes::router(app), stopping.clone());
     tokio::pin!(server);
     tokio::select! {
@@ -504,6 +535,13 @@ pub async fn run(
     if let Some(task) = admin_server {
         task.abort();
     }
+    if let Some(task) = grpc_server {
+        // Its streams ended with the shutdown signal; a client that keeps its connection open
+        // does not hold the process.
+        if tokio::time::timeout(config.shutdown_grace, task).await.is_err() {
+            warn!("gRPC connections did not close in time.");
+        }
+    }
     if let Some(task) = snapshotter {
         task.abort();
     }
@@ -512,6 +550,10 @@ pub async fn run(
         info!(path = %path.display(), streams = written, "Snapshot written.");
     }
     Ok(())
+}
+
+async fn bind(addr: SocketAddr) -> Result<TcpListener, ServerError> {
+    TcpListener::bind(addr).await.map_err(|source| ServerError::Io { what: format!("binding {addr}"), source })
 }
 
 /// SIGHUP reads the token file and the TLS files again; the TLS files are also read when they

@@ -25,6 +25,7 @@ use super::extract::{QueryOf, StreamPath};
 use super::frame::{json_request, process, resolve_model, FrameBody};
 use super::listen::{read_body, Peer};
 use super::metrics::Transport;
+use super::oip;
 use super::page;
 use super::view::{self, Layer};
 use super::wire::{FrameQuery, ModelList, ModelWire, PageQuery, StreamPage, StreamWire, ViewQuery};
@@ -35,8 +36,9 @@ use crate::auth::Principal;
 pub const MAX_PAGE: usize = 1000;
 const DEFAULT_PAGE: usize = 100;
 
-/// Every route of `proto/openapi.yaml`, on the data listener, behind `access::admit` (Host,
-/// Origin, token and scope); anything else is `not_found` or `method_not_allowed`.
+/// Every route of `proto/openapi.yaml` (the native API and the Open Inference Protocol's), on
+/// the data listener, behind `access::admit` (Host, Origin, token and scope); anything else is
+/// `not_found` or `method_not_allowed`.
 pub fn router(app: Arc<App>) -> Router {
     let routes = Router::new()
         .route("/v1/streams/{stream}/frames", post(post_frame))
@@ -49,7 +51,9 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/v1/events", get(events::overview_events))
         .merge(page::routes())
         .merge(health_routes())
-        .route_layer(axum::middleware::from_fn_with_state(app.access.clone(), access::admit));
+        .route_layer(axum::middleware::from_fn_with_state(app.access.clone(), access::admit))
+        // The Open Inference Protocol's routes: their own access layer and error shape.
+        .merge(oip::router(&app));
     finish(routes, app)
 }
 
@@ -242,18 +246,7 @@ async fn healthz() -> Response {
 }
 
 async fn readyz(State(app): State<Arc<App>>) -> Result<Response, ApiError> {
-    if *app.shutdown.borrow() {
-        return Err(ApiError::NotReady("shutting down"));
-    }
-    if app.catalog.is_empty() {
-        return Err(ApiError::NotReady("no models loaded"));
-    }
-    if !app.store.reachable().await {
-        return Err(ApiError::NotReady("stream store unreachable"));
-    }
-    if app.snapshot_failures.load(std::sync::atomic::Ordering::Relaxed) >= super::SNAPSHOT_FAILURES_NOT_READY {
-        return Err(ApiError::NotReady("snapshots are failing"));
-    }
+    app.ready().await?;
     to_json(&serde_json::json!({"status": "ready", "models": app.catalog.len(), "streams": app.store.len()}))
 }
 

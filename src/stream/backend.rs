@@ -64,6 +64,21 @@ impl Streams {
         }
     }
 
+    /// Starts stream `id` again with this frame (see [`Store::restart`]); on a step thread only.
+    pub fn restart(
+        &self,
+        id: &StreamId,
+        model: &Arc<CatalogModel>,
+        seq: Option<u64>,
+        frame: &[f32],
+        catalog: &Catalog,
+    ) -> Result<Processed, StreamError> {
+        match self {
+            Streams::Memory(store) => store.restart(id, model, seq, frame),
+            Streams::Redis(redis) => redis.restart(id, model, seq, frame, catalog),
+        }
+    }
+
     /// The model a stream is bound to, if it exists; on a step thread only.
     pub fn model_of(&self, id: &StreamId, catalog: &Catalog) -> Result<Option<Arc<CatalogModel>>, StreamError> {
         match self {

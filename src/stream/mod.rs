@@ -301,6 +301,13 @@ impl Stream {
     }
 }
 
+/// One frame stepped from a fresh state and kept nowhere (a request without a stream), with the
+/// checks of a stream's first frame.
+pub fn step_alone(model: &CatalogModel, seq: Option<u64>, frame: &[f32]) -> Result<Processed, StreamError> {
+    let step = checked_step(&model.model, &RoleState::new(&model.model), frame)?;
+    Ok(Processed { seq: seq::first(seq), gap: false, replayed: false, created: false, result: step.result })
+}
+
 /// `filter::step`, refusing a step that is not all numbers (see `finite`): a stream only ever
 /// holds finite state, and a reply only finite values.
 fn checked_step(model: &filter::Model, from: &RoleState, frame: &[f32]) -> Result<filter::Step, StreamError> {
@@ -430,9 +437,35 @@ impl Store {
         seq: Option<u64>,
         frame: &[f32],
     ) -> Result<Processed, StreamError> {
+        self.submit_from(id, model, seq, frame, None)
+    }
+
+    /// Starts stream `id` again with this frame, stepped from a fresh state: the stream, if
+    /// there is one, is replaced only once the frame has been stepped (a refused frame leaves
+    /// it as it was). A frame of the stream that arrives meanwhile follows the new start.
+    pub fn restart(
+        &self,
+        id: &StreamId,
+        model: &Arc<CatalogModel>,
+        seq: Option<u64>,
+        frame: &[f32],
+    ) -> Result<Processed, StreamError> {
+        let first = checked_step(&model.model, &RoleState::new(&model.model), frame)?;
+        self.delete(id);
+        self.submit_from(id, model, seq, frame, Some(first))
+    }
+
+    /// `submit`, with the first step of a new stream already made (`first`) or not.
+    fn submit_from(
+        &self,
+        id: &StreamId,
+        model: &Arc<CatalogModel>,
+        seq: Option<u64>,
+        frame: &[f32],
+        mut first: Option<filter::Step>,
+    ) -> Result<Processed, StreamError> {
         // A new stream's first step, made before anything is created, so a bad first frame
         // neither creates a stream nor evicts one.
-        let mut first: Option<filter::Step> = None;
         loop {
             let Some(slot) = self.touch(id) else {
                 if first.is_none() {

@@ -263,6 +263,24 @@ impl RedisState {
         self.shared.runtime.block_on(self.submit_async(id, model, may_create, seq, frame, catalog))
     }
 
+    /// Starts stream `id` again with this frame, as `Store::restart` does: checked first (a
+    /// refused frame leaves the stream as it was), then the key removed and the stream started
+    /// anew; from a step thread.
+    pub fn restart(
+        &self,
+        id: &StreamId,
+        model: &Arc<CatalogModel>,
+        seq: Option<u64>,
+        frame: &[f32],
+        catalog: &Catalog,
+    ) -> Result<Processed, StreamError> {
+        checked_step(&model.model, &RoleState::new(&model.model), frame)?;
+        self.shared.runtime.block_on(async {
+            self.delete(id).await?;
+            self.submit_async(id, model, true, seq, frame, catalog).await
+        })
+    }
+
     /// Runs one frame of stream `id` through `model`, as `Store::submit` does, with the state in
     /// Redis (see the module notes). `may_create`: the frame named its model, so it may start
     /// the stream.

@@ -371,13 +371,14 @@ async fn the_openapi_contract_matches_the_router() {
     let paths = spec["paths"].as_mapping().expect("paths");
     let server = TestServer::start(config()).await;
     server.frame("s", "cross", None, &frame(0)).await;
+    let version = server.get("/v1/models").await.json()["models"][0]["version"].as_str().expect("version").to_string();
     let mut documented = BTreeSet::new();
     for (path, operations) in paths {
         let path = path.as_str().expect("path");
         for (method, _) in operations.as_mapping().expect("operations") {
             let method = method.as_str().expect("method").to_uppercase();
             documented.insert((method.clone(), path.to_string()));
-            let concrete = path.replace("{stream}", "s");
+            let concrete = path.replace("{stream}", "s").replace("{model}", "cross").replace("{version}", &version);
             // An event stream does not end: only its head is read.
             let (status, code) = match path.ends_with("/events") {
                 true => (crate::events::Events::open(server.addr, &concrete, &[]).await.status, String::new()),
@@ -394,7 +395,7 @@ async fn the_openapi_contract_matches_the_router() {
             );
         }
     }
-    assert_eq!(documented.len(), 12);
+    assert_eq!(documented.len(), 21);
 
     // A real reply, summary and error have exactly the documented members.
     let members = |schema: &serde_yaml::Value| -> BTreeSet<String> {
