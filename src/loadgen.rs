@@ -30,11 +30,12 @@ pub enum Transport {
     /// Two frames to each of `--streams` new streams over HTTP, then the server's resident
     /// memory per stream (needs `--server-pid`).
     Fill,
-    /// POST /v2/models/{model}/infer with the frame as binary tensor data and every output
-    /// asked for as binary data, `sequence_id` the stream, over keep-alive connections.
+    /// POST /v2/models/{model}/infer with the frame as binary tensor data and the outputs as
+    /// binary data (every one, or those of `--query fields=`), `sequence_id` the stream, over
+    /// keep-alive connections.
     V2,
     /// The Open Inference Protocol's gRPC ModelStreamInfer, one stream per `--streams` (at
-    /// --addr, the server's --grpc-addr), raw binary contents.
+    /// --addr, the server's --grpc-addr), raw binary contents (outputs as for v2).
     Grpc,
 }
 
@@ -356,17 +357,29 @@ impl Connections {
     }
 }
 
+/// The outputs an Open Inference Protocol request asks for: those of `--query fields=...`
+/// (as the native routes trim their replies), else every one.
+fn v2_outputs(args: &LoadgenArgs) -> Option<Vec<String>> {
+    let query = args.query.as_deref()?;
+    let fields = query.split('&').find_map(|pair| pair.strip_prefix("fields="))?;
+    Some(fields.split(',').filter(|f| !f.is_empty()).map(str::to_string).collect())
+}
+
 /// The Open Inference Protocol request for one binary frame of stream `s{stream}`: the JSON
-/// head, then the frame; and the head's length.
+/// head, then the frame; and the head's length. Written as text, not through serde_json: the
+/// client shares the cores with the server, and the native routes' bodies are made once.
 fn v2_body(args: &LoadgenArgs, stream: usize, frame: &[u8]) -> (Bytes, usize) {
-    let head = json!({
-        "parameters": {"sequence_id": format!("s{stream}"), "binary_data_output": true},
-        "inputs": [{
-            "name": "frame", "datatype": "FP32", "shape": [args.frame_rows, args.frame_len / args.frame_rows],
-            "parameters": {"binary_data_size": frame.len()},
-        }],
-    })
-    .to_string();
+    let outputs = v2_outputs(args).map_or_else(String::new, |names| {
+        let list: Vec<String> = names.iter().map(|n| format!("{{\"name\":{}}}", json!(n))).collect();
+        format!(",\"outputs\":[{}]", list.join(","))
+    });
+    let head = format!(
+        "{{\"parameters\":{{\"sequence_id\":\"s{stream}\",\"binary_data_output\":true}},\"inputs\":[{{\"name\":\"frame\",\
+         \"datatype\":\"FP32\",\"shape\":[{},{}],\"parameters\":{{\"binary_data_size\":{}}}}}]{outputs}}}",
+        args.frame_rows,
+        args.frame_len / args.frame_rows,
+        frame.len()
+    );
     let mut body = Vec::with_capacity(head.len() + frame.len());
     body.extend_from_slice(head.as_bytes());
     body.extend_from_slice(frame);
@@ -505,7 +518,7 @@ async fn ws_worker(args: &LoadgenArgs, stream: usize, bodies: &[Bytes], budget: 
 async fn grpc_worker(args: &LoadgenArgs, stream: usize, bodies: &[Bytes], budget: &Budget) -> Result<Tally, LoadError> {
     use crate::server::oip::proto::grpc_inference_service_client::GrpcInferenceServiceClient;
     use crate::server::oip::proto::infer_parameter::ParameterChoice;
-    use crate::server::oip::proto::model_infer_request::InferInputTensor;
+    use crate::server::oip::proto::model_infer_request::{InferInputTensor, InferRequestedOutputTensor};
     use crate::server::oip::proto::{InferParameter, ModelInferRequest};
 
     let servers = args.servers();
@@ -525,6 +538,11 @@ async fn grpc_worker(args: &LoadgenArgs, stream: usize, bodies: &[Bytes], budget
         shape: vec![args.frame_rows as i64, (args.frame_len / args.frame_rows) as i64],
         ..Default::default()
     };
+    let outputs: Vec<InferRequestedOutputTensor> = v2_outputs(args)
+        .unwrap_or_default()
+        .into_iter()
+        .map(|name| InferRequestedOutputTensor { name, ..Default::default() })
+        .collect();
     let mut tally = Tally::new()?;
     let mut in_flight = std::collections::VecDeque::with_capacity(args.window);
     let (mut next, mut more) = (stream, true);
@@ -538,6 +556,7 @@ async fn grpc_worker(args: &LoadgenArgs, stream: usize, bodies: &[Bytes], budget
                 model_name: args.model.clone(),
                 parameters: [("sequence_id".to_string(), sequence.clone())].into(),
                 inputs: vec![input.clone()],
+                outputs: outputs.clone(),
                 raw_input_contents: vec![bodies[next % bodies.len()].to_vec()],
                 ..Default::default()
             };
