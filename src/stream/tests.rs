@@ -356,3 +356,25 @@ fn a_snapshot_from_before_the_role_types_restores_every_stream_as_it_was() {
         assert_eq!(filter::step(&last.model.model, &state, &last.frame).expect("steps").result, last.result, "{name}");
     }
 }
+
+#[test]
+fn a_restart_replaces_a_stream_only_once_its_frame_has_stepped() {
+    let catalog = catalog();
+    let cross = catalog.get("cross").expect("cross");
+    let store = store(10);
+    let s = id("s");
+    for i in 0..3 {
+        store.submit(&s, cross, Some(10 + i), &frame(i as usize)).expect("frame");
+    }
+    let before = store.summary(&s);
+    assert!(store.restart(&s, cross, None, &frame(0)[..99]).is_err(), "a short frame");
+    assert_eq!(store.summary(&s), before, "a refused restart leaves the stream");
+    let restarted = store.restart(&s, cross, None, &frame(5)).expect("restart");
+    let fresh = filter::step(&cross.model, &RoleState::new(&cross.model), &frame(5)).expect("step");
+    assert_eq!((restarted.seq, restarted.created, &restarted.result), (0, true, &fresh.result));
+    assert_eq!(store.summary(&s).map(|x| (x.last_seq, x.frames_seen)), Some((0, 1)));
+    // Stepped alone, the same frame gives the same result and keeps nothing.
+    let alone = step_alone(cross, Some(4), &frame(5)).expect("alone");
+    assert_eq!((alone.seq, &alone.result), (4, &fresh.result));
+    assert_eq!(store.len(), 1);
+}
