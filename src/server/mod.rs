@@ -140,7 +140,8 @@ pub struct ServeArgs {
     /// `overloaded` error message on a WebSocket).
     #[arg(long, env = "EXPECTD_MAX_INFLIGHT", default_value_t = DEFAULT_MAX_INFLIGHT)]
     pub max_inflight: usize,
-    /// Threads that decode and step frames (default: one per core).
+    /// Threads that decode and step frames (default: one per core; four per core with
+    /// `--state redis://`, where each thread waits out its frame's round trip).
     #[arg(long, env = "EXPECTD_STEP_THREADS")]
     pub step_threads: Option<usize>,
     /// Token file: one `TOKEN SCOPES [PREFIX]` per line (scopes from read, write, admin,
@@ -250,6 +251,10 @@ pub struct ServerConfig {
     pub event_buffer: usize,
 }
 
+/// A Redis-backed step thread blocks on its frame's round trip, so more threads than cores
+/// keep the cores busy (BENCHMARKS.md, Replicas sharing Redis).
+const REDIS_THREADS_PER_CORE: usize = 4;
+
 fn cores() -> usize {
     std::thread::available_parallelism().map_or(2, |n| n.get())
 }
@@ -303,7 +308,11 @@ impl From<&ServeArgs> for ServerConfig {
             store: StoreConfig { max_streams: a.max_streams, idle_ttl: Duration::from_secs(a.idle_ttl), ..defaults.store },
             max_body: a.max_body,
             max_inflight: a.max_inflight,
-            step_threads: a.step_threads.filter(|&n| n > 0).unwrap_or(defaults.step_threads),
+            step_threads: a.step_threads.filter(|&n| n > 0).unwrap_or(match a.state {
+                StateLocation::Memory => defaults.step_threads,
+                // Measured on 2 cores, one replica, sticky: 2 threads 5 100 frames/s, 8 threads 11 250.
+                StateLocation::Redis(_) => defaults.step_threads * REDIS_THREADS_PER_CORE,
+            }),
             image_limits: ImageLimits { max_pixels: a.max_image_pixels },
             image_decodes: a.image_decodes.unwrap_or(defaults.image_decodes),
             shutdown_grace: Duration::from_secs(a.shutdown_grace),
