@@ -45,6 +45,10 @@ use crate::stream::{Eviction, Processed, StreamId, StreamSummary};
 
 /// Events each channel keeps for `Last-Event-ID`.
 pub const RING: usize = 512;
+/// A subscriber's shortest wait between wake-ups: a page needs no more than 30 updates a second
+/// (it fetches images at 15), and waking once per event of a stream stepped thousands of times
+/// a second cost the steps 29% of their throughput (BENCHMARKS.md, Live page).
+pub const PACE: Duration = Duration::from_millis(33);
 /// How often the overview's `stepped` events are sent (each stream at most once).
 pub const FLUSH_EVERY: Duration = Duration::from_millis(250);
 /// How long a stream's channel is kept after its last subscriber left.
@@ -355,6 +359,10 @@ struct Subscription {
     /// A stream's subscription ends with the stream.
     ends_with_stream: bool,
     done: bool,
+    /// When this subscriber last had to wait for an event: it waits again no sooner than
+    /// [`PACE`] after, so a busy stream wakes it at most that often, each time for everything
+    /// published meanwhile (one write), not once per event.
+    woke: Option<Instant>,
 }
 
 impl Subscription {
@@ -369,6 +377,7 @@ impl Subscription {
             prefix,
             ends_with_stream: ends,
             done: false,
+            woke: None,
         }
     }
 
@@ -388,7 +397,7 @@ impl Subscription {
             }
             let event = match self.backlog.pop_front() {
                 Some(e) => e,
-                None => match self.rx.recv().await {
+                None => match self.paced_recv().await {
                     Ok(e) => e,
                     Err(broadcast::error::RecvError::Lagged(n)) => {
                         self.missed = n;
@@ -403,6 +412,23 @@ impl Subscription {
             self.done = self.ends_with_stream && event.kind != "step";
             return Some(SseEvent::default().id(event.id.to_string()).event(event.kind).data(&event.data));
         }
+    }
+}
+
+impl Subscription {
+    /// The next published event, waiting at most once per [`PACE`].
+    async fn paced_recv(&mut self) -> Result<Arc<Event>, broadcast::error::RecvError> {
+        if self.rx.is_empty() {
+            if let Some(woke) = self.woke {
+                tokio::time::sleep_until((woke + PACE).into()).await;
+            }
+            if self.rx.is_empty() {
+                let event = self.rx.recv().await;
+                self.woke = Some(Instant::now());
+                return event;
+            }
+        }
+        self.rx.recv().await
     }
 }
 
