@@ -21,6 +21,21 @@ pub enum Error {
     Transfer(#[from] TransferError),
 }
 
+impl Error {
+    /// The command's output was closed before it was all written (`expectd score ... | head`):
+    /// the reader wanted no more, which is not a failure.
+    pub fn is_broken_pipe(&self) -> bool {
+        let mut cause: Option<&(dyn std::error::Error + 'static)> = Some(self);
+        while let Some(e) = cause {
+            if e.downcast_ref::<std::io::Error>().is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe) {
+                return true;
+            }
+            cause = e.source();
+        }
+        false
+    }
+}
+
 #[derive(Debug, Parser)]
 #[command(name = "expectd", version, about = "Filters live data streams with learned expectations")]
 pub struct Cli {

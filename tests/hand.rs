@@ -2,6 +2,7 @@
 //! tracking both hands re-acquires by exclusion and exchanges swapped tracks, user frames load and
 //! score, the served model survives its file format.
 
+use expectd::dataset::pixel_to_fraction;
 use expectd::filter::{
     exclusion_search, step, Exchange, Model, Pair, PairRule, PairState, Role, RoleOutput, RoleState, SaliencyState, TaskOutput,
     Track,
@@ -241,7 +242,7 @@ fn the_served_pair_tracks_both_hands_and_survives_its_file() {
 /// other hand's) centres as fractions of the width and height.
 fn write_user_data(dir: &std::path::Path, frames: &[Vec<f32>], target: &[(f32, f32)], other: Option<&[(f32, f32)]>) {
     let mut csv = String::from(if other.is_some() { "frame,x,y,other_x,other_y\n" } else { "frame,x,y\n" });
-    let frac = |v: f32| (v + 0.5) / SIDE as f32;
+    let frac = |v: f32| pixel_to_fraction(v, SIDE);
     for (t, frame) in frames.iter().enumerate() {
         let name = format!("f{t:04}.png");
         write_grey_png(&dir.join("frames").join(&name), frame, SIDE, SIDE, 1).expect("writes png");

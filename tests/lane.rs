@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
+use expectd::dataset::pixel_to_fraction;
 use expectd::filter::{step, Model, Role, RoleState, Surprise};
 use expectd::modelfile::{self, ModelFile, ModelKind};
 use expectd::tasks::filter_frames::filter_folder;
@@ -50,7 +51,7 @@ fn write_folder(dir: &Path, sequences: &[LaneSequence]) {
             std::fs::create_dir_all(path.parent().expect("frame folder")).expect("create frame folder");
             img.save(&path).expect("write frame");
             if let Some(x) = label {
-                labels += &format!("{rel},{}\n", (x + 0.5) / COLS as f32);
+                labels += &format!("{rel},{}\n", pixel_to_fraction(*x, COLS));
             }
         }
     }
@@ -197,9 +198,18 @@ fn filter_writes_a_triptych_and_a_csv_row_per_frame_matching_the_step_function()
         state = next.state;
         let expectd::filter::TaskOutput::Position { values, .. } = next.result.output else { panic!("lane gives a position") };
         let written: f32 = row[2].parse().expect("x is a number");
-        assert!((written - values[0]).abs() < 1e-4, "csv {written}, step {}", values[0]);
+        let fraction = pixel_to_fraction(values[0], COLS);
+        assert!((written - fraction).abs() < 1e-6, "csv {written}, step {} px = {fraction}", values[0]);
     }
     assert_eq!(rows[0][4], "", "the first frame of a stream has no expectation");
+    // output.csv speaks labels.csv's convention (fractions of the width): the two compare as they are.
+    let labels = std::fs::read_to_string(dir.path().join("in/labels.csv")).expect("labels");
+    let labelled: std::collections::HashMap<&str, f32> =
+        labels.lines().skip(1).filter_map(|l| l.split_once(',')).map(|(f, x)| (f, x.parse().expect("label"))).collect();
+    let errors: Vec<f32> =
+        rows.iter().map(|r| (r[2].parse::<f32>().expect("x") - labelled[r[0].trim_matches('"')]).abs()).collect();
+    let mean = errors.iter().sum::<f32>() / errors.len() as f32;
+    assert!(mean < 2.0 / COLS as f32, "output.csv x is {mean} of the width from labels.csv's on average");
 }
 
 #[test]
@@ -217,4 +227,14 @@ fn filter_runs_other_image_models_too() {
     let csv = std::fs::read_to_string(dir.path().join("out/output.csv")).expect("csv");
     assert!(csv.starts_with("frame,sequence,class,probability,"), "{csv}");
     assert_eq!(csv.lines().count(), 4);
+}
+
+#[test]
+fn train_lane_refuses_a_negative_gain_before_training() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_expectd"))
+        .args(["train", "lane", "--gain", "-1", "--out", "/nonexistent/lane.model"])
+        .output()
+        .expect("runs");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--gain"), "{}", String::from_utf8_lossy(&out.stderr));
 }

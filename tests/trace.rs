@@ -178,3 +178,34 @@ fn jittered_copies_teach_a_classifier_that_a_phase_may_start_a_sample_early_or_l
     let (_, false_alarms) = judged(0);
     assert!(false_alarms > 0.5, "without copies: {false_alarms} false");
 }
+
+#[test]
+fn score_into_a_closed_pipe_stops_quietly() {
+    use std::process::Stdio;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rows = normal_traces(300, 5);
+    let csv = |r: ndarray::ArrayView2<f32>| -> String {
+        r.outer_iter().map(|r| r.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(",") + "\n").collect()
+    };
+    let (train, data) = (dir.path().join("train.csv"), dir.path().join("long.csv"));
+    std::fs::write(&train, csv(rows.view())).expect("write");
+    // Far more output than a pipe buffers, so the writes must meet the closed end.
+    std::fs::write(&data, csv(rows.view()).repeat(20)).expect("write");
+    let model = dir.path().join("trace.model");
+    let out = expectd().args(["train", "trace", "--data"]).arg(&train).arg("--out").arg(&model).output().expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // As `expectd score ... | head -0`: the reader is gone before the first line.
+    let mut child = expectd()
+        .args(["score", "--csv", "--model"])
+        .arg(&model)
+        .arg("--data")
+        .arg(&data)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawns");
+    drop(child.stdout.take());
+    let out = child.wait_with_output().expect("exits");
+    assert!(out.status.success(), "exit {:?}: {}", out.status, String::from_utf8_lossy(&out.stderr));
+    assert!(out.stderr.is_empty(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+}

@@ -29,6 +29,18 @@ impl FrameSet {
     }
 }
 
+/// A position given as a fraction of the image's width or height (0 one edge, 1 the other), as
+/// `labels.csv` and `filter`'s `output.csv` give it, in a model's pixels along an axis of
+/// `pixels` (pixel centres at 0, 1, …, pixels − 1): the same place whatever the frames' size.
+pub fn fraction_to_pixel(fraction: f32, pixels: usize) -> f32 {
+    (fraction * pixels as f32 - 0.5).clamp(0.0, pixels as f32 - 1.0)
+}
+
+/// The inverse of [`fraction_to_pixel`].
+pub fn pixel_to_fraction(pixel: f32, pixels: usize) -> f32 {
+    (pixel + 0.5) / pixels as f32
+}
+
 /// Loads `dir` (either a data folder holding `frames/`, or a folder of images itself), resizing
 /// each image to `shape`. `columns` names the label columns to read, in order; required ones
 /// missing from the header are an error, optional ones (suffix `?`) become NaN.

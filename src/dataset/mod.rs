@@ -4,7 +4,7 @@ mod frames;
 mod images;
 mod table;
 
-pub use frames::{load_frames, FrameSet, Sequence};
+pub use frames::{fraction_to_pixel, load_frames, pixel_to_fraction, FrameSet, Sequence};
 pub use images::{decode_image, image_to_input, ImageLimits};
 pub use table::{parse_table, read_table, Table, TableLayout};
 

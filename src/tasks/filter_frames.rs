@@ -5,7 +5,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use crate::dataset::load_frames;
+use crate::dataset::{load_frames, pixel_to_fraction};
 use crate::filter::{step, Model, Readout, Role, RoleState, StepResult, TaskOutput};
 use crate::report::{write_grey_png, OutputError};
 use crate::tasks::TaskError;
@@ -19,7 +19,9 @@ pub struct FilterArgs {
     /// folder holding `frames/`.
     #[arg(long)]
     pub frames: PathBuf,
-    /// Where to write the pictures and `output.csv`.
+    /// Where to write the pictures and `output.csv` (one row per frame; a position model's
+    /// coordinates as fractions of the frame's width or height, 0 one edge, 1 the other, as
+    /// `labels.csv` takes them, so the two compare directly whatever the frames' size).
     #[arg(long)]
     pub out: PathBuf,
     /// How many screen pixels each input pixel becomes.
@@ -145,8 +147,12 @@ fn write_row(csv: &mut String, file: &str, sequence: &str, model: &Model, result
     let mut fields = vec![quoted(file), quoted(sequence)];
     match &result.output {
         TaskOutput::Position { values, fit_errors, .. } => {
-            for (v, e) in values.iter().zip(fit_errors) {
-                fields.push(v.to_string());
+            let axes = match model.task().map(|t| &t.readout) {
+                Some(Readout::Gaussian { axes }) => axes.as_slice(),
+                _ => &[],
+            };
+            for ((v, e), axis) in values.iter().zip(fit_errors).zip(axes) {
+                fields.push(pixel_to_fraction(*v, axis.pixels).to_string());
                 fields.push(e.to_string());
             }
         }

@@ -8,7 +8,7 @@ use super::eval::{score, Counts, Scored};
 use super::scene::{Hand, SIDE};
 use super::track::Method;
 use super::train::{build_model, train_task, Examples};
-use crate::dataset::{load_frames, FrameSet};
+use crate::dataset::{fraction_to_pixel, load_frames, FrameSet};
 use crate::filter::{InputRange, Model, Shape};
 use crate::tasks::TaskError;
 
@@ -17,11 +17,6 @@ pub struct Labelled {
     pub frames: Vec<Vec<f32>>,
     pub target: Vec<(f32, f32)>,
     pub other: Vec<Option<(f32, f32)>>,
-}
-
-/// A fraction of the width or height as a pixel coordinate (pixel centres at whole numbers).
-fn to_pixels(fraction: f32) -> f32 {
-    (fraction * SIDE as f32 - 0.5).clamp(0.0, SIDE as f32 - 1.0)
 }
 
 /// Loads `dir` as 48×48 inputs in [0, 1]. With `raw`, frames are camera images and are turned
@@ -44,8 +39,11 @@ pub fn load(dir: &Path, raw: bool) -> Result<Vec<Labelled>, TaskError> {
             match parsed {
                 Some(l) => {
                     run.frames.push(input);
-                    run.target.push((to_pixels(l[0]), to_pixels(l[1])));
-                    run.other.push((l[2].is_finite() && l[3].is_finite()).then(|| (to_pixels(l[2]), to_pixels(l[3]))));
+                    run.target.push((fraction_to_pixel(l[0], SIDE), fraction_to_pixel(l[1], SIDE)));
+                    run.other.push(
+                        (l[2].is_finite() && l[3].is_finite())
+                            .then(|| (fraction_to_pixel(l[2], SIDE), fraction_to_pixel(l[3], SIDE))),
+                    );
                 }
                 None => push_run(&mut runs, &mut run),
             }

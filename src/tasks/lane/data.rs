@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use super::road::{COLS, ROWS};
-use crate::dataset::{load_frames, DatasetError};
+use crate::dataset::{fraction_to_pixel, load_frames, DatasetError};
 use crate::filter::{InputRange, ModelError, Shape};
 
 /// Consecutive frames of one drive. A label is the marking's column in row 20, in pixels of the
@@ -32,11 +32,6 @@ pub fn shape() -> Result<Shape, ModelError> {
     Shape::new(ROWS, COLS)
 }
 
-/// A label given as a fraction of the image width (0 left edge, 1 right edge), in pixels.
-pub fn fraction_to_pixels(x: f32) -> f32 {
-    (x * COLS as f32 - 0.5).clamp(0.0, COLS as f32 - 1.0)
-}
-
 /// Loads a user folder (`frames/`, `labels.csv` with column `x`) as one sequence per folder.
 /// Labels that are missing or not finite leave the frame unlabelled.
 pub fn load(dir: &Path) -> Result<Vec<LaneSequence>, DatasetError> {
@@ -50,7 +45,7 @@ pub fn load(dir: &Path) -> Result<Vec<LaneSequence>, DatasetError> {
             labels: s
                 .labels
                 .into_iter()
-                .map(|l| l.and_then(|v| v.first().copied()).filter(|x| x.is_finite()).map(fraction_to_pixels))
+                .map(|l| l.and_then(|v| v.first().copied()).filter(|x| x.is_finite()).map(|x| fraction_to_pixel(x, COLS)))
                 .collect(),
         })
         .collect();

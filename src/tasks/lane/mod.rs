@@ -74,6 +74,11 @@ pub struct TrainArgs {
     pub out: PathBuf,
     #[arg(long, value_enum, default_value_t = SurpriseRule::TwoFrames)]
     pub surprise: SurpriseRule,
+    /// How strongly unexpected pixels are pulled toward the background: each moves
+    /// min(1, gain × its surprise) of the way. 0 makes the baseline `eval lane` compares with
+    /// (the same training, every frame passed unchanged).
+    #[arg(long, default_value_t = train::GAIN, allow_hyphen_values = true)]
+    pub gain: f32,
 }
 
 fn comparison_json(c: &Comparison) -> serde_json::Value {
@@ -188,11 +193,15 @@ fn eval_user(train_dir: &std::path::Path, test_dir: &std::path::Path, args: &Eva
 }
 
 pub fn train(args: &TrainArgs) -> Result<(), TaskError> {
+    if !(args.gain.is_finite() && args.gain >= 0.0) {
+        return Err(TaskError::argument("--gain", "finite and at least 0"));
+    }
     let (train_set, valid) = match &args.data {
         Some(dir) => data::split_for_validation(data::load(dir)?),
         None => generated_training(args.seed, Size::FULL),
     };
-    let trained = train::train(&train_set, &valid, &args.surprise.recipe(), args.seed)?;
+    let recipe = train::Recipe { gain: args.gain, ..args.surprise.recipe() };
+    let trained = train::train(&train_set, &valid, &recipe, args.seed)?;
     crate::modelfile::save(&ModelFile { kind: ModelKind::Lane, model: trained.model }, &args.out)?;
     eprintln!("wrote {} (validation MAE by round {:?})", args.out.display(), trained.validation_mae);
     Ok(())
