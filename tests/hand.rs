@@ -281,3 +281,42 @@ fn user_frames_train_and_score() {
     assert!(none.right >= 60, "a simple test sequence is mostly found: {none:?}");
     assert!(user::run(train_dir.path(), test_dir.path().join("missing").as_path(), Hand::Right, false, 1, 1).is_err());
 }
+
+#[test]
+fn both_hands_labelled_train_the_served_pair_and_score_it_beside_the_one_hand_methods() {
+    let (train_dir, test_dir) = (tempfile::tempdir().expect("tempdir"), tempfile::tempdir().expect("tempdir"));
+    let (mut frames, mut right, mut left) = (Vec::new(), Vec::new(), Vec::new());
+    for (k, motion) in [Motion::Only(Hand::Right), Motion::Only(Hand::Left), Motion::Everything].into_iter().enumerate() {
+        let seq = generate(motion, 150, 60 + k as u64);
+        frames.extend(seq.frames.clone());
+        right.extend_from_slice(&seq.right);
+        left.extend_from_slice(&seq.left);
+    }
+    write_user_data(train_dir.path(), &frames, &right, Some(&left));
+    let test = generate(Motion::Everything, 80, 78);
+    write_user_data(test_dir.path(), &test.frames, &test.right, Some(&test.left));
+
+    // `train hand --data DIR --hand both`: the served pair, named as the built-in one.
+    let pair = user::train_model(train_dir.path(), None, Hand::Right, false, 1, 20).expect("trains");
+    assert_eq!(pair.name(), "hands");
+    assert!(matches!(pair.role(), Role::Pair(_)));
+    let one = user::train_model(train_dir.path(), Some(Hand::Left), Hand::Right, false, 1, 20).expect("trains");
+    assert!(matches!(one.role(), Role::Saliency(_)));
+    // The left hand's network learnt from other_x,other_y: its whole-frame fit finds the left hand.
+    let none_left = score(&one, Method::None, &Scored::synthetic(&test, Hand::Left), Hand::Left).expect("scores").0;
+    assert!(none_left.left > none_left.right, "trained on the other hand's labels, it follows it: {none_left:?}");
+
+    let report = user::run(train_dir.path(), test_dir.path(), Hand::Right, false, 1, 20).expect("runs");
+    assert_eq!(report.pair_runs, 1);
+    for hand in ["left", "right"] {
+        for method in ["none", "heuristics", "expectation", "expectation_heuristics", "expectation_both_hands"] {
+            let c = report.counts.get(&(method, hand)).unwrap_or_else(|| panic!("{method} {hand} scored"));
+            assert_eq!(c.frames(), 80, "{method} {hand}");
+        }
+    }
+    // Without the other hand's labels, only the labelled hand is scored.
+    write_user_data(test_dir.path(), &test.frames, &test.right, None);
+    let report = user::run(train_dir.path(), test_dir.path(), Hand::Right, false, 1, 20).expect("runs");
+    assert_eq!(report.pair_runs, 0);
+    assert!(report.counts.keys().all(|(_, hand)| *hand == "right"));
+}

@@ -55,7 +55,8 @@ pub struct EvalArgs {
     /// User data to test on (`labels.csv` may add `other_x,other_y`); needs `--train`.
     #[arg(long, requires = "train")]
     pub test: Option<PathBuf>,
-    /// Which hand the user's `x,y` labels follow (for the L/R counts).
+    /// Which hand the user's `x,y` labels follow (`other_x,other_y` the other's); with both
+    /// labelled in both folders, both hands are scored and the served pair too.
     #[arg(long, default_value = "right")]
     pub hand: String,
     /// The user's frames are camera images: difference consecutive frames first.
@@ -81,6 +82,21 @@ pub struct TrainArgs {
     /// right hand's network first, so `x` and `y` are the right hand's and `partner` the left's).
     #[arg(long, default_value = "right")]
     pub hand: String,
+    /// Train on a user's labelled frames instead of generated scenes: `frames/` (PNG/JPEG, any
+    /// size, resized to 48×48; a sub-folder per sequence) and `labels.csv` with
+    /// `frame,x,y[,other_x,other_y]`, positions as fractions of the width and height (`--hand
+    /// both` needs the other hand's too).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Which hand `labels.csv`'s `x,y` follow (`other_x,other_y` are the other's).
+    #[arg(long, default_value = "right", requires = "data")]
+    pub label_hand: String,
+    /// The frames are camera images: each is replaced by its difference from the one before, as
+    /// the model sees them (the server's frames must then be such differences too).
+    #[arg(long, requires = "data")]
+    pub raw: bool,
+    #[arg(long, default_value_t = TrainSize::FULL.max_epochs)]
+    pub epochs: usize,
 }
 
 fn parse_hand(name: &str) -> Result<Hand, TaskError> {
@@ -91,6 +107,8 @@ pub fn eval(args: &EvalArgs) -> Result<(), TaskError> {
     if let (Some(train), Some(test)) = (&args.train, &args.test) {
         let hand = parse_hand(&args.hand)?;
         let report = user::run(train, test, hand, args.raw, args.seed, args.epochs.max(1))?;
+        // Both hands when the other one is labelled too (and so the served pair was scored).
+        let hands: &[Hand] = if report.pair_runs > 0 { &Hand::BOTH } else { std::slice::from_ref(&hand) };
         if args.json {
             print_json(&json!({
                 "task": "hand",
@@ -98,18 +116,27 @@ pub fn eval(args: &EvalArgs) -> Result<(), TaskError> {
                 "test": test.display().to_string(),
                 "target": hand.name(),
                 "test_runs": report.test_runs,
+                "pair_runs": report.pair_runs,
                 "distance_rule": distance_rule(),
-                "methods": methods_json(&report.counts, &[hand]),
+                "methods": methods_json(&report.counts, hands),
             }));
         } else {
             println!(
-                "hand tracking on {} (trained on {}), target {} hand: {}",
+                "hand tracking on {} (trained on {}), x,y label the {} hand: {}",
                 test.display(),
                 train.display(),
                 hand.name(),
                 distance_rule()
             );
-            print_counts(&report.counts, &[hand]);
+            if report.pair_runs == 0 {
+                println!("(no other_x,other_y labels in both folders: the other hand and the served pair are not scored)");
+            } else {
+                println!(
+                    "(the other hand and both hands at once on the {} of {} test runs labelled with both hands)",
+                    report.pair_runs, report.test_runs
+                );
+            }
+            print_counts(&report.counts, hands);
         }
         return Ok(());
     }
@@ -131,12 +158,22 @@ pub fn eval(args: &EvalArgs) -> Result<(), TaskError> {
 }
 
 pub fn train(args: &TrainArgs) -> Result<(), TaskError> {
-    let (model, tracks) = if args.hand == "both" {
-        (train::synthetic_pair("hands", TrainSize::FULL, args.seed)?, "both hands, the right one first".to_string())
-    } else {
-        let hand = parse_hand(&args.hand)?;
-        let (_, input, role) = train::synthetic_model(hand, TrainSize::FULL, args.seed)?.into_parts();
-        (Model::new("hand", input, role)?, format!("the {} hand", hand.name()))
+    let which = if args.hand == "both" { None } else { Some(parse_hand(&args.hand)?) };
+    let tracks = which.map_or("both hands, the right one first".to_string(), |h| format!("the {} hand", h.name()));
+    if let Some(dir) = &args.data {
+        let labels = parse_hand(&args.label_hand)?;
+        let model = user::train_model(dir, which, labels, args.raw, args.seed, args.epochs.max(1))?;
+        crate::modelfile::save(&ModelFile { kind: ModelKind::Hand, model }, &args.out)?;
+        eprintln!("wrote {} (tracks {tracks}, trained on {})", args.out.display(), dir.display());
+        return Ok(());
+    }
+    let size = TrainSize { max_epochs: args.epochs.max(1), ..TrainSize::FULL };
+    let model = match which {
+        None => train::synthetic_pair("hands", size, args.seed)?,
+        Some(hand) => {
+            let (_, input, role) = train::synthetic_model(hand, size, args.seed)?.into_parts();
+            Model::new("hand", input, role)?
+        }
     };
     crate::modelfile::save(&ModelFile { kind: ModelKind::Hand, model }, &args.out)?;
     eprintln!("wrote {} (tracks {tracks})", args.out.display());

@@ -4,9 +4,9 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use super::eval::{score, Counts, Scored};
+use super::eval::{judge, score, Counts, Row, Scored};
 use super::scene::{Hand, SIDE};
-use super::track::Method;
+use super::track::{pair_model, track_both, Method};
 use super::train::{build_model, train_task, Examples};
 use crate::dataset::{fraction_to_pixel, load_frames, FrameSet};
 use crate::filter::{InputRange, Model, Shape};
@@ -60,43 +60,144 @@ fn push_run(runs: &mut Vec<Labelled>, run: &mut Labelled) {
     }
 }
 
-/// Trains on `train`'s labelled frames (calibrating the fit error on its last fifth), scores
-/// each method on `test`'s runs for the user's target `hand`. One network, so the expectation
-/// methods track that hand alone (both hands at once needs both hands' labels to train on).
+/// One hand's labelled frames in `runs`: the target's (`own`), or the other hand's where known.
+fn examples_of(runs: &[Labelled], own: bool) -> (Vec<Vec<f32>>, Vec<(f32, f32)>) {
+    let (mut rows, mut positions) = (Vec::new(), Vec::new());
+    for run in runs {
+        for (t, frame) in run.frames.iter().enumerate() {
+            let at = if own { Some(run.target[t]) } else { run.other[t] };
+            if let Some(p) = at {
+                rows.push(frame.clone());
+                positions.push(p);
+            }
+        }
+    }
+    (rows, positions)
+}
+
+/// Trains one hand's served model on `runs` (the target hand's labels with `own`, else the
+/// other hand's): the generated recipe's network and masked copies, the fit error calibrated
+/// on the last fifth of those frames.
+fn train_one(runs: &[Labelled], own: bool, hand: Hand, seed: u64, max_epochs: usize, dir: &Path) -> Result<Model, TaskError> {
+    let (rows, positions) = examples_of(runs, own);
+    if rows.len() < MIN_FRAMES {
+        let column = if own { "x,y" } else { "other_x,other_y" };
+        let what = format!("frames labelled with the {} hand's {column} in {}", hand.name(), dir.display());
+        return Err(TaskError::TooFew { what, need: MIN_FRAMES, got: rows.len() });
+    }
+    let clean: Vec<Vec<f32>> = rows[rows.len() * 4 / 5..].to_vec();
+    let task = train_task(&Examples::from_rows(rows, positions)?, max_epochs, seed)?;
+    build_model(&format!("hand-{}", hand.name()), task, clean)
+}
+
+/// The other hand.
+fn opposite(hand: Hand) -> Hand {
+    match hand {
+        Hand::Left => Hand::Right,
+        Hand::Right => Hand::Left,
+    }
+}
+
+/// Both hands' models, `[left, right]`: `x,y` label `hand`, `other_x,other_y` the other one.
+fn train_both(runs: &[Labelled], hand: Hand, seed: u64, max_epochs: usize, dir: &Path) -> Result<[Model; 2], TaskError> {
+    let own = train_one(runs, true, hand, seed, max_epochs, dir)?;
+    let other = train_one(runs, false, opposite(hand), seed, max_epochs, dir)?;
+    Ok(match hand {
+        Hand::Left => [own, other],
+        Hand::Right => [other, own],
+    })
+}
+
+/// `expectd train hand --data DIR`: the model that follows `hand` (`None`: both at once, the
+/// served pair named `hands`, right hand first) trained on a user's labelled frames.
+pub fn train_model(
+    dir: &Path,
+    hand: Option<Hand>,
+    target: Hand,
+    raw: bool,
+    seed: u64,
+    max_epochs: usize,
+) -> Result<Model, TaskError> {
+    let runs = load(dir, raw)?;
+    match hand {
+        Some(h) => {
+            let model = train_one(&runs, h == target, h, seed, max_epochs, dir)?;
+            let (_, input, role) = model.into_parts();
+            Ok(Model::new("hand", input, role)?)
+        }
+        None => {
+            let [left, right] = train_both(&runs, target, seed, max_epochs, dir)?;
+            Ok(pair_model("hands", &right, &left)?)
+        }
+    }
+}
+
+/// Trains on `train`'s labelled frames and scores each method on `test`'s runs for the user's
+/// target `hand`. When both folders label the other hand too (`other_x,other_y`), the other
+/// hand is scored the same way, and both hands at once through the served pair, on the test
+/// runs whose every frame has both labels.
 pub fn run(train: &Path, test: &Path, hand: Hand, raw: bool, seed: u64, max_epochs: usize) -> Result<UserReport, TaskError> {
     let train_runs = load(train, raw)?;
     let test_runs = load(test, raw)?;
-    let (mut rows, mut positions) = (Vec::new(), Vec::new());
-    for run in &train_runs {
-        rows.extend(run.frames.iter().cloned());
-        positions.extend_from_slice(&run.target);
-    }
-    if rows.len() < 10 {
-        let what = format!("labelled frames in {}", train.display());
-        return Err(TaskError::TooFew { what, need: 10, got: rows.len() });
-    }
     if test_runs.is_empty() {
         let what = format!("runs of two or more labelled frames in {}", test.display());
         return Err(TaskError::TooFew { what, need: 1, got: 0 });
     }
-    let clean: Vec<Vec<f32>> = rows[rows.len() * 4 / 5..].to_vec();
-    let task = train_task(&Examples::from_rows(rows, positions)?, max_epochs, seed)?;
-    let model = build_model(&format!("hand-{}", hand.name()), task, clean)?;
+    let own = |r: &Labelled| -> Vec<Option<(f32, f32)>> { r.target.iter().map(|&p| Some(p)).collect() };
+    let targets: Vec<Scored> =
+        test_runs.iter().map(|r| Scored { frames: &r.frames, target: r.target.clone(), other: r.other.clone() }).collect();
+    // The runs with both hands known on every frame, seen from the other hand.
+    let both: Vec<(usize, Scored)> = test_runs
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| r.other.iter().all(Option::is_some))
+        .map(|(i, r)| (i, Scored { frames: &r.frames, target: r.other.iter().flatten().copied().collect(), other: own(r) }))
+        .collect();
     let mut counts = BTreeMap::new();
-    for method in Method::ALL {
-        let mut total = Counts::default();
-        for run in &test_runs {
-            let data = Scored { frames: &run.frames, target: run.target.clone(), other: run.other.clone() };
-            let (c, _) = score(&model, method, &data, hand)?;
-            total.merge(&c);
+    let mut score_all = |model: &Model, hand: Hand, runs: &mut dyn Iterator<Item = &Scored>| -> Result<(), TaskError> {
+        let runs: Vec<&Scored> = runs.collect();
+        for method in Method::ALL {
+            let mut total = Counts::default();
+            for data in &runs {
+                total.merge(&score(model, method, data, hand)?.0);
+            }
+            counts.insert((method.name(), hand.name()), total);
         }
-        counts.insert((method.name(), hand.name()), total);
+        Ok(())
+    };
+    if both.is_empty() || examples_of(&train_runs, false).0.len() < MIN_FRAMES {
+        let model = train_one(&train_runs, true, hand, seed, max_epochs, train)?;
+        score_all(&model, hand, &mut targets.iter())?;
+        return Ok(UserReport { counts, test_runs: test_runs.len(), pair_runs: 0 });
     }
-    Ok(UserReport { model, counts, test_runs: test_runs.len() })
+    let [left, right] = train_both(&train_runs, hand, seed, max_epochs, train)?;
+    let of = |h: Hand| if h == Hand::Right { &right } else { &left };
+    let other = opposite(hand);
+    score_all(of(hand), hand, &mut targets.iter())?;
+    score_all(of(other), other, &mut both.iter().map(|(_, s)| s))?;
+    let pair = pair_model("hands", &right, &left)?;
+    let joint = Row { method: Method::Expectation, joint: true }.name();
+    for (i, seen_from_other) in &both {
+        let seen_from_target = &targets[*i];
+        let [on_left, on_right] = match hand {
+            Hand::Left => [seen_from_target, seen_from_other],
+            Hand::Right => [seen_from_other, seen_from_target],
+        };
+        let estimates = track_both(&pair, seen_from_target.frames, [on_left.target[0], on_right.target[0]])?;
+        for (h, data, e) in [(Hand::Left, on_left, &estimates[0]), (Hand::Right, on_right, &estimates[1])] {
+            counts.entry((joint, h.name())).or_default().merge(&judge(of(h), e, data, h).0);
+        }
+    }
+    Ok(UserReport { counts, test_runs: test_runs.len(), pair_runs: both.len() })
 }
 
+/// Fewer labelled frames than this cannot train a hand's network.
+const MIN_FRAMES: usize = 10;
+
 pub struct UserReport {
-    pub model: Model,
     pub counts: BTreeMap<(&'static str, &'static str), Counts>,
     pub test_runs: usize,
+    /// Test runs with both hands labelled on every frame: what the served pair was scored on
+    /// (0: the other hand is not labelled, in the training or the test folder).
+    pub pair_runs: usize,
 }
