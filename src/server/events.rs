@@ -1,7 +1,8 @@
 //! Server-Sent Events: what happens to the streams, for pages that watch them.
 //!
 //! - `GET /v1/streams/{stream}/events`: one `step` event per stepped frame of that stream (seq,
-//!   gap, task output, fault score, statistic, alarm; a one-row model's arrays too, to plot),
+//!   gap, task output without a position's `units`, fault score, statistic, alarm; a one-row
+//!   model's arrays too, to plot),
 //!   then `deleted` or `evicted` when it goes.
 //! - `GET /v1/events`: `created`, `stepped`, `deleted`, `evicted` for the overview; `stepped` is
 //!   coalesced by a flusher to one per stream per [`FLUSH_EVERY`].
@@ -330,7 +331,7 @@ impl<'a> StepEvent<'a> {
             stream: id.as_str(),
             seq: processed.seq,
             gap: processed.gap,
-            output: OutputWire::of(model, result),
+            output: OutputWire::of(model, result).without_units(),
             fault_score: result.fault_score,
             statistic,
             alarm: result.fault_score >= FAULT_ALARM_SCORE,

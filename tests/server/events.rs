@@ -126,6 +126,14 @@ async fn a_streams_events_come_in_step_order_with_what_the_reply_said() {
     assert!(events.next_within(Duration::from_secs(2)).await.is_none(), "the stream's events end with it");
     let deleted = overview.next().await;
     assert_eq!((deleted.event.as_str(), deleted.data["stream"].as_str()), ("deleted", Some("s")));
+    // A position's output comes without its units: the reply's output less `units`.
+    assert_eq!(server.frame("lane1", "lane", None, &vec![0.0; 960]).await.status, StatusCode::OK);
+    let mut lane = Events::open(server.addr, "/v1/streams/lane1/events", &[]).await;
+    let reply = server.frame("lane1", "lane", None, &vec![0.1; 960]).await.json();
+    let e = lane.next().await;
+    let mut expected = reply["output"].clone();
+    assert!(expected.as_object_mut().and_then(|o| o.remove("units")).is_some(), "the reply has units");
+    assert_eq!(e.data["output"], expected);
     server.stop().await.expect("a clean stop with subscribers open");
 }
 

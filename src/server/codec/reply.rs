@@ -133,6 +133,8 @@ pub struct OutputWire<'a> {
     output: &'a TaskOutput,
     track: Option<Track>,
     partner: Option<Box<OutputWire<'a>>>,
+    /// A position's output units (the readout's raw activations): in replies, not in events.
+    units: bool,
 }
 
 impl<'a> OutputWire<'a> {
@@ -147,13 +149,24 @@ impl<'a> OutputWire<'a> {
                     output: &p.partner.output,
                     track: p.partner.track,
                     partner: None,
+                    units: true,
                 };
                 (&[], p.track, Some(Box::new(partner)))
             }
             (_, RoleOutput::Saliency { track }) => (&[], *track, None),
             (Role::Deemphasize(_) | Role::Observe(_) | Role::Saliency(_) | Role::Pair(_), _) => (&[], None, None),
         };
-        OutputWire { readout, fault_types, output: &result.output, track, partner }
+        OutputWire { readout, fault_types, output: &result.output, track, partner, units: true }
+    }
+
+    /// The same without a position's `units`, the largest part of an output and one a watcher
+    /// does not draw: a step event is built for every frame while someone watches.
+    pub fn without_units(mut self) -> Self {
+        self.units = false;
+        if let Some(p) = &mut self.partner {
+            p.units = false;
+        }
+        self
     }
 }
 
@@ -186,7 +199,9 @@ impl Serialize for OutputWire<'_> {
                     }
                 }
                 map.serialize_entry("fit_errors", fit_errors)?;
-                map.serialize_entry("units", units)?;
+                if self.units {
+                    map.serialize_entry("units", units)?;
+                }
                 if let Some(t) = self.track {
                     map.serialize_entry("track", &TrackWire { x: t.x, y: t.y, radius: t.radius })?;
                 }
