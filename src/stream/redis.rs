@@ -18,11 +18,12 @@
 //! - Every round trip is bounded by [`ROUND_TRIP_TIMEOUT`]; a failed one steps nothing and is
 //!   [`StreamError::StateUnavailable`].
 
-use std::collections::HashMap;
 use std::future::Future;
+use std::num::NonZeroUsize;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use lru::LruCache;
 use redis::aio::{ConnectionManager, ConnectionManagerConfig};
 use redis::{Client, RedisError, Script, Value};
 
@@ -94,7 +95,8 @@ struct Shared {
     connection: ConnectionManager,
     script: Script,
     config: RedisConfig,
-    cache: Mutex<HashMap<StreamId, Cached>>,
+    /// Least recently used out first when full.
+    cache: Mutex<LruCache<StreamId, Cached>>,
     observer: Arc<dyn Observer>,
     /// The runtime the connection lives on: step threads block on it for their round trips.
     runtime: tokio::runtime::Handle,
@@ -141,12 +143,13 @@ impl RedisState {
             .set_number_of_retries(1)
             .set_max_delay(Duration::from_millis(200));
         let connection = ConnectionManager::new_lazy_with_config(client, manager)?;
+        let capacity = NonZeroUsize::new(config.max_cached).unwrap_or(NonZeroUsize::MIN);
         Ok(RedisState {
             shared: Arc::new(Shared {
                 connection,
                 script: Script::new(COMPARE_AND_SET),
                 config,
-                cache: Mutex::new(HashMap::new()),
+                cache: Mutex::new(LruCache::new(capacity)),
                 observer,
                 runtime: tokio::runtime::Handle::current(),
             }),
@@ -239,15 +242,10 @@ impl RedisState {
         }
     }
 
+    /// A cached stream is only a saved read, never the truth: the least recently stepped one
+    /// makes room when the cache is full.
     fn remember(&self, id: &StreamId, cached: Cached) {
-        let mut cache = lock(&self.shared.cache);
-        if cache.len() >= self.shared.config.max_cached && !cache.contains_key(id) {
-            // Any entry: a cached stream is only a saved read, never the truth.
-            if let Some(other) = cache.keys().next().cloned() {
-                cache.remove(&other);
-            }
-        }
-        cache.insert(id.clone(), cached);
+        lock(&self.shared.cache).put(id.clone(), cached);
     }
 
     /// [`RedisState::submit_async`] from a step thread (not an async worker).
@@ -276,7 +274,7 @@ impl RedisState {
         catalog: &Catalog,
     ) -> Result<Processed, StreamError> {
         // Taken out while this frame works on it: a second frame of the stream here reads Redis.
-        let taken = lock(&self.shared.cache).remove(id);
+        let taken = lock(&self.shared.cache).pop(id);
         let mut view = match taken {
             Some(cached) => Some(cached),
             None => self.read(id).await?.map(|(at, rec)| self.decode(id, &at, &rec, catalog)).transpose()?,
@@ -328,7 +326,7 @@ impl RedisState {
     /// The model stream `id` is bound to, if it exists (from the cache when this replica has it:
     /// the frame's own round trip then checks it).
     pub fn model_of(&self, id: &StreamId, catalog: &Catalog) -> Result<Option<Arc<CatalogModel>>, StreamError> {
-        if let Some(cached) = lock(&self.shared.cache).get(id) {
+        if let Some(cached) = lock(&self.shared.cache).peek(id) {
             return Ok(Some(cached.stream.model.clone()));
         }
         self.shared.runtime.block_on(async {
@@ -357,7 +355,7 @@ impl RedisState {
     /// Removes the stream's key (every replica's next frame of it finds it gone); `false` when
     /// there was none.
     pub async fn delete(&self, id: &StreamId) -> Result<bool, StreamError> {
-        lock(&self.shared.cache).remove(id);
+        lock(&self.shared.cache).pop(id);
         let mut c = self.shared.connection.clone();
         let k = key(id);
         let removed: u64 = self.round_trip(async move { redis::cmd("DEL").arg(k).query_async(&mut c).await }).await?;

@@ -329,3 +329,30 @@ async fn idle_ttl_is_the_keys_expiry_refreshed_by_each_frame() {
     tokio::time::sleep(Duration::from_millis(1000)).await;
     assert_eq!(b.get("/v1/streams/ttl").await.status, StatusCode::NOT_FOUND, "expired a second after its last frame");
 }
+
+/// Redis round trips a replica has made, from its metrics.
+async fn round_trips(server: &Http) -> u64 {
+    let text = server.get("/metrics").await.body;
+    let text = String::from_utf8_lossy(&text);
+    let line = text.lines().find(|l| l.starts_with("expectd_state_round_trip_seconds_count")).expect("the round-trip histogram");
+    line.rsplit(' ').next().and_then(|v| v.parse().ok()).expect("a count")
+}
+
+#[tokio::test]
+async fn a_full_replica_cache_lets_the_least_recently_stepped_stream_go() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let redis = RedisProcess::start(dir.path(), false);
+    let a = ServerProcess::start(&["--state", &redis.url(), "--max-streams", "4"]).await;
+    for (i, k) in [1, 2, 3, 4, 1, 2, 3, 5].into_iter().enumerate() {
+        assert_eq!(post(&a, &format!("s{k}"), &body(k, i, None)).await.status, StatusCode::OK);
+    }
+    // s4 was the least recently stepped when s5 came: the others are still cached, one round
+    // trip a frame (the compare-and-set); s4 needs its record read first.
+    let before = round_trips(&a).await;
+    for k in [1, 2, 3, 5] {
+        assert_eq!(post(&a, &format!("s{k}"), &body(k, 9, None)).await.status, StatusCode::OK);
+    }
+    assert_eq!(round_trips(&a).await - before, 4, "a cached stream costs one round trip");
+    assert_eq!(post(&a, "s4", &body(4, 9, None)).await.status, StatusCode::OK);
+    assert_eq!(round_trips(&a).await - before, 6, "an evicted one is read again");
+}
