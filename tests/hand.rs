@@ -320,3 +320,27 @@ fn both_hands_labelled_train_the_served_pair_and_score_it_beside_the_one_hand_me
     assert_eq!(report.pair_runs, 0);
     assert!(report.counts.keys().all(|(_, hand)| *hand == "right"));
 }
+
+#[test]
+fn the_second_generator_is_seeded_and_its_labels_are_on_the_hands() {
+    use expectd::tasks::hand::video::{self, SIZE};
+    let take = video::generate(40, 3);
+    assert_eq!(take.frames, video::generate(40, 3).frames, "the same seed gives the same take");
+    assert_ne!(take.frames, video::generate(40, 4).frames);
+    // Each label sits on a bright hand: brighter than the frame's median.
+    for (t, frame) in take.frames.iter().enumerate() {
+        let mut sorted = frame.clone();
+        sorted.sort_by(f32::total_cmp);
+        let median = sorted[sorted.len() / 2];
+        for (x, y) in [take.right[t], take.left[t]] {
+            let at = frame[y.round() as usize * SIZE + x.round() as usize];
+            assert!(at > median + 0.2, "frame {t}: {at} at the hand ({x}, {y}), median {median}");
+        }
+    }
+    // Written as a user's folder, the user path reads both hands back (in 48×48 pixels).
+    let dir = tempfile::tempdir().expect("tempdir");
+    video::write_folder(dir.path(), &[take]).expect("writes");
+    let runs = user::load(dir.path(), true).expect("loads");
+    assert_eq!((runs.len(), runs[0].frames.len()), (1, 39), "--raw differences drop the first frame");
+    assert!(runs[0].other.iter().all(Option::is_some), "both hands labelled");
+}

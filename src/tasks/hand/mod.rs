@@ -15,12 +15,14 @@
 //! - [`track`]: the four methods of Table 1, one hand at a time or both hands at once.
 //! - [`eval`]: the distance rule, counts and reports (`expectd eval hand`).
 //! - [`user`]: the same on users' labelled frames.
+//! - [`video`]: a second, independently written person generator (camera frames) for development.
 
 pub mod eval;
 pub mod scene;
 pub mod track;
 pub mod train;
 pub mod user;
+pub mod video;
 
 use std::path::PathBuf;
 
