@@ -209,3 +209,19 @@ fn score_into_a_closed_pipe_stops_quietly() {
     assert!(out.status.success(), "exit {:?}: {}", out.status, String::from_utf8_lossy(&out.stderr));
     assert!(out.stderr.is_empty(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
 }
+
+#[test]
+fn validation_is_refused_for_an_unlabelled_file() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = dir.path().join("stream.csv");
+    std::fs::write(&data, "1,2,3\n2,3,4\n3,4,5\n4,5,6\n").expect("write");
+    let out = expectd()
+        .args(["train", "trace", "--validation", "0.2", "--data"])
+        .arg(&data)
+        .arg("--out")
+        .arg(dir.path().join("m.model"))
+        .output()
+        .expect("runs");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--validation"), "{}", String::from_utf8_lossy(&out.stderr));
+}

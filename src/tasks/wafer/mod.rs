@@ -238,8 +238,12 @@ pub struct TraceTrainArgs {
     /// point that flags none of them, never stricter than argmax.
     #[arg(long, default_value_t = LABELLED_FALSE_ALARM)]
     pub false_alarm: f32,
-    #[arg(long, default_value_t = VALIDATION_SHARE)]
-    pub validation: f32,
+    /// With labels: the share of the rows, the last ones, held out from training to set the
+    /// detector's operating point (0, or 0.05 to 0.5; default 0.2). 0 holds out nothing and
+    /// keeps the argmax rule. Without labels it is refused: the fault score is calibrated on a
+    /// held-out part the training chooses itself.
+    #[arg(long)]
+    pub validation: Option<f32>,
     #[command(flatten)]
     pub nets: NetArgs,
 }
@@ -354,11 +358,14 @@ pub fn train_trace(args: &TraceTrainArgs) -> Result<(), TaskError> {
             if types.is_empty() {
                 return Err(TaskError::NoFaultLabel { normal: args.normal_label.clone() });
             }
-            let split = split_tail(rows.nrows(), args.validation)?;
+            let split = split_tail(rows.nrows(), args.validation.unwrap_or(VALIDATION_SHARE))?;
             let (train_rows, validation) = rows.view().split_at(ndarray::Axis(0), split);
             let predictor = train::fit_predictor(train_rows, Some(&labels[..split]), &budget)?;
             let model = train::supervised_model(&args.name, predictor, train_rows, &labels[..split], types, &budget)?;
             operating_point::set_for_stream(model, validation, &labels[split..], checked_rate(args.false_alarm)?)?
+        }
+        None if args.validation.is_some() => {
+            return Err(TaskError::argument("--validation", "given only with labels (--label-column)"));
         }
         None => train::unsupervised_model(&args.name, rows.view(), &budget)?,
     };
