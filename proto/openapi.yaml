@@ -402,6 +402,14 @@ components:
             `expectation` and `difference` here stay the plain prediction and |frame - expectation|.
           items: { type: number }
         fault_score: { type: number, minimum: 0, maximum: 1 }
+        statistic:
+          type: number
+          minimum: 0
+          description: >-
+            Sent with `fault_score` by a model without a detector (`expectd train trace` without
+            labels): the raw statistic its fault score calibrates, the mean squared difference in
+            units of the prediction's residual spread per input. It keeps ranking frames however far
+            out they are.
     StreamSummary:
       type: object
       required: [stream, model, last_seq, frames_seen, last_seen_unix_ms, last_fault_score]

@@ -203,11 +203,13 @@ mod properties {
 }
 
 /// Model files of every supported version, written before the roles became types (commit
-/// 1638674): each must load to the model it was made from, and today's writer must give back its
-/// bytes.
+/// 1638674; version 7 when it was added): each must load to the model it was made from, and
+/// today's writer must give back its bytes.
 mod fixtures {
     use super::*;
-    use expectd::filter::{Detector, DetectorLayout, Emphasize, Exchange, Judge, Observe, Pair, PairRule, Saliency, Target};
+    use expectd::filter::{
+        Detector, DetectorLayout, Emphasize, Exchange, Judge, Observe, Pair, PairRule, Saliency, Target, Tracking,
+    };
 
     fn net(inputs: usize, layers: &[(usize, Activation)], seed: u64) -> Network {
         Network::random(inputs, layers, seed)
@@ -316,6 +318,16 @@ mod fixtures {
             ),
             ("v5-pair", 5, pair("v5-pair", Exchange::Frames { by: 1.0, frames: 3 }, 0.0)),
             ("v6-pair", 6, pair("v6-pair", Exchange::Depth { margin: 0.5, depth: 4, jump: 2 }, 1.0)),
+            (
+                "v7-emphasize-tracked",
+                7,
+                trace(
+                    ModelKind::Trace,
+                    "v7-emphasize-tracked",
+                    Judge::Tracked(Tracking::new(-0.5, 0.75, 0.2, 0.001).expect("tracking")),
+                    None,
+                ),
+            ),
         ]
     }
 

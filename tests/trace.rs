@@ -43,6 +43,33 @@ fn unlabelled_fault_score_alarms_on_about_a_fraction_a_of_normal_rows() {
     }
 }
 
+/// Faults of growing size, far beyond anything the validation rows held, each stepped from the
+/// same state of a stream: their fault scores rank them (continuous, never saturated at 1), and
+/// so does the raw statistic reported beside them.
+#[test]
+fn unlabelled_fault_scores_rank_faults_beyond_the_validation_range() {
+    use expectd::filter::{step, RoleState};
+    let stream = stationary_stream(2000, 11);
+    let model = unsupervised_model("trace", stream.slice(ndarray::s![..1500, ..]), &Budget { max_epochs: 60, ..Budget::new(11) })
+        .expect("model");
+    let mut state = RoleState::new(&model);
+    for row in stream.slice(ndarray::s![1500..1600, ..]).outer_iter() {
+        state = step(&model, &state, &row.to_vec()).expect("step").state;
+    }
+    let (scores, statistics): (Vec<f32>, Vec<f32>) = [1.0f32, 2.0, 4.0, 8.0, 16.0, 32.0]
+        .iter()
+        .map(|&size| {
+            let mut frame = stream.row(1600).to_vec();
+            frame.iter_mut().step_by(3).for_each(|v| *v += size);
+            let result = step(&model, &state, &frame).expect("step").result;
+            (result.fault_score, result.statistic.expect("a raw statistic"))
+        })
+        .unzip();
+    assert!(scores.windows(2).all(|w| w[0] < w[1]), "scores do not rank the faults: {scores:?}");
+    assert!(statistics.windows(2).all(|w| w[0] < w[1]), "{statistics:?}");
+    assert!(scores[1] > 0.99 && scores[5] < 1.0, "{scores:?}");
+}
+
 #[test]
 fn rows_in_no_order_expect_their_medoid_and_a_time_series_keeps_its_prediction_net() {
     use rand::Rng;
@@ -87,8 +114,12 @@ fn train_trace_then_score_runs_every_row_in_order() {
     let lines: Vec<&str> = stdout.lines().collect();
     assert_eq!(lines.len(), rows.nrows() + 1);
     assert!(lines[0].starts_with("row,"));
-    let scores: Vec<f32> = lines[1..].iter().map(|l| l.split(',').nth(3).and_then(|s| s.parse().ok()).expect("score")).collect();
-    assert!(scores.iter().all(|s| (0.0..=1.0).contains(s)));
+    let column = |k: usize| -> Vec<f32> {
+        lines[1..].iter().map(|l| l.split(',').nth(k).and_then(|s| s.parse().ok()).expect("a number")).collect()
+    };
+    assert!(lines[0].starts_with("row,key,label,fault_score,statistic,"));
+    assert!(column(3).iter().all(|s| (0.0..=1.0).contains(s)));
+    assert!(column(4).iter().all(|s| *s >= 0.0), "the raw statistic of every row");
 
     // A row of the wrong width is a clear error.
     std::fs::write(&data, "1,2,3\n4,5,6\n").expect("write");

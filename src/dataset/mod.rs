@@ -6,7 +6,7 @@ mod table;
 
 pub use frames::{load_frames, FrameSet, Sequence};
 pub use images::{decode_image, image_to_input, ImageLimits};
-pub use table::{parse_table, read_table, Table, TableLayout};
+pub use table::{parse_table, read_table, sliding_windows, Table, TableLayout};
 
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {

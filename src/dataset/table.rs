@@ -130,6 +130,13 @@ fn windowed(table: Table, w: usize, what: &str) -> Result<Table, DatasetError> {
     Ok(Table { rows, labels: None, keys })
 }
 
+/// Every value's window of `w` (one row per value from the `w`-th on): row j holds values
+/// j .. j + w, so it ends at value j + w − 1.
+pub fn sliding_windows(values: &[f32], w: usize) -> ndarray::Array2<f32> {
+    let rows = values.len().saturating_sub(w.saturating_sub(1));
+    ndarray::Array2::from_shape_fn((rows, w), |(j, k)| values[j + k])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -152,6 +159,13 @@ mod tests {
             parse_table("timestamp,value\n2014-01-01 00:00:00,1\nt1,2\nt2,3\nt3,4\nt4,5\n", "test", &windows).expect("parses");
         assert_eq!(t.rows, vec![vec![1.0, 2.0], vec![3.0, 4.0]]);
         assert_eq!(t.keys, Some(vec!["2014-01-01 00:00:00".to_string(), "t2".to_string()]));
+    }
+
+    #[test]
+    fn a_sliding_window_ends_at_each_value() {
+        let rows = sliding_windows(&[1.0, 2.0, 3.0, 4.0], 3);
+        assert_eq!(rows, ndarray::array![[1.0, 2.0, 3.0], [2.0, 3.0, 4.0]]);
+        assert_eq!(sliding_windows(&[1.0], 3).nrows(), 0);
     }
 
     #[test]

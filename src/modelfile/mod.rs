@@ -1,16 +1,16 @@
-//! The on-disk model format, versions 1 to 6.
+//! The on-disk model format, versions 1 to 7.
 //!
 //! Layout: an 8-byte magic `EXPECTD\0`, then a little-endian header — format version (u16),
 //! model kind (u8 length + UTF-8 name), input rows and columns (u32 each), body length (u64),
 //! CRC-32 of the body (u32) — then the body, a postcard encoding of that version's file types.
 //!
-//! Each version's file types are frozen in a module of their own (`v1` to `v6`) and read by
+//! Each version's file types are frozen in a module of their own (`v1` to `v7`) and read by
 //! conversion into today's domain types; the file types never leak out of this module. A version
 //! adds role variants after the previous version's, so a body of older roles is the same bytes in
 //! every later version. `write` is the one writer: a model is written in the oldest version that
 //! holds it (1: de-emphasis against the last frame, emphasis, saliency, observe; 2: the two-frame
 //! surprise; 3: emphasis with a drift direction; 4: a detector reading across the drift; 5: the
-//! saliency pair; 6: the pair rules 5 cannot hold).
+//! saliency pair; 6: the pair rules 5 cannot hold; 7: emphasis judged by a tracked score).
 
 use std::path::Path;
 
@@ -22,6 +22,7 @@ mod v3;
 mod v4;
 mod v5;
 mod v6;
+mod v7;
 mod write;
 
 pub const MAGIC: &[u8; 8] = b"EXPECTD\0";
@@ -63,7 +64,7 @@ pub struct ModelFile {
 }
 
 /// The newest format version, read and written.
-pub const FORMAT_VERSION: u16 = v6::VERSION;
+pub const FORMAT_VERSION: u16 = v7::VERSION;
 /// The oldest format version read.
 pub const OLDEST_VERSION: u16 = v1::VERSION;
 
@@ -159,6 +160,7 @@ pub fn decode(bytes: &[u8]) -> Result<ModelFile, ModelFileError> {
         v4::VERSION => |body| v1::read(body, v4::role),
         v5::VERSION => |body| v1::read(body, v5::role),
         v6::VERSION => |body| v1::read(body, v6::role),
+        v7::VERSION => |body| v1::read(body, v7::role),
         found => return Err(ModelFileError::Version { found }),
     };
     let kind_len = cur.array::<1>("kind")?[0] as usize;

@@ -5,8 +5,8 @@
 
 use serde::Serialize;
 
-use super::{v1, v2, v3, v4, v5, v6, ModelFile, ModelFileError, ModelKind};
-use crate::filter::{DetectorLayout, Emphasize, Expectation, Judge, Learned, Model, Pair, Role, Surprise, Target};
+use super::{v1, v2, v3, v4, v5, v6, v7, ModelFile, ModelFileError, ModelKind};
+use crate::filter::{DetectorLayout, Emphasize, Expectation, Judge, Learned, Model, ModelError, Pair, Role, Surprise, Target};
 
 /// The oldest format version that holds `model`.
 pub fn version(model: &Model) -> u16 {
@@ -16,6 +16,7 @@ pub fn version(model: &Model) -> u16 {
             Surprise::LastTwo { .. } => v2::VERSION,
         },
         Role::Observe(_) | Role::Saliency(_) => v1::VERSION,
+        Role::Emphasize(e) if matches!(e.judge(), Judge::Tracked(_)) => v7::VERSION,
         Role::Emphasize(e) => match (e.drift(), e.detector().map(|d| d.layout)) {
             (None, _) => v1::VERSION,
             (Some(_), Some(DetectorLayout::AcrossDrift)) => v4::VERSION,
@@ -45,6 +46,16 @@ pub fn body(file: &ModelFile) -> Result<Vec<u8>, ModelFileError> {
         Role::Observe(o) => encode(&learned(m, kind, o.learned(), v1::Role::Observe)),
         Role::Emphasize(e) => {
             let (detector, residual_spread) = (e.detector().map(detector), e.residual_spread().map(<[f32]>::to_vec));
+            if let Judge::Tracked(t) = e.judge() {
+                let drift = e.drift().map(<[f32]>::to_vec);
+                let (mean, spread, smoothing, memory) = (t.mean, t.spread, t.smoothing, t.memory);
+                let sliding = e.slides();
+                let role = v7::EmphasizeTracked { residual_spread, drift, mean, spread, smoothing, memory, sliding };
+                return encode(&emphasized(m, kind, e, v7::Role::EmphasizeTracked(role)));
+            }
+            if e.slides() {
+                return Err(ModelError::Inconsistent("only a tracked score's model can slide its frames in a file").into());
+            }
             match e.drift() {
                 None => encode(&emphasized(m, kind, e, v1::Role::Emphasize(v1::Emphasize { detector, residual_spread }))),
                 // Versions 3 and 4 share their types: the header's version tells the layout.
@@ -114,7 +125,7 @@ fn learned<R>(m: &Model, kind: ModelKind, l: &Learned, role: R) -> v1::Body<R> {
 fn emphasized<R>(m: &Model, kind: ModelKind, e: &Emphasize, role: R) -> v1::Body<R> {
     let calibration = match e.judge() {
         Judge::Calibrated(c) => c.as_ref().map(|c| c.values().to_vec()),
-        Judge::Detector(_) => None,
+        Judge::Detector(_) | Judge::Tracked(_) => None,
     };
     body_of(m, kind, m.name(), (None, v1::Expectation::Predictor(e.predictor().into()), calibration), role)
 }

@@ -16,9 +16,10 @@ pub fn non_finite_part(step: &Step) -> Option<&'static str> {
 }
 
 fn result_part(result: &StepResult) -> Option<&'static str> {
-    let StepResult { output, expectation, difference, filtered, fault_score, role } = result;
+    let StepResult { output, expectation, difference, filtered, fault_score, statistic, role } = result;
     let parts = [
         ("fault score", fault_score.is_finite()),
+        ("statistic", statistic.is_none_or(f32::is_finite)),
         ("output", output_is_finite(output)),
         ("expectation", expectation.as_deref().is_none_or(all)),
         ("difference", difference.as_deref().is_none_or(all)),
@@ -62,7 +63,9 @@ fn state_is_finite(state: &RoleState) -> bool {
         RoleState::Deemphasize(LearnedState { basis }) | RoleState::Observe(LearnedState { basis }) => {
             basis.as_deref().is_none_or(all)
         }
-        RoleState::Emphasize(EmphasizeState { fed }) => fed.as_deref().is_none_or(all),
+        RoleState::Emphasize(EmphasizeState { fed, tracked }) => {
+            fed.as_deref().is_none_or(all) && tracked.is_none_or(|t| all(&[t.short, t.mean, t.spread]))
+        }
         RoleState::Saliency(SaliencyState { track }) => track.as_ref().is_none_or(track_is_finite),
         RoleState::Pair(PairState { first, partner, candidates, crossed: _ }) => {
             first.as_ref().is_none_or(track_is_finite)
@@ -85,6 +88,7 @@ mod tests {
                 difference: Some(vec![0.0; 3]),
                 filtered: None,
                 fault_score: 0.25,
+                statistic: Some(2.0),
                 role: RoleOutput::Pair(PairOutput {
                     track: Some(Track { x: 1.0, y: 2.0, radius: 3.0 }),
                     partner: PartnerResult { output: TaskOutput::Class { index: 0, probabilities: vec![1.0] }, track: None },
@@ -112,8 +116,9 @@ mod tests {
         assert_eq!(non_finite_part(&learned_step()), None);
         type Spoil = fn(&mut Step, f32);
         type Case = (fn() -> Step, &'static str, Spoil);
-        let spoilt: [Case; 9] = [
+        let spoilt: [Case; 10] = [
             (pair_step, "fault score", |s, v| s.result.fault_score = v),
+            (pair_step, "statistic", |s, v| s.result.statistic = Some(v)),
             (pair_step, "output", |s, v| {
                 if let TaskOutput::Position { units, .. } = &mut s.result.output {
                     units[1] = v;

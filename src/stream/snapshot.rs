@@ -23,12 +23,13 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use serde::{Deserialize, Serialize};
 
 use super::{lock, Catalog, Entry, Slot, SlotState, Store, Stream, StreamId, StreamSummary};
-use crate::filter::{Candidate, EmphasizeState, LearnedState, PairState, Role, RoleState, SaliencyState, Track};
+use crate::filter::{Candidate, EmphasizeState, LearnedState, PairState, Role, RoleState, SaliencyState, Track, Tracked};
 
 const MAGIC: &[u8; 8] = b"EXPSNAP\0";
 /// 2: a stream keeps its expectation's basis (hidden units or fed frame), not the expectation.
 /// 3: and a pair model's second track with its counters (version 2 files still load).
-const VERSION: u16 = 3;
+/// 4: and an emphasise stream's tracked score (versions 2 and 3 still load).
+const VERSION: u16 = 4;
 const OLDEST_VERSION: u16 = 2;
 
 #[derive(Debug, thiserror::Error)]
@@ -141,6 +142,28 @@ struct StreamV3<'a> {
     prev_pair: Option<PairV3>,
 }
 
+/// Version 4: a version-3 record followed by an emphasise stream's tracked score (short mean,
+/// mean, spread), so the first part is a version-3 record byte for byte.
+#[derive(Serialize, Deserialize)]
+struct StreamV4<'a> {
+    #[serde(borrow)]
+    base: StreamV3<'a>,
+    tracked: Option<(f32, f32, f32)>,
+}
+
+/// A record body of format `version` (a record of Redis, which holds no version, is tried as
+/// the current one first, then as version 3: a version-3 body ends where a version-4 one goes
+/// on, so it does not decode as one).
+fn decode_body(version: Option<u16>, body: &[u8]) -> Result<StreamV4<'_>, postcard::Error> {
+    let v3 = |body| postcard::from_bytes(body).map(|base| StreamV4 { base, tracked: None });
+    match version {
+        Some(2) => postcard::from_bytes(body).map(|base| StreamV4 { base: StreamV3 { base, prev_pair: None }, tracked: None }),
+        Some(3) => v3(body),
+        Some(_) => postcard::from_bytes(body),
+        None => postcard::from_bytes(body).or_else(|_| v3(body)),
+    }
+}
+
 type TrackV2 = (f32, f32, f32);
 
 #[derive(Default, Serialize, Deserialize)]
@@ -169,24 +192,49 @@ fn track_from((x, y, radius): TrackV2) -> Track {
 }
 
 /// A state's record fields: the basis (a learned role's hidden units or an emphasise stream's
-/// fed frame), the (first) track, and a pair's second track with its counters.
-fn fields_of(state: &RoleState) -> (Option<&[f32]>, Option<TrackV2>, Option<PairV3>) {
+/// fed frame), the (first) track, a pair's second track with its counters, and an emphasise
+/// stream's tracked score.
+struct Fields<'a> {
+    basis: Option<&'a [f32]>,
+    track: Option<TrackV2>,
+    pair: Option<PairV3>,
+    tracked: Option<TrackedV4>,
+}
+
+fn fields_of(state: &RoleState) -> Fields<'_> {
+    let none = Fields { basis: None, track: None, pair: None, tracked: None };
     match state {
-        RoleState::Deemphasize(s) | RoleState::Observe(s) => (s.basis.as_deref(), None, None),
-        RoleState::Emphasize(s) => (s.fed.as_deref(), None, None),
-        RoleState::Saliency(s) => (None, s.track.map(track_of), None),
-        RoleState::Pair(s) => (None, s.first.map(track_of), Some(PairV3::of(s))),
+        RoleState::Deemphasize(s) | RoleState::Observe(s) => Fields { basis: s.basis.as_deref(), ..none },
+        RoleState::Emphasize(s) => {
+            Fields { basis: s.fed.as_deref(), tracked: s.tracked.map(|t| (t.short, t.mean, t.spread)), ..none }
+        }
+        RoleState::Saliency(s) => Fields { track: s.track.map(track_of), ..none },
+        RoleState::Pair(s) => Fields { track: s.first.map(track_of), pair: Some(PairV3::of(s)), ..none },
     }
 }
 
+type TrackedV4 = (f32, f32, f32);
+
 /// The state of `role` that a record's fields hold; `None` when it holds a field the role does
 /// not keep.
-fn state_from(role: &Role, basis: Option<Box<[f32]>>, track: Option<TrackV2>, pair: Option<PairV3>) -> Option<RoleState> {
+fn state_from(
+    role: &Role,
+    basis: Option<Box<[f32]>>,
+    track: Option<TrackV2>,
+    pair: Option<PairV3>,
+    tracked: Option<TrackedV4>,
+) -> Option<RoleState> {
     let learned = |basis| (track.is_none() && pair.is_none()).then_some(LearnedState { basis });
+    if tracked.is_some() && !matches!(role, Role::Emphasize(_)) {
+        return None;
+    }
     Some(match role {
         Role::Deemphasize(_) => RoleState::Deemphasize(learned(basis)?),
         Role::Observe(_) => RoleState::Observe(learned(basis)?),
-        Role::Emphasize(_) => RoleState::Emphasize(EmphasizeState { fed: learned(basis)?.basis }),
+        Role::Emphasize(_) => RoleState::Emphasize(EmphasizeState {
+            fed: learned(basis)?.basis,
+            tracked: tracked.map(|(short, mean, spread)| Tracked { short, mean, spread }),
+        }),
         Role::Saliency(_) if basis.is_none() && pair.is_none() => {
             RoleState::Saliency(SaliencyState { track: track.map(track_from) })
         }
@@ -203,9 +251,9 @@ fn state_from(role: &Role, basis: Option<Box<[f32]>>, track: Option<TrackV2>, pa
     })
 }
 
-impl<'a> StreamV3<'a> {
+impl<'a> StreamV4<'a> {
     fn of(id: &'a StreamId, s: &'a Stream) -> Self {
-        let (basis, track, pair) = fields_of(&s.prev);
+        let Fields { basis, track, pair, tracked } = fields_of(&s.prev);
         let base = StreamV2 {
             id: Cow::Borrowed(id.as_str()),
             model: Cow::Borrowed(s.model.model.name()),
@@ -219,7 +267,7 @@ impl<'a> StreamV3<'a> {
             prev_track: track,
             last_frame: Cow::Borrowed(&s.last_frame),
         };
-        StreamV3 { base, prev_pair: pair }
+        StreamV4 { base: StreamV3 { base, prev_pair: pair }, tracked }
     }
 }
 
@@ -237,18 +285,19 @@ pub(super) enum RecordError {
 
 /// One stream as a snapshot's record body: the Redis backend keeps these same bytes.
 pub(super) fn encode_record(id: &StreamId, stream: &Stream) -> Result<Vec<u8>, postcard::Error> {
-    postcard::to_allocvec(&StreamV3::of(id, stream))
+    postcard::to_allocvec(&StreamV4::of(id, stream))
 }
 
 /// A record body (of the current version) made a stream again, checked as a snapshot's is.
 pub(super) fn decode_record(body: &[u8], catalog: &Catalog) -> Result<(StreamId, Stream), RecordError> {
-    let record: StreamV3 = postcard::from_bytes(body).map_err(|e| RecordError::Corrupt(e.to_string()))?;
-    let served = catalog.get(&record.base.model);
-    if served.is_none_or(|m| m.version != record.base.model_version) {
+    let record = decode_body(None, body).map_err(|e| RecordError::Corrupt(e.to_string()))?;
+    let base = &record.base.base;
+    let served = catalog.get(&base.model);
+    if served.is_none_or(|m| m.version != base.model_version) {
         return Err(RecordError::Model {
-            model: record.base.model.to_string(),
+            model: base.model.to_string(),
             held: served.map(|m| m.version.clone()),
-            bound: record.base.model_version.to_string(),
+            bound: base.model_version.to_string(),
         });
     }
     restore(record, catalog).ok_or_else(|| RecordError::Corrupt("the record does not fit its model".into()))
@@ -325,7 +374,7 @@ impl Store {
                 {
                     let state = lock(&slot.state);
                     let SlotState::Live(stream) = &*state else { continue };
-                    let record = StreamV3::of(&id, stream);
+                    let record = StreamV4::of(&id, stream);
                     body = postcard::to_extend(&record, std::mem::take(&mut body)).map_err(|e| Written::Encode(e.to_string()))?;
                 }
                 out.write_all(&(body.len() as u32).to_le_bytes())?;
@@ -475,11 +524,7 @@ fn read_streams(mut input: impl Read, len: u64, catalog: &Catalog) -> Result<(Ve
         if crc32fast::hash(&body) != u32::from_le_bytes(word) {
             return Err(corrupt(format!("record {record}: checksum mismatch")));
         }
-        let decoded = if version == 2 {
-            postcard::from_bytes(&body).map(|base| StreamV3 { base, prev_pair: None })
-        } else {
-            postcard::from_bytes(&body)
-        };
+        let decoded = decode_body(Some(version), &body);
         match restore(decoded.map_err(|e| corrupt(format!("record {record}: {e}")))?, catalog) {
             Some(stream) => streams.push(stream),
             None => dropped += 1,
@@ -494,12 +539,12 @@ fn read_streams(mut input: impl Read, len: u64, catalog: &Catalog) -> Result<(Ve
 
 /// A stream from its record, if its model is still served at the same version and the record
 /// fits the model (its role's own checks, [`RoleState::check`]).
-fn restore(record: StreamV3, catalog: &Catalog) -> Option<(StreamId, Stream)> {
-    let StreamV3 { base: record, prev_pair } = record;
+fn restore(record: StreamV4, catalog: &Catalog) -> Option<(StreamId, Stream)> {
+    let StreamV4 { base: StreamV3 { base: record, prev_pair }, tracked } = record;
     let id = StreamId::parse(&record.id).ok()?;
     let model = catalog.get(&record.model).filter(|m| m.version == record.model_version)?.clone();
     let basis = record.prev_basis.map(|e| e.into_owned().into_boxed_slice());
-    let prev = state_from(model.model.role(), basis, record.prev_track, prev_pair)?;
+    let prev = state_from(model.model.role(), basis, record.prev_track, prev_pair, tracked)?;
     prev.check(&model.model).ok()?;
     if record.last_frame.len() != model.model.shape().len() || !record.last_frame.iter().all(|x| x.is_finite()) {
         return None;
@@ -529,9 +574,9 @@ mod tests {
         last_frame: &'a [f32],
         track: TrackV2,
         pair: Option<PairV3>,
-    ) -> StreamV3<'a> {
+    ) -> StreamV4<'a> {
         let version = catalog.get(model).map(|m| m.version.clone()).unwrap_or_default();
-        StreamV3 {
+        let base = StreamV3 {
             base: StreamV2 {
                 id: Cow::Borrowed("h"),
                 model: Cow::Borrowed(model),
@@ -546,7 +591,8 @@ mod tests {
                 last_frame: Cow::Borrowed(last_frame),
             },
             prev_pair: pair,
-        }
+        };
+        StreamV4 { base, tracked: None }
     }
 
     #[test]

@@ -356,3 +356,47 @@ fn a_snapshot_from_before_the_role_types_restores_every_stream_as_it_was() {
         assert_eq!(filter::step(&last.model.model, &state, &last.frame).expect("steps").result, last.result, "{name}");
     }
 }
+
+/// An unlabelled trace model's streams carry a tracked score: through a snapshot file and through
+/// a record body (what Redis holds) they go on exactly as a stream that never stopped, and a
+/// version-3 record body (no tracked score) still decodes.
+#[test]
+fn a_tracked_score_survives_snapshots_and_records() {
+    use crate::modelfile::{ModelFile, ModelKind};
+    let rows = ndarray::Array2::from_shape_fn((300, 4), |(i, j)| ((i * 7 + j * 3) % 11) as f32 / 11.0 + (i as f32 * 0.1).sin());
+    let budget = crate::tasks::wafer::train::Budget { max_epochs: 20, ..crate::tasks::wafer::train::Budget::new(1) };
+    let model = crate::tasks::wafer::train::unsupervised_model("tracked", rows.view(), &budget).expect("model");
+    let catalog = Catalog::new(vec![ModelFile { kind: ModelKind::Trace, model }]).expect("catalog");
+    let served = catalog.get("tracked").expect("served");
+    let row = |i: usize| rows.row(i % 300).to_vec();
+    let (first, uninterrupted) = (store(10), store(10));
+    for i in 0..40 {
+        for s in [&first, &uninterrupted] {
+            s.submit(&id("t"), served, None, &row(i)).expect("frame");
+        }
+    }
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("state.snap");
+    first.save_snapshot(&path).expect("save");
+    let restarted = store(10);
+    assert_eq!(restarted.load_snapshot(&path, &catalog).expect("load"), SnapshotLoad { restored: 1, dropped: 0 });
+    let records = first.records().expect("records");
+    let (_, stream) = super::snapshot::decode_record(&records[0].2, &catalog).expect("record decodes");
+    let RoleState::Emphasize(state) = &stream.prev else { panic!("an emphasise stream") };
+    assert!(state.tracked.is_some(), "the record holds the tracked score");
+    // A spike, then normal rows: the score depends on the tracked state at every one of them.
+    for i in 40..50 {
+        let mut frame = row(i);
+        if i == 41 {
+            frame[0] += 5.0;
+        }
+        let want = uninterrupted.submit(&id("t"), served, None, &frame).expect("frame");
+        assert_eq!(restarted.submit(&id("t"), served, None, &frame).expect("frame").result, want.result, "frame {i}");
+    }
+    // The same stream's body cut before the tracked score is a version-3 record: it decodes,
+    // with the stream's score starting afresh.
+    let body = &records[0].2;
+    let v3_len = body.len() - 1 - 3 * 4;
+    let (_, older) = super::snapshot::decode_record(&body[..v3_len], &catalog).expect("a version-3 body decodes");
+    assert!(matches!(&older.prev, RoleState::Emphasize(s) if s.tracked.is_none() && s.fed.is_some()));
+}

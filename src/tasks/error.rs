@@ -7,6 +7,7 @@ use crate::filter::{FrameError, ModelError};
 use crate::modelfile::ModelFileError;
 use crate::net::NetError;
 use crate::report::OutputError;
+use crate::tasks::wafer::nab_score::NabError;
 
 #[derive(Debug, thiserror::Error)]
 pub enum TaskError {
@@ -22,6 +23,8 @@ pub enum TaskError {
     Dataset(#[from] DatasetError),
     #[error(transparent)]
     Output(#[from] OutputError),
+    #[error(transparent)]
+    Nab(#[from] NabError),
     /// A command-line argument outside what the task accepts.
     #[error("{flag} must be {rule}")]
     Argument { flag: &'static str, rule: String },

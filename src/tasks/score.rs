@@ -1,6 +1,6 @@
 //! `expectd score`: the rows of a trace file through a model, in order, as one stream, exactly
 //! as the server steps them; one line per row with the fault score (and type, where the model
-//! has a detector).
+//! has a detector; the raw statistic, where it has none).
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -51,21 +51,23 @@ pub fn run(args: &ScoreArgs) -> Result<(), TaskError> {
     let mut out = std::io::BufWriter::new(stdout.lock());
     let write_err = |e: std::io::Error| OutputError::new(std::path::Path::new("stdout"), e);
     if args.csv {
-        writeln!(out, "row,key,label,fault_score,flagged,fault_type").map_err(write_err)?;
+        writeln!(out, "row,key,label,fault_score,statistic,flagged,fault_type").map_err(write_err)?;
     }
     for (i, v) in verdicts.iter().enumerate() {
         let key = table.keys.as_ref().and_then(|k| k.get(i)).map_or("", String::as_str);
         let label = table.labels.as_ref().and_then(|l| l.get(i)).map_or("", String::as_str);
         let fault_type = v.fault_type.and_then(|t| fault_types.get(t)).map_or("", String::as_str);
+        let statistic = v.statistic.map_or(String::new(), |s| s.to_string());
         if args.json {
-            let line = json!({"row": i, "key": key, "label": label, "fault_score": v.fault_score, "flagged": v.flagged,
-                              "fault_type": (!fault_type.is_empty()).then_some(fault_type)});
+            let line = json!({"row": i, "key": key, "label": label, "fault_score": v.fault_score, "statistic": v.statistic,
+                              "flagged": v.flagged, "fault_type": (!fault_type.is_empty()).then_some(fault_type)});
             writeln!(out, "{line}").map_err(write_err)?;
         } else if args.csv {
-            writeln!(out, "{i},{key},{label},{},{},{fault_type}", v.fault_score, v.flagged).map_err(write_err)?;
+            writeln!(out, "{i},{key},{label},{},{statistic},{},{fault_type}", v.fault_score, v.flagged).map_err(write_err)?;
         } else {
             let mark = if v.flagged { "FAULT" } else { "ok" };
-            writeln!(out, "{i:>6} {key} {label} {:.4} {mark} {fault_type}", v.fault_score).map_err(write_err)?;
+            let statistic = v.statistic.map_or(String::new(), |s| format!("{s:.4}"));
+            writeln!(out, "{i:>6} {key} {label} {:.4} {statistic} {mark} {fault_type}", v.fault_score).map_err(write_err)?;
         }
     }
     Ok(out.flush().map_err(write_err)?)

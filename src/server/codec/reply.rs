@@ -96,6 +96,11 @@ impl FrameReply<'_> {
         if self.fields.fault_score {
             out.extend_from_slice(b",\"fault_score\":");
             floats::push_f32(&mut out, result.fault_score);
+            // An unlabelled model's raw statistic goes with its score (absent for the others).
+            if let Some(statistic) = result.statistic {
+                out.extend_from_slice(b",\"statistic\":");
+                floats::push_f32(&mut out, statistic);
+            }
         }
         out.push(b'}');
         // serde_json and ryu write only UTF-8.
@@ -219,6 +224,7 @@ mod tests {
             expectation: Some(expectation),
             filtered: None,
             fault_score: 0.25,
+            statistic: Some(3.5),
             role: RoleOutput::Observe,
         };
         let processed = Processed { seq: 3, gap: false, replayed: false, created: false, result };
@@ -234,6 +240,7 @@ mod tests {
         assert_eq!(json["stream"], "a \"quoted\" name");
         assert_eq!(json["seq"], 3);
         assert_eq!(json["fault_score"], 0.25);
+        assert_eq!(json["statistic"], 3.5);
         let written = json["expectation"].as_array().expect("an array");
         assert_eq!(written.len(), values.len());
         for (v, w) in values.iter().zip(written) {

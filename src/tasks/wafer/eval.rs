@@ -76,6 +76,8 @@ impl Rates {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Verdict {
     pub fault_score: f32,
+    /// The raw statistic an unlabelled model's score judges (`None` for a detector).
+    pub statistic: Option<f32>,
     /// From the detector; `None` for normal or for a model without detector.
     pub fault_type: Option<usize>,
     pub flagged: bool,
@@ -90,11 +92,15 @@ pub fn run_stream(model: &Model, rows: ArrayView2<f32>, false_alarm_rate: f32) -
         let frame = row.to_vec();
         let s = step(model, &state, &frame)?;
         let verdict = match s.result.output {
-            TaskOutput::Fault { fault_type, .. } => {
-                Verdict { fault_score: s.result.fault_score, fault_type, flagged: fault_type.is_some() }
-            }
+            TaskOutput::Fault { fault_type, .. } => Verdict {
+                fault_score: s.result.fault_score,
+                statistic: s.result.statistic,
+                fault_type,
+                flagged: fault_type.is_some(),
+            },
             _ => Verdict {
                 fault_score: s.result.fault_score,
+                statistic: s.result.statistic,
                 fault_type: None,
                 flagged: s.result.fault_score > 1.0 - false_alarm_rate,
             },

@@ -25,6 +25,8 @@
 pub mod baselines;
 pub mod eval;
 pub mod generator;
+pub mod nab;
+pub mod nab_score;
 pub mod operating_point;
 pub mod real;
 pub mod train;
@@ -92,11 +94,18 @@ pub struct EvalArgs {
     /// Tennessee Eastman folder: train unsupervised on d00.dat, report each fault file.
     #[arg(long, conflicts_with = "train")]
     pub tep: Option<PathBuf>,
-    /// NAB folder (data/ and labels/): unsupervised per stream, windows of `--window` values.
+    /// NAB folder (data/GROUP/*.csv, labels/combined_windows.json, and results/ to compare):
+    /// per file, an unlabelled model on its probation, one score per record, NAB's standard
+    /// profile beside the published detectors.
     #[arg(long, conflicts_with_all = ["train", "tep"])]
     pub nab: Option<PathBuf>,
-    #[arg(long, default_value_t = 24)]
-    pub window: usize,
+    /// NAB: also write expectd's score of every record to this folder, in NAB's results layout
+    /// (`expectd/GROUP/expectd_FILE.csv`), for NAB's own scorer.
+    #[arg(long, requires = "nab")]
+    pub nab_results: Option<PathBuf>,
+    /// NAB: windows of W values (default: per file, the length that predicts its probation best).
+    #[arg(long)]
+    pub window: Option<usize>,
     /// The false-alarm rate a: supervised classifiers are set to flag a share a of the normal
     /// validation rows; unlabelled models flag `fault_score > 1 − a`. Default: 0.01; 0 for the
     /// classifiers of a labelled file (`--train`).
@@ -130,6 +139,14 @@ pub struct NetArgs {
     /// on. Default: 2 on a user's trace files, 0 on generated wafers.
     #[arg(long)]
     pub jittered_copies: Option<usize>,
+    /// Unlabelled models: the weight of the newest frame in the short mean of the difference
+    /// statistic that the fault score judges (1: no smoothing).
+    #[arg(long, default_value_t = train::SMOOTHING)]
+    pub smoothing: f32,
+    /// Unlabelled models: how fast a stream's idea of a normal statistic follows it, as the
+    /// weight of each frame (0: it keeps the one fitted at training).
+    #[arg(long, default_value_t = train::MEMORY)]
+    pub memory: f32,
 }
 
 impl NetArgs {
@@ -156,6 +173,8 @@ impl NetArgs {
             predictor_hidden: self.predictor_hidden.unwrap_or(predictor_hidden),
             detector_hidden: self.detector_hidden,
             jittered_copies: self.jittered_copies.unwrap_or(0),
+            smoothing: self.smoothing,
+            memory: self.memory,
             ..Budget::new(seed)
         }
     }
@@ -278,7 +297,7 @@ pub fn eval(args: &EvalArgs) -> Result<(), TaskError> {
         return real::tep(dir, args);
     }
     if let Some(dir) = &args.nab {
-        return real::nab(dir, args);
+        return nab::nab(dir, args);
     }
     if let Some(train) = &args.train {
         return real::labelled(train, args.test.as_deref(), args);

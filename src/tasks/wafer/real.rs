@@ -1,5 +1,5 @@
 //! Data nobody here generated: the UCR Wafer archive (labelled), the Tennessee Eastman process
-//! (unsupervised, beside PCA's T² and SPE) and NAB streams (unsupervised, in windows).
+//! (unsupervised, beside PCA's T² and SPE); NAB streams are `nab.rs`'s.
 
 use std::path::Path;
 
@@ -178,88 +178,6 @@ pub fn tep(dir: &Path, args: &EvalArgs) -> Result<(), TaskError> {
         for (k, n, e, t2, spe) in faults {
             println!("{:<14} {n:>8} {e:>12.3} {t2:>8.3} {spe:>8.3}", format!("d{k:02}"));
         }
-    }
-    Ok(())
-}
-
-/// NAB's probationary period: the first 15% of a stream, used to train.
-const NAB_PROBATION: f32 = 0.15;
-
-/// NAB: per stream, windows of `--window` values; an unsupervised model trained on the
-/// probationary part; after it, a labelled anomaly window counts as detected when a flagged row
-/// overlaps it, and a flagged row that overlaps none is a false alarm.
-pub fn nab(dir: &Path, args: &EvalArgs) -> Result<(), TaskError> {
-    let labels_path = dir.join("labels").join("combined_windows.json");
-    let text = std::fs::read_to_string(&labels_path).map_err(|_| missing(&labels_path, "NAB anomaly windows"))?;
-    let windows: Value = serde_json::from_str(&text)
-        .map_err(|e| TaskError::BadLabels { path: labels_path.display().to_string(), reason: e.to_string() })?;
-    let Some(windows) = windows.as_object() else {
-        return Err(TaskError::BadLabels { path: labels_path.display().to_string(), reason: "not a JSON object".into() });
-    };
-    let layout = TableLayout { window: Some(args.window), ..Default::default() };
-    let a = args.alarm_rate()?;
-    let mut per_stream = Vec::new();
-    let mut totals = [0usize; 4];
-    for (name, spans) in windows {
-        let path = dir.join("data").join(name);
-        if !path.is_file() {
-            continue;
-        }
-        let table = read_table(&path, &layout)?;
-        let rows = rows_array(&table)?;
-        let keys = table.keys.unwrap_or_default();
-        let probation = (rows.nrows() as f32 * NAB_PROBATION).round() as usize;
-        if probation < 8 || keys.len() != rows.nrows() {
-            continue;
-        }
-        let model = unsupervised_model(name, rows.slice_axis(Axis(0), (..probation).into()), &args.nets.trace_budget(args.seed))?;
-        let flagged: Vec<bool> = run_stream(&model, rows.view(), a)?.iter().map(|v| v.flagged).collect();
-        let clip = |s: &str| s.chars().take(19).collect::<String>();
-        let spans: Vec<(String, String)> = spans
-            .as_array()
-            .map(|a| a.iter().filter_map(|w| Some((clip(w.get(0)?.as_str()?), clip(w.get(1)?.as_str()?)))).collect())
-            .unwrap_or_default();
-        let row_span = |i: usize| (clip(&keys[i]), keys.get(i + 1).map_or_else(|| "9999".to_string(), |k| clip(k)));
-        let overlaps = |i: usize, w: &(String, String)| {
-            let (start, end) = row_span(i);
-            start <= w.1 && end > w.0
-        };
-        let scored = probation..rows.nrows();
-        let detected = spans.iter().filter(|w| scored.clone().any(|i| flagged[i] && overlaps(i, w))).count();
-        let normal_rows: Vec<usize> = scored.clone().filter(|&i| !spans.iter().any(|w| overlaps(i, w))).collect();
-        let false_alarms = normal_rows.iter().filter(|&&i| flagged[i]).count();
-        totals[0] += spans.len();
-        totals[1] += detected;
-        totals[2] += false_alarms;
-        totals[3] += normal_rows.len();
-        per_stream.push(json!({"stream": name, "rows": rows.nrows(), "anomaly_windows": spans.len(), "detected": detected,
-                               "false_alarms": false_alarms, "normal_rows": normal_rows.len()}));
-    }
-    if per_stream.is_empty() {
-        return Err(missing(&dir.join("data"), "NAB streams"));
-    }
-    if args.json {
-        print_json(&json!({
-            "task": "wafer", "data": "nab", "window": args.window, "limit": 1.0 - a,
-            "anomaly_windows": totals[0], "detected": totals[1], "false_alarms": totals[2], "normal_rows": totals[3],
-            "streams": per_stream,
-        }));
-    } else {
-        println!("NAB, windows of {} values, flagged at fault_score > {:.2}", args.window, 1.0 - a);
-        for s in &per_stream {
-            println!(
-                "{:<60} windows {:>2}, detected {:>2}, false alarms {:>3} of {:>4} normal rows",
-                s["stream"].as_str().unwrap_or(""),
-                s["anomaly_windows"],
-                s["detected"],
-                s["false_alarms"],
-                s["normal_rows"]
-            );
-        }
-        println!(
-            "total: {} of {} anomaly windows detected, {} false alarms in {} normal rows",
-            totals[1], totals[0], totals[2], totals[3]
-        );
     }
     Ok(())
 }

@@ -1,6 +1,6 @@
 //! Training the emphasis model of a trace stream: the prediction net (trace T−1 → expected trace
 //! T), then either a supervised detector on `[expected, actual, |difference|]` or, without
-//! labels, a calibration of the difference statistic on held-out normal rows.
+//! labels, a tracked score of the difference statistic fitted on held-out normal rows.
 //!
 //! Nets train on standardised values (per input: minus the mean, over the spread) and the
 //! standardisation is then folded into their first and last layers, so a model takes raw values
@@ -11,8 +11,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::filter::{
-    along_drift, detector_width, difference_statistic, mean_background, step, Calibration, Detector, DetectorLayout, Emphasize,
-    Input, InputRange, Judge, Model, Role, RoleState, Shape,
+    along_drift, detector_width, difference_statistic, mean_background, step, Detector, DetectorLayout, Emphasize, Input,
+    InputRange, Judge, Model, Role, RoleState, Shape, Tracking,
 };
 use crate::net::{fit, Activation, Dense, Loss, NetError, Network, Optimizer, Samples, TrainConfig};
 use crate::tasks::TaskError;
@@ -36,7 +36,22 @@ pub struct Budget {
     /// Trace files: the classifiers also train on this many copies of each row, its trace
     /// moved in time (see [`Jittered`]).
     pub jittered_copies: usize,
+    /// Unlabelled models: the weight of the newest frame in the short mean of the statistic,
+    /// and the weight per frame with which a stream moves its score's distribution
+    /// (`filter::Tracking`).
+    pub smoothing: f32,
+    pub memory: f32,
+    /// Unlabelled models: the rows are the windows of a one-value stream, one per value
+    /// (`filter::Emphasize::with_sliding_frames`).
+    pub sliding: bool,
 }
+
+/// The defaults of [`Budget::smoothing`] and [`Budget::memory`]: the best leave-one-file-out
+/// NAB score of those tried on NAB's shared groups, and the best TEP detection too
+/// (BENCHMARKS.md). A stream that moves its score's Gaussian (memory > 0) did no better on
+/// either: TEP's faults last hundreds of samples, and the ones it let in lowered detection.
+pub const SMOOTHING: f32 = 0.1;
+pub const MEMORY: f32 = 0.0;
 
 /// Linear hidden units of the prediction net, and tanh hidden units of the detector.
 pub const PREDICTOR_HIDDEN: usize = 16;
@@ -55,6 +70,9 @@ impl Budget {
             follow_drift: true,
             medoid_if_unpredictable: false,
             jittered_copies: 0,
+            smoothing: SMOOTHING,
+            memory: MEMORY,
+            sliding: false,
         }
     }
 
@@ -506,8 +524,8 @@ fn stream_inputs(
 pub const CALIBRATION_SHARE: f32 = 0.25;
 
 /// An unlabelled emphasis model: every row is taken as normal. The prediction net trains on the
-/// first rows; the residual spread comes from them too; the fault score is calibrated on the
-/// rest, stepping through them as a stream would.
+/// first rows; the residual spread comes from them too; the tracked score is fitted on the
+/// statistic of the rest, stepping through them as a stream would.
 pub fn unsupervised_model(name: &str, rows: ArrayView2<f32>, budget: &Budget) -> Result<Model, TaskError> {
     let held_out = ((rows.nrows() as f32 * CALIBRATION_SHARE).round() as usize).max(2);
     if rows.nrows() < held_out + 3 {
@@ -517,13 +535,58 @@ pub fn unsupervised_model(name: &str, rows: ArrayView2<f32>, budget: &Budget) ->
     let train = rows.slice(ndarray::s![..split, ..]);
     let predictor = fit_predictor(train, None, budget)?;
     let residual_spread = residual_spread(&predictor, train, None);
-    let role =
-        |calibration| Emphasize::new(predictor.clone(), Judge::Calibrated(calibration), Some(residual_spread.clone()), None);
-    let uncalibrated = trace_model(name, rows, role(None)?, mean_background(train))?;
-    let calibration = Calibration::from_normal(calibration_statistics(&uncalibrated, rows, split)?);
+    let role = |judge| {
+        let role = Emphasize::new(predictor.clone(), judge, Some(residual_spread.clone()), None)?;
+        if budget.sliding {
+            role.with_sliding_frames()
+        } else {
+            Ok(role)
+        }
+    };
+    let uncalibrated = trace_model(name, rows, role(Judge::Calibrated(None))?, mean_background(train))?;
+    let statistics = calibration_statistics(&uncalibrated, rows, split)?;
+    let tracking = Tracking::fit(&statistics, budget.smoothing, budget.memory)
+        .ok_or(TaskError::Degenerate("no finite difference statistic on the held-out rows"))??;
     let (name, input, _) = uncalibrated.into_parts();
-    Ok(Model::new(name, input, Role::Emphasize(role(calibration)?))?)
+    Ok(Model::new(name, input, Role::Emphasize(role(Judge::Tracked(tracking))?))?)
 }
+
+/// The window lengths [`choose_window`] tries on a one-value stream.
+pub const WINDOWS: [usize; 5] = [4, 8, 16, 32, 64];
+
+/// The window for a one-value stream, chosen from its values: of [`WINDOWS`] (those that leave
+/// at least `MIN_WINDOW_ROWS` rows), the one whose prediction net, trained as an unlabelled
+/// model's is on the first rows, predicts the newest value of the last [`CALIBRATION_SHARE`] of
+/// the records best (squared error; the same records for every length). So the window is the
+/// order of the best autoregression the net finds, not a number picked by hand.
+pub fn choose_window(values: &[f32], budget: &Budget) -> Result<usize, TaskError> {
+    let n = values.len();
+    let first_tested = n - ((n as f32 * CALIBRATION_SHARE).round() as usize).max(2).min(n);
+    let mut best: Option<(f64, usize)> = None;
+    for w in WINDOWS {
+        // Rows ending before the tested records train; each tested record t is the newest value
+        // of row t − w + 1, predicted from row t − w.
+        if first_tested < w + MIN_WINDOW_ROWS {
+            continue;
+        }
+        let rows = crate::dataset::sliding_windows(values, w);
+        let train = rows.slice(ndarray::s![..first_tested + 1 - w, ..]);
+        let predictor = fit_predictor(train, None, budget)?;
+        let error: f64 =
+            (first_tested..n).map(|t| f64::from(predictor.forward(rows.row(t - w))[w - 1] - values[t]).powi(2)).sum();
+        if best.is_none_or(|(e, _)| error < e) {
+            best = Some((error, w));
+        }
+    }
+    best.map(|(_, w)| w).ok_or(TaskError::TooFew {
+        what: "values to choose a window from".into(),
+        need: WINDOWS[0] + MIN_WINDOW_ROWS + 2,
+        got: n,
+    })
+}
+
+/// Training rows a window length must leave (see [`choose_window`]).
+const MIN_WINDOW_ROWS: usize = 40;
 
 /// The difference statistic of rows `from..`, stepping through them as a stream that started
 /// at row `from − 1` (the model has no calibration yet, so every row feeds the expectation).

@@ -1,5 +1,6 @@
 //! The emphasise role: the difference between expected and actual is evidence of a fault.
 
+use super::calibration::{Tracked, Tracking};
 use super::kernels::mean;
 use super::task::{argmax, width, Report, TaskOutput};
 use super::{Calibration, ModelError, StateError};
@@ -18,18 +19,21 @@ pub const FEED_CLIP: f32 = 3.0;
 pub const DRIFT_FEED_CLIP: f32 = 1.0;
 
 /// The expectation is a predictor's, from the last frame fed to it (wafer T−1 → T). The fault
-/// score is the detector's probability of fault or, without one, the calibrated mean difference,
-/// measured in units of `residual_spread` (per input, the spread of the prediction residual on
-/// normal data) when the model has one, so that inputs on large scales do not drown the others.
+/// score is the detector's probability of fault or, without one, the calibrated or tracked
+/// ([`Tracking`]) difference statistic, measured in units of `residual_spread` (per input, the
+/// spread of the prediction residual on normal data) when the model has one, so that inputs on
+/// large scales do not drown the others.
 /// `drift`, when present, is the unit direction in which normal frames vary most over a run (a
 /// chamber's wear and its maintenance resets): a frame judged faulty feeds the expectation whole
-/// along it (see [`Emphasize::step`]).
+/// along it (see [`Emphasize::step`]). `sliding`: each frame is the window of a one-value stream
+/// that moved on by one value ([`Emphasize::with_sliding_frames`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Emphasize {
     predictor: Network,
     judge: Judge,
     residual_spread: Option<Vec<f32>>,
     drift: Option<Vec<f32>>,
+    sliding: bool,
 }
 
 /// What judges a frame.
@@ -40,6 +44,8 @@ pub enum Judge {
     /// The difference statistic ([`difference_statistic`]) through a calibration on normal
     /// frames (`None`: a score of 0, as while a model's calibration is being measured).
     Calibrated(Option<Calibration>),
+    /// The difference statistic against a distribution each stream keeps following.
+    Tracked(Tracking),
 }
 
 /// A classifier of `[expected, actual, |difference|]` (or its across-drift layout), class 0
@@ -61,10 +67,12 @@ pub enum DetectorLayout {
 }
 
 /// What an emphasise stream carries to its next frame: the frame fed to the predictor (`None`
-/// on a stream's first frame, or after a gap).
+/// on a stream's first frame, or after a gap) and, under a tracked judge, the stream's part of
+/// it (`None` until its first frame with an expectation).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct EmphasizeState {
     pub fed: Option<Box<[f32]>>,
+    pub tracked: Option<Tracked>,
 }
 
 impl Emphasize {
@@ -96,12 +104,29 @@ impl Emphasize {
                 return Err(ModelError::Inconsistent("detector outputs must be normal plus one per fault type"));
             }
         }
-        Ok(Emphasize { predictor, judge, residual_spread, drift })
+        Ok(Emphasize { predictor, judge, residual_spread, drift, sliding: false })
     }
 
     /// The same role judged by `judge` instead (checked as [`Emphasize::new`] checks it).
     pub fn with_judge(self, judge: Judge) -> Result<Self, ModelError> {
-        Emphasize::new(self.predictor, judge, self.residual_spread, self.drift)
+        let sliding = self.sliding;
+        Ok(Emphasize { sliding, ..Emphasize::new(self.predictor, judge, self.residual_spread, self.drift)? })
+    }
+
+    /// The same role for frames that are the last n values of a one-value stream, moved on by one
+    /// value each frame: all but the newest value of a frame were known at the frame before, so
+    /// they are their own expectation (only the newest is predicted), and every frame feeds the
+    /// next expectation whole (holding back a faulty value would make the known values of the
+    /// next frames differ from it, an alarm n frames long for one odd value).
+    pub fn with_sliding_frames(self) -> Result<Self, ModelError> {
+        if self.drift.is_some() || self.predictor.input_len() < 2 {
+            return Err(ModelError::Inconsistent("sliding frames need two values or more and no drift direction"));
+        }
+        Ok(Emphasize { sliding: true, ..self })
+    }
+
+    pub fn slides(&self) -> bool {
+        self.sliding
     }
 
     pub fn predictor(&self) -> &Network {
@@ -115,7 +140,7 @@ impl Emphasize {
     pub fn detector(&self) -> Option<&Detector> {
         match &self.judge {
             Judge::Detector(d) => Some(d),
-            Judge::Calibrated(_) => None,
+            Judge::Calibrated(_) | Judge::Tracked(_) => None,
         }
     }
 
@@ -143,6 +168,14 @@ impl Emphasize {
     }
 
     pub(super) fn check_state(&self, state: &EmphasizeState) -> Result<(), StateError> {
+        if let Some(t) = &state.tracked {
+            if !matches!(self.judge, Judge::Tracked(_)) {
+                return Err(StateError::Unexpected("a tracked score under a judge that tracks nothing"));
+            }
+            if !t.is_valid() {
+                return Err(StateError::NotFinite("the tracked score"));
+            }
+        }
         let Some(fed) = state.fed.as_deref() else { return Ok(()) };
         if fed.len() != self.predictor.input_len() {
             return Err(StateError::Basis { expected: self.predictor.input_len(), got: fed.len() });
@@ -157,7 +190,12 @@ impl Emphasize {
     /// the predictor's width).
     pub(super) fn expected(&self, state: &EmphasizeState) -> Option<Vec<f32>> {
         let fed = state.fed.as_deref().filter(|f| f.len() == self.predictor.input_len())?;
-        Some(self.predictor.forward_vec(fed))
+        let mut expected = self.predictor.forward_vec(fed);
+        if self.sliding {
+            let n = expected.len();
+            expected[..n - 1].copy_from_slice(&fed[1..]);
+        }
+        Some(expected)
     }
 
     /// The detector (or the calibrated difference statistic) judges the frame against its
@@ -170,7 +208,8 @@ impl Emphasize {
     /// stream into alarms. A model with a drift direction feeds the change along it whole and
     /// only the rest winsorised, at [`DRIFT_FEED_CLIP`] (see [`along_drift`]). Without a residual
     /// spread the stream keeps the expectation it had. A stream's first frame always feeds the
-    /// expectation, since there is nothing better to hold.
+    /// expectation, since there is nothing better to hold; so does every frame of sliding frames
+    /// (see [`Emphasize::with_sliding_frames`]).
     pub(super) fn step(&self, background: &[f32], state: &EmphasizeState, frame: &[f32]) -> (Report, EmphasizeState) {
         let expected = self.expected(state);
         let difference = expected.as_deref().map(|e| super::kernels::abs_difference(frame, e));
@@ -186,7 +225,8 @@ impl Emphasize {
         // How far the frame moved from its reference along the drift: read by a detector of the
         // across-drift layout, and what a faulty frame feeds along the drift.
         let along = self.drift.as_deref().map_or(0.0, |d| along_drift(frame, reference, d));
-        let (output, fault_score) = match &self.judge {
+        let mut tracked = None;
+        let (output, fault_score, statistic) = match &self.judge {
             Judge::Detector(d) => {
                 let across = self.drift.as_deref().filter(|_| d.layout == DetectorLayout::AcrossDrift);
                 let input = detector_input(reference, frame, judged_difference, across.map(|a| (a, along)));
@@ -194,13 +234,19 @@ impl Emphasize {
                 softmax_in_place(&mut probabilities);
                 let class = argmax(&probabilities);
                 let fault_score = 1.0 - probabilities.first().copied().unwrap_or(1.0);
-                (TaskOutput::Fault { fault_type: class.checked_sub(1), probabilities }, fault_score)
+                (TaskOutput::Fault { fault_type: class.checked_sub(1), probabilities }, fault_score, None)
             }
             Judge::Calibrated(calibration) => {
-                let score = calibration
-                    .as_ref()
-                    .map_or(0.0, |c| c.score(difference_statistic(judged_difference, self.residual_spread.as_deref())));
-                (TaskOutput::None, score)
+                let statistic = self.statistic(judged_difference);
+                (TaskOutput::None, calibration.as_ref().map_or(0.0, |c| c.score(statistic)), Some(statistic))
+            }
+            Judge::Tracked(tracking) => {
+                let statistic = self.statistic(judged_difference);
+                let (score, next) = tracking.judge(state.tracked.as_ref(), statistic, FEED_BELOW);
+                // A first frame is judged against the background: scored by the model's own fit,
+                // it moves nothing the stream tracks.
+                tracked = if expected.is_some() { Some(next) } else { state.tracked };
+                (TaskOutput::None, score, Some(statistic))
             }
         };
         let judged_normal = match &output {
@@ -208,6 +254,7 @@ impl Emphasize {
             _ => fault_score < FEED_BELOW,
         };
         let fed = match (expected.as_deref(), self.residual_spread.as_deref()) {
+            _ if self.sliding => Some(frame.into()),
             (Some(e), Some(spread)) if !judged_normal => Some(
                 match self.drift.as_deref() {
                     // `e` is the reference here, so `along` is measured from it.
@@ -219,7 +266,13 @@ impl Emphasize {
             (Some(_), None) if !judged_normal => state.fed.clone(),
             _ => Some(frame.into()),
         };
-        (Report { output, expectation: expected, difference, filtered: None, fault_score }, EmphasizeState { fed })
+        let report = Report { output, expectation: expected, difference, filtered: None, fault_score, statistic };
+        (report, EmphasizeState { fed, tracked })
+    }
+
+    /// The statistic an unlabelled judge reads ([`difference_statistic`] in this model's units).
+    fn statistic(&self, difference: &[f32]) -> f32 {
+        difference_statistic(difference, self.residual_spread.as_deref())
     }
 }
 
@@ -315,6 +368,31 @@ fn moved_and_clipped(frame: &[f32], expected: &[f32], d: &[f32], spread: &[f32],
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sliding_frames_predict_only_the_newest_value_and_always_feed_whole() {
+        use crate::net::Activation;
+        let predictor = Network::random(4, &[(4, Activation::Linear)], 1);
+        let tracking = Tracking::new(0.0, 1.0, 1.0, 0.0).expect("tracking");
+        let role = Emphasize::new(predictor.clone(), Judge::Tracked(tracking), Some(vec![0.1; 4]), None)
+            .and_then(Emphasize::with_sliding_frames)
+            .expect("sliding");
+        let background = [0.0f32; 4];
+        let (_, state) = role.step(&background, &EmphasizeState::default(), &[1.0, 2.0, 3.0, 4.0]);
+        // A wild newest value: alarmed, yet the frame feeds the next expectation as it is.
+        let odd = [2.0f32, 3.0, 4.0, 500.0];
+        let (report, state) = role.step(&background, &state, &odd);
+        let expected = report.expectation.expect("an expectation");
+        assert_eq!(&expected[..3], &[2.0, 3.0, 4.0], "the known values are their own expectation");
+        assert_eq!(expected[3], predictor.forward_vec(&[1.0, 2.0, 3.0, 4.0])[3], "the newest is predicted");
+        assert!(report.fault_score > 0.99 && report.statistic.is_some_and(|s| s > 0.0));
+        assert_eq!(state.fed.as_deref(), Some(&odd[..]));
+        assert!(state.tracked.is_some());
+        let judged_anew = role.clone().with_judge(Judge::Tracked(tracking)).expect("judge");
+        assert!(judged_anew.slides(), "a new judge keeps the frames sliding");
+        let drift = Emphasize::new(predictor, Judge::Calibrated(None), Some(vec![0.1; 4]), Some(vec![0.5; 4])).expect("drift");
+        assert!(drift.with_sliding_frames().is_err());
+    }
 
     #[test]
     fn a_change_along_the_drift_is_fed_whole_and_one_across_it_is_clipped() {

@@ -36,4 +36,6 @@ pub enum StateError {
     NotFinite(&'static str),
     #[error("a track's radius must be positive")]
     Radius,
+    #[error("{0}")]
+    Unexpected(&'static str),
 }

@@ -140,7 +140,8 @@ impl Learned {
             (Some(c), Some(d)) => c.score(mean(d)),
             _ => 0.0,
         };
-        let report = Report { output: self.task.read(units), expectation: expected, difference, filtered, fault_score };
+        let report =
+            Report { output: self.task.read(units), expectation: expected, difference, filtered, fault_score, statistic: None };
         (report, LearnedState { basis: Some(basis) })
     }
 

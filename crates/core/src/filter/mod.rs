@@ -25,7 +25,7 @@ mod saliency;
 mod step;
 mod task;
 
-pub use calibration::Calibration;
+pub use calibration::{log_gaussian_tail, score_of_tail, Calibration, Tracked, Tracking, LOG_KNEE};
 pub use deemphasize::{Deemphasize, Surprise};
 pub use emphasize::{
     along_drift, detector_input, detector_width, difference_statistic, Detector, DetectorLayout, Emphasize, EmphasizeState,

@@ -70,15 +70,19 @@ pub struct StepResult {
     /// What the task network saw, when the role changes the input.
     pub filtered: Option<Vec<f32>>,
     /// In [0, 1]: the detector's probability of fault, or the calibrated tail probability of
-    /// the frame's statistic on fault-free data (0 without a calibration or an expectation).
+    /// the frame's statistic on fault-free data (0 without a calibration or an expectation), or
+    /// a tracked score's (`Tracking`: log-scaled below a 0.1% tail, so never 1).
     pub fault_score: f32,
+    /// What an unlabelled judge calibrates (the difference statistic), before calibration:
+    /// it ranks frames beyond any calibration.
+    pub statistic: Option<f32>,
     pub role: RoleOutput,
 }
 
 impl StepResult {
     pub(super) fn new(report: Report, role: RoleOutput) -> Self {
-        let Report { output, expectation, difference, filtered, fault_score } = report;
-        StepResult { output, expectation, difference, filtered, fault_score, role }
+        let Report { output, expectation, difference, filtered, fault_score, statistic } = report;
+        StepResult { output, expectation, difference, filtered, fault_score, statistic, role }
     }
 }
 

@@ -319,6 +319,7 @@ impl Target {
             difference: Some(difference),
             filtered: Some(filtered),
             fault_score: self.calibrated(fit_error),
+            statistic: None,
         };
         (report, next)
     }
@@ -370,6 +371,7 @@ impl Target {
             difference: Some(difference),
             filtered: Some(filtered),
             fault_score: self.calibrated(fit_error),
+            statistic: None,
         };
         (report, next)
     }

@@ -147,4 +147,5 @@ pub(super) struct Report {
     pub difference: Option<Vec<f32>>,
     pub filtered: Option<Vec<f32>>,
     pub fault_score: f32,
+    pub statistic: Option<f32>,
 }
