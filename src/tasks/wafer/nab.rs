@@ -285,7 +285,7 @@ fn report(
     println!("{quiet_head}");
     for l in lines {
         let s = &l.score;
-        let threshold = s.threshold.map_or("none".to_string(), |t| format!("{t:.4}"));
+        let threshold = s.threshold.map_or("none".to_string(), |t| format!("{t:.6}"));
         let hit = format!("{}/{}", s.hit, corpus.windows());
         print!("{:<18} {:>8.2} {:>8.2} {threshold:>10} {hit:>8} {:>6}", l.name, s.normalised, l.leave_one_out, s.false_positives);
         for g in &groups {
