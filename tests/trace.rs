@@ -209,3 +209,37 @@ fn jittered_copies_teach_a_classifier_that_a_phase_may_start_a_sample_early_or_l
     let (_, false_alarms) = judged(0);
     assert!(false_alarms > 0.5, "without copies: {false_alarms} false");
 }
+
+/// `eval wafer --nab` on a made-up NAB folder: a file too short to train on is named with the
+/// reason, not skipped in silence, and the rest are scored.
+#[test]
+fn nab_scores_every_file_or_says_why_not() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    std::fs::create_dir_all(dir.path().join("data/g")).expect("dir");
+    std::fs::create_dir_all(dir.path().join("labels")).expect("dir");
+    let stamp = |i: usize| format!("2020-01-{:02} {:02}:{:02}:00", 1 + i / 1440, (i / 60) % 24, i % 60);
+    let write = |name: &str, n: usize| {
+        let text: String = std::iter::once("timestamp,value\n".to_string())
+            .chain((0..n).map(|i| format!("{},{}\n", stamp(i), (i as f32 * 0.2).sin() + if i == 1500 { 5.0 } else { 0.0 })))
+            .collect();
+        std::fs::write(dir.path().join("data/g").join(name), text).expect("data");
+    };
+    write("long.csv", 2000);
+    write("short.csv", 60);
+    let windows = serde_json::json!({
+        "g/long.csv": [[stamp(1450) + ".000000", stamp(1550) + ".000000"]],
+        "g/short.csv": [[stamp(50) + ".000000", stamp(55) + ".000000"]],
+    });
+    std::fs::write(dir.path().join("labels/combined_windows.json"), windows.to_string()).expect("labels");
+    let out = expectd().args(["eval", "wafer", "--json", "--nab"]).arg(dir.path()).output().expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!((v["files"].as_u64(), v["windows"].as_u64()), (Some(2), Some(2)));
+    let unscored = v["unscored"].as_array().expect("unscored");
+    assert_eq!(unscored.len(), 1, "{unscored:?}");
+    assert_eq!(unscored[0]["file"], "g/short.csv");
+    assert!(!unscored[0]["reason"].as_str().unwrap_or("").is_empty());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("g/short.csv: not scored"));
+    let expectd = v["detectors"].as_array().and_then(|d| d.iter().find(|d| d["detector"] == "expectd")).expect("expectd");
+    assert!(expectd["windows_hit"].as_u64().is_some_and(|h| h >= 1), "the spike's window: {expectd}");
+}

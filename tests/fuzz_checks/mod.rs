@@ -58,6 +58,7 @@ fn assert_finite_result(result: &StepResult) {
     for part in [&result.expectation, &result.difference, &result.filtered] {
         assert!(part.as_deref().is_none_or(finite));
     }
+    assert!(result.statistic.is_none_or(f32::is_finite), "statistic {:?}", result.statistic);
     let tracks: Vec<&Track> = match &result.role {
         RoleOutput::Deemphasize | RoleOutput::Observe | RoleOutput::Emphasize => vec![],
         RoleOutput::Saliency { track } => track.iter().collect(),
