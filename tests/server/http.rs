@@ -405,7 +405,9 @@ async fn the_openapi_contract_matches_the_router() {
     let stepped = server.frame("s", "cross", None, &frame(1)).await.json();
     // A retry's reply is the only one marked `replayed`.
     let reply = server.frame("s", "cross", stepped["seq"].as_u64(), &frame(1)).await.json();
-    assert_eq!(keys(&reply), members(&schemas["FrameReply"]));
+    // `statistic` is sent only by unlabelled trace models; no built-in model is one.
+    let only_unlabelled = BTreeSet::from(["statistic".to_string()]);
+    assert_eq!(keys(&reply), &members(&schemas["FrameReply"]) - &only_unlabelled);
     assert_eq!(keys(&stepped), &keys(&reply) - &BTreeSet::from(["replayed".to_string()]));
     assert_eq!(keys(&server.get("/v1/streams/s").await.json()), members(&schemas["StreamSummary"]));
     assert_eq!(keys(&server.get("/v1/models").await.json()["models"][0]), members(&schemas["Model"]));
@@ -415,7 +417,7 @@ async fn the_openapi_contract_matches_the_router() {
         if file == "frame_reply" {
             let documented: BTreeSet<String> =
                 schema["properties"].as_object().into_iter().flatten().map(|(k, _)| k.clone()).collect();
-            assert_eq!(keys(&reply), documented);
+            assert_eq!(keys(&reply), &documented - &only_unlabelled);
         }
     }
     for (method, path) in
