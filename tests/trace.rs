@@ -121,6 +121,15 @@ fn train_trace_then_score_runs_every_row_in_order() {
     assert!(column(3).iter().all(|s| (0.0..=1.0).contains(s)));
     assert!(column(4).iter().all(|s| *s >= 0.0), "the raw statistic of every row");
 
+    // The same rows with a label first, scored without --label-column: the error names the flag.
+    let labelled: String = rows
+        .outer_iter()
+        .map(|r| std::iter::once("1".to_string()).chain(r.iter().map(|v| v.to_string())).collect::<Vec<_>>().join(",") + "\n")
+        .collect();
+    std::fs::write(&data, labelled).expect("write");
+    let out = expectd().args(["score", "--model"]).arg(&model).arg("--data").arg(&data).output().expect("runs");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--label-column first"), "{}", String::from_utf8_lossy(&out.stderr));
     // A row of the wrong width is a clear error.
     std::fs::write(&data, "1,2,3\n4,5,6\n").expect("write");
     let out = expectd().args(["score", "--model"]).arg(&model).arg("--data").arg(&data).output().expect("runs");

@@ -121,7 +121,15 @@ fn windowed(table: Table, w: usize, what: &str) -> Result<Table, DatasetError> {
     if table.labels.is_some() {
         return Err(DatasetError::Invalid("--window reads a one-column stream; it cannot take --label-column".into()));
     }
-    let values: Vec<f32> = table.rows.iter().filter_map(|r| r.last().copied()).collect();
+    // Windows over several columns would mix variables: refused, not a column silently kept.
+    if let Some((i, row)) = table.rows.iter().enumerate().find(|(_, r)| r.len() != 1) {
+        return Err(DatasetError::Invalid(format!(
+            "{what}: data row {} has {} values; --window reads a one-column stream (or timestamp,value lines)",
+            i + 1,
+            row.len()
+        )));
+    }
+    let values: Vec<f32> = table.rows.iter().map(|r| r[0]).collect();
     let rows: Vec<Vec<f32>> = values.chunks_exact(w).map(<[f32]>::to_vec).collect();
     if rows.is_empty() {
         return Err(DatasetError::Invalid(format!("{what} has fewer than {w} values for one window")));
@@ -175,5 +183,8 @@ mod tests {
         assert!(parse_table("1 2\n3 NaN\n", "t", &TableLayout::default()).is_err());
         assert!(parse_table("", "t", &TableLayout::default()).is_err());
         assert!(parse_table("1\n", "t", &TableLayout { window: Some(0), ..Default::default() }).is_err());
+        let err =
+            parse_table("1 2\n3 4\n", "t", &TableLayout { window: Some(2), ..Default::default() }).expect_err("two columns");
+        assert!(err.to_string().contains("one-column"), "{err}");
     }
 }

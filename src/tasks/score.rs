@@ -38,7 +38,13 @@ pub fn run(args: &ScoreArgs) -> Result<(), TaskError> {
     let model = crate::modelfile::load(&args.model)?.model;
     let table = read_table(&args.table.data, &args.table.layout())?;
     if table.width() != model.shape().len() {
-        let what = format!("the rows of {} (for model {})", args.table.data.display(), model.name());
+        // One value too many, unlabelled: most likely the label column of a labelled file.
+        let hint = if table.width() == model.shape().len() + 1 && table.labels.is_none() {
+            "; if each row starts with its label, add --label-column first"
+        } else {
+            ""
+        };
+        let what = format!("the rows of {} (for model {}{hint})", args.table.data.display(), model.name());
         return Err(TaskError::Width { what, expected: model.shape().len(), got: table.width() });
     }
     let rows = rows_array(&table)?;
