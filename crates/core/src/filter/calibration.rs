@@ -56,9 +56,9 @@ pub const MIN_SPREAD_SHARE: f32 = 0.1;
 /// spread `spread`, fitted on validation frames; each stream then moves that Gaussian with
 /// weight `memory` per frame it judges normal (a fault is not learnt as normal: alarmed frames,
 /// even clipped, widened the Gaussian until a long fault hid itself), so that what counts as
-/// normal drifts with the stream (the application's default memory is 0: on its evaluations
-/// this helped nowhere). The tail is the fitted Gaussian's, beyond the validation range too, and
-/// the score is [`score_of_tail`] of it: continuous, and never saturated.
+/// normal drifts with the stream (a memory of 0 keeps the fitted one). The tail is the fitted
+/// Gaussian's, beyond the validation range too, and the score is [`score_of_tail`] of it:
+/// continuous, and never saturated.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Tracking {
     pub mean: f32,
