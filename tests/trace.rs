@@ -43,6 +43,33 @@ fn unlabelled_fault_score_alarms_on_about_a_fraction_a_of_normal_rows() {
     }
 }
 
+/// Faults of growing size, far beyond anything the validation rows held, each stepped from the
+/// same state of a stream: their fault scores rank them (continuous, never saturated at 1), and
+/// so does the raw statistic reported beside them.
+#[test]
+fn unlabelled_fault_scores_rank_faults_beyond_the_validation_range() {
+    use expectd::filter::{step, RoleState};
+    let stream = stationary_stream(2000, 11);
+    let model = unsupervised_model("trace", stream.slice(ndarray::s![..1500, ..]), &Budget { max_epochs: 60, ..Budget::new(11) })
+        .expect("model");
+    let mut state = RoleState::new(&model);
+    for row in stream.slice(ndarray::s![1500..1600, ..]).outer_iter() {
+        state = step(&model, &state, &row.to_vec()).expect("step").state;
+    }
+    let (scores, statistics): (Vec<f32>, Vec<f32>) = [1.0f32, 2.0, 4.0, 8.0, 16.0, 32.0]
+        .iter()
+        .map(|&size| {
+            let mut frame = stream.row(1600).to_vec();
+            frame.iter_mut().step_by(3).for_each(|v| *v += size);
+            let result = step(&model, &state, &frame).expect("step").result;
+            (result.fault_score, result.statistic.expect("a raw statistic"))
+        })
+        .unzip();
+    assert!(scores.windows(2).all(|w| w[0] < w[1]), "scores do not rank the faults: {scores:?}");
+    assert!(statistics.windows(2).all(|w| w[0] < w[1]), "{statistics:?}");
+    assert!(scores[1] > 0.99 && scores[5] < 1.0, "{scores:?}");
+}
+
 #[test]
 fn rows_in_no_order_expect_their_medoid_and_a_time_series_keeps_its_prediction_net() {
     use rand::Rng;
@@ -87,9 +114,22 @@ fn train_trace_then_score_runs_every_row_in_order() {
     let lines: Vec<&str> = stdout.lines().collect();
     assert_eq!(lines.len(), rows.nrows() + 1);
     assert!(lines[0].starts_with("row,"));
-    let scores: Vec<f32> = lines[1..].iter().map(|l| l.split(',').nth(3).and_then(|s| s.parse().ok()).expect("score")).collect();
-    assert!(scores.iter().all(|s| (0.0..=1.0).contains(s)));
+    let column = |k: usize| -> Vec<f32> {
+        lines[1..].iter().map(|l| l.split(',').nth(k).and_then(|s| s.parse().ok()).expect("a number")).collect()
+    };
+    assert!(lines[0].starts_with("row,key,label,fault_score,statistic,"));
+    assert!(column(3).iter().all(|s| (0.0..=1.0).contains(s)));
+    assert!(column(4).iter().all(|s| *s >= 0.0), "the raw statistic of every row");
 
+    // The same rows with a label first, scored without --label-column: the error names the flag.
+    let labelled: String = rows
+        .outer_iter()
+        .map(|r| std::iter::once("1".to_string()).chain(r.iter().map(|v| v.to_string())).collect::<Vec<_>>().join(",") + "\n")
+        .collect();
+    std::fs::write(&data, labelled).expect("write");
+    let out = expectd().args(["score", "--model"]).arg(&model).arg("--data").arg(&data).output().expect("runs");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--label-column first"), "{}", String::from_utf8_lossy(&out.stderr));
     // A row of the wrong width is a clear error.
     std::fs::write(&data, "1,2,3\n4,5,6\n").expect("write");
     let out = expectd().args(["score", "--model"]).arg(&model).arg("--data").arg(&data).output().expect("runs");
@@ -224,4 +264,38 @@ fn validation_is_refused_for_an_unlabelled_file() {
         .expect("runs");
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--validation"), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// `eval wafer --nab` on a made-up NAB folder: a file too short to train on is named with the
+/// reason, not skipped in silence, and the rest are scored.
+#[test]
+fn nab_scores_every_file_or_says_why_not() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    std::fs::create_dir_all(dir.path().join("data/g")).expect("dir");
+    std::fs::create_dir_all(dir.path().join("labels")).expect("dir");
+    let stamp = |i: usize| format!("2020-01-{:02} {:02}:{:02}:00", 1 + i / 1440, (i / 60) % 24, i % 60);
+    let write = |name: &str, n: usize| {
+        let text: String = std::iter::once("timestamp,value\n".to_string())
+            .chain((0..n).map(|i| format!("{},{}\n", stamp(i), (i as f32 * 0.2).sin() + if i == 1500 { 5.0 } else { 0.0 })))
+            .collect();
+        std::fs::write(dir.path().join("data/g").join(name), text).expect("data");
+    };
+    write("long.csv", 2000);
+    write("short.csv", 60);
+    let windows = serde_json::json!({
+        "g/long.csv": [[stamp(1450) + ".000000", stamp(1550) + ".000000"]],
+        "g/short.csv": [[stamp(50) + ".000000", stamp(55) + ".000000"]],
+    });
+    std::fs::write(dir.path().join("labels/combined_windows.json"), windows.to_string()).expect("labels");
+    let out = expectd().args(["eval", "wafer", "--json", "--nab"]).arg(dir.path()).output().expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!((v["files"].as_u64(), v["windows"].as_u64()), (Some(2), Some(2)));
+    let unscored = v["unscored"].as_array().expect("unscored");
+    assert_eq!(unscored.len(), 1, "{unscored:?}");
+    assert_eq!(unscored[0]["file"], "g/short.csv");
+    assert!(!unscored[0]["reason"].as_str().unwrap_or("").is_empty());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("g/short.csv: not scored"));
+    let expectd = v["detectors"].as_array().and_then(|d| d.iter().find(|d| d["detector"] == "expectd")).expect("expectd");
+    assert!(expectd["windows_hit"].as_u64().is_some_and(|h| h >= 1), "the spike's window: {expectd}");
 }

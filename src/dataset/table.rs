@@ -121,13 +121,28 @@ fn windowed(table: Table, w: usize, what: &str) -> Result<Table, DatasetError> {
     if table.labels.is_some() {
         return Err(DatasetError::Invalid("--window reads a one-column stream; it cannot take --label-column".into()));
     }
-    let values: Vec<f32> = table.rows.iter().filter_map(|r| r.last().copied()).collect();
+    // Windows over several columns would mix variables: refused, not a column silently kept.
+    if let Some((i, row)) = table.rows.iter().enumerate().find(|(_, r)| r.len() != 1) {
+        return Err(DatasetError::Invalid(format!(
+            "{what}: data row {} has {} values; --window reads a one-column stream (or timestamp,value lines)",
+            i + 1,
+            row.len()
+        )));
+    }
+    let values: Vec<f32> = table.rows.iter().map(|r| r[0]).collect();
     let rows: Vec<Vec<f32>> = values.chunks_exact(w).map(<[f32]>::to_vec).collect();
     if rows.is_empty() {
         return Err(DatasetError::Invalid(format!("{what} has fewer than {w} values for one window")));
     }
     let keys = table.keys.map(|k| k.iter().step_by(w).take(rows.len()).cloned().collect());
     Ok(Table { rows, labels: None, keys })
+}
+
+/// Every value's window of `w` (one row per value from the `w`-th on): row j holds values
+/// j .. j + w, so it ends at value j + w − 1.
+pub fn sliding_windows(values: &[f32], w: usize) -> ndarray::Array2<f32> {
+    let rows = values.len().saturating_sub(w.saturating_sub(1));
+    ndarray::Array2::from_shape_fn((rows, w), |(j, k)| values[j + k])
 }
 
 #[cfg(test)]
@@ -155,11 +170,21 @@ mod tests {
     }
 
     #[test]
+    fn a_sliding_window_ends_at_each_value() {
+        let rows = sliding_windows(&[1.0, 2.0, 3.0, 4.0], 3);
+        assert_eq!(rows, ndarray::array![[1.0, 2.0, 3.0], [2.0, 3.0, 4.0]]);
+        assert_eq!(sliding_windows(&[1.0], 3).nrows(), 0);
+    }
+
+    #[test]
     fn ragged_or_non_numeric_rows_are_errors_not_panics() {
         assert!(parse_table("1 2\n3\n", "t", &TableLayout::default()).is_err());
         assert!(parse_table("1 2\n3 x\n", "t", &TableLayout::default()).is_err());
         assert!(parse_table("1 2\n3 NaN\n", "t", &TableLayout::default()).is_err());
         assert!(parse_table("", "t", &TableLayout::default()).is_err());
         assert!(parse_table("1\n", "t", &TableLayout { window: Some(0), ..Default::default() }).is_err());
+        let err =
+            parse_table("1 2\n3 4\n", "t", &TableLayout { window: Some(2), ..Default::default() }).expect_err("two columns");
+        assert!(err.to_string().contains("one-column"), "{err}");
     }
 }
