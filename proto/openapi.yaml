@@ -209,7 +209,7 @@ paths:
       description: |
         `event: step` per stepped frame (retries are not steps), its data
         `{"stream","seq","gap","output","fault_score","statistic","alarm"}` (`output` as in a
-        frame's reply; `statistic` the mean difference, `null` without an expectation; `alarm`
+        frame's reply, less a position's `units`; `statistic` the mean difference, `null` without an expectation; `alarm`
         is `fault_score >= 0.99`), and for a one-row model (a trace) `trace: {input,
         expectation, difference}`. The stream ends with `event: deleted` or `event: evicted`.
         Each event has an `id:`; a reconnect with `Last-Event-ID` is sent the events after it
@@ -551,6 +551,14 @@ components:
             `expectation` and `difference` here stay the plain prediction and |frame - expectation|.
           items: { type: number }
         fault_score: { type: number, minimum: 0, maximum: 1 }
+        statistic:
+          type: number
+          minimum: 0
+          description: >-
+            Sent with `fault_score` by a model without a detector (`expectd train trace` without
+            labels): the raw statistic its fault score calibrates, the mean squared difference in
+            units of the prediction's residual spread per input. It keeps ranking frames however far
+            out they are.
     StreamSummary:
       type: object
       required: [stream, model, last_seq, frames_seen, last_seen_unix_ms, last_fault_score]

@@ -2,6 +2,7 @@
 //! tracking both hands re-acquires by exclusion and exchanges swapped tracks, user frames load and
 //! score, the served model survives its file format.
 
+use expectd::dataset::pixel_to_fraction;
 use expectd::filter::{
     exclusion_search, step, Exchange, Model, Pair, PairRule, PairState, Role, RoleOutput, RoleState, SaliencyState, TaskOutput,
     Track,
@@ -241,7 +242,7 @@ fn the_served_pair_tracks_both_hands_and_survives_its_file() {
 /// other hand's) centres as fractions of the width and height.
 fn write_user_data(dir: &std::path::Path, frames: &[Vec<f32>], target: &[(f32, f32)], other: Option<&[(f32, f32)]>) {
     let mut csv = String::from(if other.is_some() { "frame,x,y,other_x,other_y\n" } else { "frame,x,y\n" });
-    let frac = |v: f32| (v + 0.5) / SIDE as f32;
+    let frac = |v: f32| pixel_to_fraction(v, SIDE);
     for (t, frame) in frames.iter().enumerate() {
         let name = format!("f{t:04}.png");
         write_grey_png(&dir.join("frames").join(&name), frame, SIDE, SIDE, 1).expect("writes png");
@@ -279,4 +280,67 @@ fn user_frames_train_and_score() {
     assert_eq!(none.frames(), 80);
     assert!(none.right >= 60, "a simple test sequence is mostly found: {none:?}");
     assert!(user::run(train_dir.path(), test_dir.path().join("missing").as_path(), Hand::Right, false, 1, 1).is_err());
+}
+
+#[test]
+fn both_hands_labelled_train_the_served_pair_and_score_it_beside_the_one_hand_methods() {
+    let (train_dir, test_dir) = (tempfile::tempdir().expect("tempdir"), tempfile::tempdir().expect("tempdir"));
+    let (mut frames, mut right, mut left) = (Vec::new(), Vec::new(), Vec::new());
+    for (k, motion) in [Motion::Only(Hand::Right), Motion::Only(Hand::Left), Motion::Everything].into_iter().enumerate() {
+        let seq = generate(motion, 150, 60 + k as u64);
+        frames.extend(seq.frames.clone());
+        right.extend_from_slice(&seq.right);
+        left.extend_from_slice(&seq.left);
+    }
+    write_user_data(train_dir.path(), &frames, &right, Some(&left));
+    let test = generate(Motion::Everything, 80, 78);
+    write_user_data(test_dir.path(), &test.frames, &test.right, Some(&test.left));
+
+    // `train hand --data DIR --hand both`: the served pair, named as the built-in one.
+    let pair = user::train_model(train_dir.path(), None, Hand::Right, false, 1, 20).expect("trains");
+    assert_eq!(pair.name(), "hands");
+    assert!(matches!(pair.role(), Role::Pair(_)));
+    let one = user::train_model(train_dir.path(), Some(Hand::Left), Hand::Right, false, 1, 20).expect("trains");
+    assert!(matches!(one.role(), Role::Saliency(_)));
+    // The left hand's network learnt from other_x,other_y: its whole-frame fit finds the left hand.
+    let none_left = score(&one, Method::None, &Scored::synthetic(&test, Hand::Left), Hand::Left).expect("scores").0;
+    assert!(none_left.left > none_left.right, "trained on the other hand's labels, it follows it: {none_left:?}");
+
+    let report = user::run(train_dir.path(), test_dir.path(), Hand::Right, false, 1, 20).expect("runs");
+    assert_eq!(report.pair_runs, 1);
+    for hand in ["left", "right"] {
+        for method in ["none", "heuristics", "expectation", "expectation_heuristics", "expectation_both_hands"] {
+            let c = report.counts.get(&(method, hand)).unwrap_or_else(|| panic!("{method} {hand} scored"));
+            assert_eq!(c.frames(), 80, "{method} {hand}");
+        }
+    }
+    // Without the other hand's labels, only the labelled hand is scored.
+    write_user_data(test_dir.path(), &test.frames, &test.right, None);
+    let report = user::run(train_dir.path(), test_dir.path(), Hand::Right, false, 1, 20).expect("runs");
+    assert_eq!(report.pair_runs, 0);
+    assert!(report.counts.keys().all(|(_, hand)| *hand == "right"));
+}
+
+#[test]
+fn the_second_generator_is_seeded_and_its_labels_are_on_the_hands() {
+    use expectd::tasks::hand::video::{self, SIZE};
+    let take = video::generate(40, 3);
+    assert_eq!(take.frames, video::generate(40, 3).frames, "the same seed gives the same take");
+    assert_ne!(take.frames, video::generate(40, 4).frames);
+    // Each label sits on a bright hand: brighter than the frame's median.
+    for (t, frame) in take.frames.iter().enumerate() {
+        let mut sorted = frame.clone();
+        sorted.sort_by(f32::total_cmp);
+        let median = sorted[sorted.len() / 2];
+        for (x, y) in [take.right[t], take.left[t]] {
+            let at = frame[y.round() as usize * SIZE + x.round() as usize];
+            assert!(at > median + 0.2, "frame {t}: {at} at the hand ({x}, {y}), median {median}");
+        }
+    }
+    // Written as a user's folder, the user path reads both hands back (in 48×48 pixels).
+    let dir = tempfile::tempdir().expect("tempdir");
+    video::write_folder(dir.path(), &[take]).expect("writes");
+    let runs = user::load(dir.path(), true).expect("loads");
+    assert_eq!((runs.len(), runs[0].frames.len()), (1, 39), "--raw differences drop the first frame");
+    assert!(runs[0].other.iter().all(Option::is_some), "both hands labelled");
 }

@@ -96,6 +96,11 @@ impl FrameReply<'_> {
         if self.fields.fault_score {
             out.extend_from_slice(b",\"fault_score\":");
             floats::push_f32(&mut out, result.fault_score);
+            // An unlabelled model's raw statistic goes with its score (absent for the others).
+            if let Some(statistic) = result.statistic {
+                out.extend_from_slice(b",\"statistic\":");
+                floats::push_f32(&mut out, statistic);
+            }
         }
         out.push(b'}');
         // serde_json and ryu write only UTF-8.
@@ -133,6 +138,8 @@ pub struct OutputWire<'a> {
     output: &'a TaskOutput,
     track: Option<Track>,
     partner: Option<Box<OutputWire<'a>>>,
+    /// A position's output units (the readout's raw activations): in replies, not in events.
+    units: bool,
 }
 
 impl<'a> OutputWire<'a> {
@@ -147,13 +154,24 @@ impl<'a> OutputWire<'a> {
                     output: &p.partner.output,
                     track: p.partner.track,
                     partner: None,
+                    units: true,
                 };
                 (&[], p.track, Some(Box::new(partner)))
             }
             (_, RoleOutput::Saliency { track }) => (&[], *track, None),
             (Role::Deemphasize(_) | Role::Observe(_) | Role::Saliency(_) | Role::Pair(_), _) => (&[], None, None),
         };
-        OutputWire { readout, fault_types, output: &result.output, track, partner }
+        OutputWire { readout, fault_types, output: &result.output, track, partner, units: true }
+    }
+
+    /// The same without a position's `units`, the largest part of an output and one a watcher
+    /// does not draw: a step event is built for every frame while someone watches.
+    pub fn without_units(mut self) -> Self {
+        self.units = false;
+        if let Some(p) = &mut self.partner {
+            p.units = false;
+        }
+        self
     }
 }
 
@@ -186,7 +204,9 @@ impl Serialize for OutputWire<'_> {
                     }
                 }
                 map.serialize_entry("fit_errors", fit_errors)?;
-                map.serialize_entry("units", units)?;
+                if self.units {
+                    map.serialize_entry("units", units)?;
+                }
                 if let Some(t) = self.track {
                     map.serialize_entry("track", &TrackWire { x: t.x, y: t.y, radius: t.radius })?;
                 }
@@ -219,6 +239,7 @@ mod tests {
             expectation: Some(expectation),
             filtered: None,
             fault_score: 0.25,
+            statistic: Some(3.5),
             role: RoleOutput::Observe,
         };
         let processed = Processed { seq: 3, gap: false, replayed: false, created: false, result };
@@ -234,6 +255,7 @@ mod tests {
         assert_eq!(json["stream"], "a \"quoted\" name");
         assert_eq!(json["seq"], 3);
         assert_eq!(json["fault_score"], 0.25);
+        assert_eq!(json["statistic"], 3.5);
         let written = json["expectation"].as_array().expect("an array");
         assert_eq!(written.len(), values.len());
         for (v, w) in values.iter().zip(written) {
