@@ -22,7 +22,7 @@ use tonic::{Request, Response, Status, Streaming};
 use tracing::info;
 
 use super::infer::{self, Oip, Param, Params, Stepping, EXTENSIONS, PLATFORM, SERVER_NAME};
-use super::outputs::{self, Declared, Output, INPUT};
+use super::outputs::{self, Declared, Output};
 use super::tensor::{self, Contents, InputHead, TensorError};
 use crate::auth::{bearer, Principal, Scope};
 use crate::server::app::stopped;
@@ -102,18 +102,8 @@ fn param(choice: ParameterChoice) -> InferParameter {
 
 /// The frame of a request's one input, from its raw contents or its typed contents.
 fn frame_of(model: &crate::stream::CatalogModel, request: &ModelInferRequest) -> Result<Vec<f32>, ApiError> {
-    let name = model.model.name();
-    let [input] = request.inputs.as_slice() else {
-        return Err(
-            TensorError::Inputs { model: name.into(), got: request.inputs.iter().map(|i| i.name.clone()).collect() }.into()
-        );
-    };
-    if input.name != INPUT {
-        return Err(TensorError::Inputs { model: name.into(), got: vec![input.name.clone()] }.into());
-    }
-    let shape = model.model.shape();
-    let head = InputHead { name: &input.name, datatype: &input.datatype, shape: &input.shape };
-    let (datatype, count) = tensor::check_input(&head, name, shape.rows(), shape.cols())?;
+    let (input, datatype, count) =
+        infer::frame_input(model, &request.inputs, |i| InputHead { name: &i.name, datatype: &i.datatype, shape: &i.shape })?;
     Ok(match (request.raw_input_contents.as_slice(), &input.contents) {
         ([raw], _) => tensor::from_binary(&input.name, datatype, raw, count)?,
         ([], Some(c)) => {

@@ -13,8 +13,8 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use super::outputs::{self, Declared, Output};
-use super::tensor::TensorError;
+use super::outputs::{self, Declared, Output, INPUT};
+use super::tensor::{self, Datatype, InputHead, TensorError};
 use crate::auth::Principal;
 use crate::server::app::App;
 use crate::server::error::ApiError;
@@ -77,6 +77,27 @@ fn flag(params: &impl Params, name: &'static str) -> Result<bool, ApiError> {
         Some(Param::Bool(b)) => Ok(b),
         Some(_) => Err(TensorError::Parameter { name, expected: "a boolean" }.into()),
     }
+}
+
+/// A request's one input, which must be named [`INPUT`], with its datatype and value count once
+/// its head fits `model` (each transport has its own input type; `head` reads it).
+pub fn frame_input<'a, T>(
+    model: &CatalogModel,
+    inputs: &'a [T],
+    head: impl Fn(&'a T) -> InputHead<'a>,
+) -> Result<(&'a T, Datatype, usize), ApiError> {
+    let name = model.model.name();
+    let names = || inputs.iter().map(|i| head(i).name.to_string()).collect();
+    let [input] = inputs else {
+        return Err(TensorError::Inputs { model: name.into(), got: names() }.into());
+    };
+    let input_head = head(input);
+    if input_head.name != INPUT {
+        return Err(TensorError::Inputs { model: name.into(), got: names() }.into());
+    }
+    let shape = model.model.shape();
+    let (datatype, count) = tensor::check_input(&input_head, name, shape.rows(), shape.cols())?;
+    Ok((input, datatype, count))
 }
 
 /// The sequence parameters and `seq`; other parameters (Triton's `priority`, `timeout`, a

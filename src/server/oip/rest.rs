@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::infer::{self, Oip, Param, Params, Stepping, EXTENSIONS, PLATFORM, SERVER_NAME};
-use super::outputs::{self, Declared, Output, INPUT};
+use super::outputs::{self, Declared, Output};
 use super::tensor::{self, Elements, InputHead, TensorError, Values};
 use crate::auth::Principal;
 use crate::server::access;
@@ -195,18 +195,8 @@ fn json_length(headers: &HeaderMap, body: usize) -> Result<usize, ApiError> {
 
 /// The frame of a request's one input, from its JSON data or the binary data after the JSON.
 fn frame_of(model: &CatalogModel, request: &InferRequest, binary: &[u8]) -> Result<Vec<f32>, ApiError> {
-    let name = model.model.name();
-    let [input] = request.inputs.as_slice() else {
-        return Err(
-            TensorError::Inputs { model: name.into(), got: request.inputs.iter().map(|i| i.name.clone()).collect() }.into()
-        );
-    };
-    if input.name != INPUT {
-        return Err(TensorError::Inputs { model: name.into(), got: vec![input.name.clone()] }.into());
-    }
-    let shape = model.model.shape();
-    let head = InputHead { name: &input.name, datatype: &input.datatype, shape: &input.shape };
-    let (datatype, count) = tensor::check_input(&head, name, shape.rows(), shape.cols())?;
+    let (input, datatype, count) =
+        infer::frame_input(model, &request.inputs, |i| InputHead { name: &i.name, datatype: &i.datatype, shape: &i.shape })?;
     let sized = |expected: usize| match binary.len() == expected {
         true => Ok(()),
         false => Err(TensorError::BinaryTotal { expected, got: binary.len() }),
