@@ -60,19 +60,20 @@ fn push_run(runs: &mut Vec<Labelled>, run: &mut Labelled) {
     }
 }
 
-/// One hand's labelled frames in `runs`: the target's (`own`), or the other hand's where known.
-fn examples_of(runs: &[Labelled], own: bool) -> (Vec<Vec<f32>>, Vec<(f32, f32)>) {
-    let (mut rows, mut positions) = (Vec::new(), Vec::new());
-    for run in runs {
-        for (t, frame) in run.frames.iter().enumerate() {
+/// One hand's labelled frames in `runs`, with its positions: the target's (`own`), or the
+/// other hand's where known.
+fn labelled_frames(runs: &[Labelled], own: bool) -> impl Iterator<Item = (&Vec<f32>, (f32, f32))> {
+    runs.iter().flat_map(move |run| {
+        run.frames.iter().enumerate().filter_map(move |(t, frame)| {
             let at = if own { Some(run.target[t]) } else { run.other[t] };
-            if let Some(p) = at {
-                rows.push(frame.clone());
-                positions.push(p);
-            }
-        }
-    }
-    (rows, positions)
+            at.map(|p| (frame, p))
+        })
+    })
+}
+
+/// [`labelled_frames`] as training rows and positions.
+fn examples_of(runs: &[Labelled], own: bool) -> (Vec<Vec<f32>>, Vec<(f32, f32)>) {
+    labelled_frames(runs, own).map(|(frame, p)| (frame.clone(), p)).unzip()
 }
 
 /// Trains one hand's served model on `runs` (the target hand's labels with `own`, else the
@@ -165,7 +166,8 @@ pub fn run(train: &Path, test: &Path, hand: Hand, raw: bool, seed: u64, max_epoc
         }
         Ok(())
     };
-    if both.is_empty() || examples_of(&train_runs, false).0.len() < MIN_FRAMES {
+    // Counted, not copied: the other hand's frames are only gathered if its network is trained.
+    if both.is_empty() || labelled_frames(&train_runs, false).count() < MIN_FRAMES {
         let model = train_one(&train_runs, true, hand, seed, max_epochs, train)?;
         score_all(&model, hand, &mut targets.iter())?;
         return Ok(UserReport { counts, test_runs: test_runs.len(), pair_runs: 0 });
