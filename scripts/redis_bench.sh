@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The in-memory server beside 1, 2 and 3 replicas sharing one Redis, in one run, on this machine:
-# lane frames, ?fields=output,fault_score, 32 connections, 1000 streams, each load 10 s; then
+# lane frames, ?fields=output,fault_score, 32 connections, 1000 streams, each load 10 s (ROUNDS
+# rounds of the in-memory server against two replicas, then 1 and 3 replicas once); then
 # Redis's memory per idle lane stream and a hands stream's record. Needs a release build
 # (cargo build --release) and redis-server. Prints one JSON line per load.
 set -euo pipefail
@@ -38,17 +39,19 @@ redis_pid=$!; pids+=($redis_pid)
 for _ in $(seq 100); do redis-cli -p "$rport" ping 2>/dev/null | grep -q PONG && break; sleep 0.1; done
 url=redis://127.0.0.1:$rport
 
+# Every server runs from the start (an idle one costs nothing); the in-memory server and the
+# two-replica loads are interleaved for ROUNDS rounds, so each ratio is of the same minutes.
 m=127.0.0.1:$(port); serve "$m"
-load memory sticky "$m"
-kill "${pids[-1]}"; unset 'pids[-1]'
-
 a=127.0.0.1:$(port); b=127.0.0.1:$(port); c=127.0.0.1:$(port)
 serve "$a" --state "$url"
-load "redis-1" sticky "$a"
 serve "$b" --state "$url"
-load "redis-2-sticky" sticky "$a" "$b"
-load "redis-2-round-robin" round-robin "$a" "$b"
 serve "$c" --state "$url"
+for round in $(seq "${ROUNDS:-3}"); do
+  load memory sticky "$m"
+  load "redis-2-sticky" sticky "$a" "$b"
+  load "redis-2-round-robin" round-robin "$a" "$b"
+done
+load "redis-1" sticky "$a"
 load "redis-3-sticky" sticky "$a" "$b" "$c"
 load "redis-3-round-robin" round-robin "$a" "$b" "$c"
 
