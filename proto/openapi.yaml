@@ -209,7 +209,7 @@ paths:
       description: |
         `event: step` per stepped frame (retries are not steps), its data
         `{"stream","seq","gap","output","fault_score","statistic","alarm"}` (`output` as in a
-        frame's reply, less a position's `units`; `statistic` the mean difference, `null` without an expectation; `alarm`
+        frame's reply, less a position's `units`; `statistic` what the score was made of: an unlabelled judge's statistic as the reply gives it, else the mean difference, `null` without an expectation; `alarm`
         is `fault_score >= 0.99`), and for a one-row model (a trace) `trace: {input,
         expectation, difference}`. The stream ends with `event: deleted` or `event: evicted`.
         Each event has an `id:`; a reconnect with `Last-Event-ID` is sent the events after it

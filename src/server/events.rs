@@ -25,11 +25,13 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, RwLock};
 use std::time::{Duration, Instant};
 
+use axum::body::Body;
 use axum::extract::State;
+use axum::http::header;
 use axum::http::HeaderMap;
-use axum::response::sse::{Event as SseEvent, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use axum::Extension;
+use bytes::{Bytes, BytesMut};
 use futures_util::stream;
 use serde::Serialize;
 use tokio::sync::{broadcast, watch};
@@ -58,6 +60,8 @@ pub const RESUME_WINDOW: Duration = Duration::from_secs(60);
 pub const KEEP_ALIVE: Duration = Duration::from_secs(15);
 /// A one-row model (a trace) sends its arrays with each step when they are at most this long.
 const MAX_TRACE: usize = 1024;
+/// A subscriber's longest write: more waiting events go in the next.
+const MAX_WRITE: usize = 256 * 1024;
 
 /// One event as it goes out: the same text for every subscriber.
 #[derive(Debug)]
@@ -303,7 +307,8 @@ struct StepEvent<'a> {
     gap: bool,
     output: OutputWire<'a>,
     fault_score: f32,
-    /// The frame's mean difference from its expectation (`null` without an expectation).
+    /// What the fault score was made of: an unlabelled judge's statistic, as the reply gives
+    /// it, else the frame's mean difference from its expectation (`null` without one).
     statistic: Option<f32>,
     alarm: bool,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -321,7 +326,6 @@ struct TraceWire<'a> {
 impl<'a> StepEvent<'a> {
     fn new(id: &'a StreamId, model: &'a Model, frame: &'a [f32], processed: &'a Processed) -> Self {
         let result = &processed.result;
-        let statistic = result.difference.as_deref().filter(|d| !d.is_empty()).map(|d| d.iter().sum::<f32>() / d.len() as f32);
         let trace = (model.shape().rows() == 1 && frame.len() <= MAX_TRACE).then_some(TraceWire {
             input: frame,
             expectation: result.expectation.as_deref(),
@@ -333,7 +337,7 @@ impl<'a> StepEvent<'a> {
             gap: processed.gap,
             output: OutputWire::of(model, result).without_units(),
             fault_score: result.fault_score,
-            statistic,
+            statistic: result.statistic.or_else(|| result.mean_difference()),
             alarm: result.fault_score >= FAULT_ALARM_SCORE,
             trace,
         }
@@ -386,34 +390,52 @@ impl Subscription {
         self.prefix.as_deref().is_none_or(|p| event.stream.as_str().starts_with(p))
     }
 
-    /// The next event to send; `None` when the subscription is over.
-    async fn next(&mut self) -> Option<SseEvent> {
-        loop {
-            if self.done {
-                return None;
-            }
+    /// The next events to send, as SSE text: waits (at most once per [`PACE`]) for the first,
+    /// then takes what has already arrived, up to [`MAX_WRITE`] bytes, so that a busy stream
+    /// costs its watcher one write per wake-up; `None` when the subscription is over.
+    async fn next_batch(&mut self) -> Option<Bytes> {
+        let mut out = BytesMut::new();
+        while !self.done && out.len() < MAX_WRITE {
             if self.missed > 0 {
                 let missed = std::mem::take(&mut self.missed);
-                return Some(SseEvent::default().event("lagged").data(format!("{{\"missed\":{missed}}}")));
+                write_event(&mut out, None, "lagged", &format!("{{\"missed\":{missed}}}"));
+                continue;
             }
-            let event = match self.backlog.pop_front() {
-                Some(e) => e,
-                None => match self.paced_recv().await {
-                    Ok(e) => e,
-                    Err(broadcast::error::RecvError::Lagged(n)) => {
-                        self.missed = n;
-                        continue;
-                    }
-                    Err(broadcast::error::RecvError::Closed) => return None,
+            let next = match self.backlog.pop_front() {
+                Some(e) => Ok(e),
+                None if out.is_empty() => self.paced_recv().await,
+                None => match self.rx.try_recv() {
+                    Ok(e) => Ok(e),
+                    Err(broadcast::error::TryRecvError::Lagged(n)) => Err(broadcast::error::RecvError::Lagged(n)),
+                    // Nothing more yet (or the channel closed): send what there is.
+                    Err(_) => break,
                 },
+            };
+            let event = match next {
+                Ok(e) => e,
+                Err(broadcast::error::RecvError::Lagged(n)) => {
+                    self.missed = n;
+                    continue;
+                }
+                Err(broadcast::error::RecvError::Closed) => break,
             };
             if !self.sees(&event) {
                 continue;
             }
             self.done = self.ends_with_stream && event.kind != "step";
-            return Some(SseEvent::default().id(event.id.to_string()).event(event.kind).data(&event.data));
+            write_event(&mut out, Some(event.id), event.kind, &event.data);
         }
+        (!out.is_empty()).then(|| out.freeze())
     }
+}
+
+/// One event in the SSE format (`data` is one line: compact JSON).
+fn write_event(out: &mut BytesMut, id: Option<u64>, kind: &str, data: &str) {
+    use std::fmt::Write as _;
+    if let Some(id) = id {
+        let _ = writeln!(out, "id: {id}");
+    }
+    let _ = write!(out, "event: {kind}\ndata: {data}\n\n");
 }
 
 impl Subscription {
@@ -440,16 +462,18 @@ impl Drop for Subscription {
     }
 }
 
-/// The subscription as an SSE body, ending at shutdown.
+/// The subscription as an SSE body, ending at shutdown; a comment line after [`KEEP_ALIVE`]
+/// without events.
 fn sse(subscription: Subscription, stopping: watch::Receiver<bool>) -> Response {
-    let events = stream::unfold((subscription, stopping), |(mut sub, stopping)| async move {
+    let batches = stream::unfold((subscription, stopping), |(mut sub, stopping)| async move {
         let next = tokio::select! {
-            next = sub.next() => next,
+            next = tokio::time::timeout(KEEP_ALIVE, sub.next_batch()) => next.unwrap_or(Some(Bytes::from_static(b":\n\n"))),
             () = stopped(stopping.clone()) => None,
         };
-        next.map(|e| (Ok::<_, Infallible>(e), (sub, stopping)))
+        next.map(|batch| (Ok::<_, Infallible>(batch), (sub, stopping)))
     });
-    Sse::new(events).keep_alive(KeepAlive::new().interval(KEEP_ALIVE)).into_response()
+    ([(header::CONTENT_TYPE, "text/event-stream"), (header::CACHE_CONTROL, "no-cache")], Body::from_stream(batches))
+        .into_response()
 }
 
 /// `Last-Event-ID`, if it is a number (anything else starts afresh, as with none).

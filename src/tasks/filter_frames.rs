@@ -71,7 +71,7 @@ pub fn filter_folder(model: &Model, frames: &Path, out: &Path, scale: u32) -> Re
             if csv.is_empty() {
                 csv = header(model, &result.output);
             }
-            let mean_difference = result.difference.as_ref().map(|d| d.iter().sum::<f32>() / d.len().max(1) as f32);
+            let mean_difference = result.mean_difference();
             if let Some(m) = mean_difference {
                 diff_sum += f64::from(m);
                 diff_count += 1;

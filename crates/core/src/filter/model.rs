@@ -84,6 +84,12 @@ impl StepResult {
         let Report { output, expectation, difference, filtered, fault_score, statistic } = report;
         StepResult { output, expectation, difference, filtered, fault_score, statistic, role }
     }
+
+    /// The mean of `difference` (`None` without one): what a de-emphasising model's calibration
+    /// scores, and what a page plots.
+    pub fn mean_difference(&self) -> Option<f32> {
+        self.difference.as_deref().filter(|d| !d.is_empty()).map(super::kernels::mean)
+    }
 }
 
 /// A step's result and the stream's state for the next frame.
