@@ -283,12 +283,15 @@ paths:
       responses:
         "200":
           description: |
-            expectd_http_request_duration_seconds{route,method,status} (histogram),
+            expectd_http_request_duration_seconds{route,method,status} (histogram; the gRPC
+            service's calls too, route the call's path, e.g.
+            /inference.GRPCInferenceService/ModelInfer, method POST, status the HTTP status of
+            its gRPC code: 200 OK, a refusal its native status, 499 CANCELLED),
             expectd_ws_message_duration_seconds, expectd_frames_total{model,transport},
             expectd_frames_rejected_total{reason}, expectd_fault_alarms_total{model},
             expectd_active_streams, expectd_stream_evictions_total{reason}, expectd_ws_connections,
             expectd_step_queue (frames waiting for a step thread),
-            expectd_connections{listener}, expectd_connections_refused_total{listener},
+            expectd_connections{listener="data"|"admin"|"grpc"}, expectd_connections_refused_total{listener},
             expectd_connections_closed_total{listener,reason},
             expectd_snapshots_total{result="ok"|"error"} (periodic snapshots),
             expectd_snapshot_last_success_timestamp_seconds (when the last of them succeeded).

@@ -167,6 +167,27 @@ impl ApiError {
         }
     }
 
+    /// The HTTP status a gRPC call's code is counted and logged as, beside the HTTP routes':
+    /// the inverse of [`ApiError::grpc_code`] (so a refusal has its native status), and for the
+    /// codes only gRPC itself gives, the usual HTTP mapping (a cancelled call is nginx's 499).
+    pub fn http_status_of(code: tonic::Code) -> u16 {
+        use tonic::Code as C;
+        match code {
+            C::Ok => 200,
+            C::InvalidArgument | C::OutOfRange => 400,
+            C::Unauthenticated => 401,
+            C::PermissionDenied => 403,
+            C::NotFound => 404,
+            C::Unimplemented => 405,
+            C::DeadlineExceeded => 408,
+            C::FailedPrecondition | C::AlreadyExists | C::Aborted => 409,
+            C::ResourceExhausted => 429,
+            C::Cancelled => 499,
+            C::Unavailable => 503,
+            C::Unknown | C::Internal | C::DataLoss => 500,
+        }
+    }
+
     /// The Open Inference Protocol's error body, `{"error": MESSAGE}`.
     pub fn to_oip_json(&self) -> String {
         serde_json::json!({ "error": self.to_string() }).to_string()
@@ -313,6 +334,10 @@ mod tests {
             assert_eq!(code == tonic::Code::Unavailable, case.status() == StatusCode::SERVICE_UNAVAILABLE, "{}", case.code());
         }
         assert_eq!(ApiError::UnknownModel("m".into()).grpc_code(), tonic::Code::NotFound);
+        // Counted with the status the HTTP routes would have given.
+        for case in [ApiError::Overloaded, ApiError::UnknownModel("m".into()), ApiError::TensorShape("x".into())] {
+            assert_eq!(ApiError::http_status_of(case.grpc_code()), case.status().as_u16(), "{}", case.code());
+        }
         assert_eq!(ApiError::TensorShape("x".into()).grpc_code(), tonic::Code::InvalidArgument);
         let stale = ApiError::Stream(StreamError::StaleSeq { seq: 1, last: 2 });
         assert_eq!(stale.grpc_code(), tonic::Code::FailedPrecondition);

@@ -44,7 +44,7 @@ use super::metrics::Connections;
 use super::tls::Tls;
 
 /// Refused connections answered at once (each holds its socket briefly while the reply drains).
-const MAX_REFUSING: usize = 64;
+pub const MAX_REFUSING: usize = 64;
 /// How long a refused connection is given to take its 503.
 const REFUSAL_LINGER: Duration = Duration::from_millis(200);
 
@@ -172,12 +172,11 @@ pub async fn serve(listener: Listener, router: Router, stopping: watch::Receiver
             }
         };
         let _ = socket.set_nodelay(true);
-        let Ok(slot) = slots.clone().try_acquire_owned() else {
-            metrics.refused();
+        let Some(slot) = Slot::take(&slots, &metrics) else {
             debug!(%peer, "Connection refused: too many connections.");
             if tls.is_none() {
                 if let Ok(turn) = refusing.clone().try_acquire_owned() {
-                    tokio::spawn(refuse(socket, turn));
+                    tokio::spawn(refuse(socket, bare_reply(&ApiError::TooManyConnections), turn));
                 }
             }
             continue;
@@ -197,10 +196,10 @@ pub async fn serve(listener: Listener, router: Router, stopping: watch::Receiver
     let _ = slots.acquire_many(max_connections as u32).await;
 }
 
-/// A plain `503` for a connection over the cap, then a short wait for the client to take it
-/// (closing on unread request bytes would reset the connection and lose the reply).
-async fn refuse(mut socket: TcpStream, _turn: OwnedSemaphorePermit) {
-    let reply = bare_reply(&ApiError::TooManyConnections);
+/// A refusal for a connection over the cap (a plain `503`; the gRPC listener's HTTP/2 `GOAWAY`),
+/// then a short wait for the client to take it (closing on unread request bytes would reset the
+/// connection and lose the reply). `_turn` is one of [`MAX_REFUSING`].
+pub async fn refuse(mut socket: TcpStream, reply: Vec<u8>, _turn: OwnedSemaphorePermit) {
     let _ = tokio::time::timeout(REFUSAL_LINGER, async {
         socket.write_all(&reply).await?;
         socket.shutdown().await?;
@@ -241,8 +240,7 @@ struct Connection {
 }
 
 impl Connection {
-    async fn run(self, socket: TcpStream, slot: OwnedSemaphorePermit) {
-        let slot = Slot { _permit: slot, _open: self.metrics.opened() };
+    async fn run(self, socket: TcpStream, slot: Slot) {
         match self.tls.clone() {
             None => self.serve(socket, slot).await,
             Some(tls) => match tokio::time::timeout(self.timeouts.header, tls.acceptor().accept(socket)).await {
@@ -370,10 +368,25 @@ struct Watched<IO> {
     _slot: Slot,
 }
 
-/// A connection's place under the cap and in the open-connections gauge, held by its socket.
-struct Slot {
+/// A connection's place under its listener's cap and in the open-connections gauge, held by its
+/// socket for as long as it lives.
+pub struct Slot {
     _permit: OwnedSemaphorePermit,
     _open: super::metrics::OpenConnection,
+}
+
+impl Slot {
+    /// A place under the cap `slots`, counted as open; `None`, counted as refused, when the cap
+    /// is reached.
+    pub fn take(slots: &Arc<Semaphore>, metrics: &Connections) -> Option<Slot> {
+        match slots.clone().try_acquire_owned() {
+            Ok(permit) => Some(Slot { _permit: permit, _open: metrics.opened() }),
+            Err(_) => {
+                metrics.refused();
+                None
+            }
+        }
+    }
 }
 
 /// hyper's own error replies: a status line, `content-length: 0`, no body. Ours always carry a

@@ -169,8 +169,8 @@ pub struct ServeArgs {
     /// scopes and limits as the HTTP routes). Not with --tls-cert, which it would bypass.
     #[arg(long, env = "EXPECTD_GRPC_ADDR", conflicts_with = "tls_cert")]
     pub grpc_addr: Option<SocketAddr>,
-    /// Most open connections on --addr, WebSockets included (kept below the open-files limit);
-    /// more get 503.
+    /// Most open connections on --addr, WebSockets included, and as many again on --grpc-addr
+    /// (kept below the open-files limit); more get 503 (gRPC: a GOAWAY).
     #[arg(long, env = "EXPECTD_MAX_CONNECTIONS", default_value_t = DEFAULT_MAX_CONNECTIONS)]
     pub max_connections: usize,
     /// Seconds a client has to send a request's headers.
@@ -378,9 +378,10 @@ pub enum ServerError {
     SnapshotWithRedis,
 }
 
-/// The data listener's connection cap: `wanted`, or less if the open-files limit (raised to
-/// its hard maximum first) would not leave room for everything else.
-fn connection_cap(wanted: usize) -> usize {
+/// The connection cap of each of `listeners` capped listeners (the data listener, and the gRPC
+/// listener when there is one): `wanted`, or less if the open-files limit (raised to its hard
+/// maximum first) would not leave room for all of them and everything else.
+fn connection_cap(wanted: usize, listeners: u64) -> usize {
     use rustix::process::{getrlimit, setrlimit, Resource};
     let mut limit = getrlimit(Resource::Nofile);
     if limit.current < limit.maximum {
@@ -390,7 +391,7 @@ fn connection_cap(wanted: usize) -> usize {
         limit = getrlimit(Resource::Nofile);
     }
     let Some(files) = limit.current else { return wanted };
-    let room = files.saturating_sub(RESERVED_FDS).max(1);
+    let room = (files.saturating_sub(RESERVED_FDS) / listeners.max(1)).max(1);
     if (wanted as u64) > room {
         warn!(
             max_connections = wanted,
@@ -465,13 +466,9 @@ pub async fn run(
     let pool = pool::StepPool::new(config.step_threads, config.max_inflight)
         .map_err(|source| ServerError::Io { what: "step threads".into(), source })?;
     let timeouts = Timeouts { header: config.header_timeout, idle: config.idle_timeout };
-    let data = Listener {
-        tcp: listener,
-        tls: tls.clone(),
-        max_connections: connection_cap(config.max_connections),
-        timeouts,
-        metrics: metrics.connections("data"),
-    };
+    let max_connections = connection_cap(config.max_connections, 1 + u64::from(grpc.is_some()));
+    let data = Listener { tcp: listener, tls: tls.clone(), max_connections, timeouts, metrics: metrics.connections("data") };
+    let grpc = grpc.map(|tcp| Listener { tcp, tls: None, max_connections, timeouts, metrics: metrics.connections("grpc") });
     let admin = admin.map(|tcp| Listener {
         tcp,
         tls: None,
@@ -496,7 +493,7 @@ pub async fn run(
         shutdown: stopping.clone(),
     });
     let admin_addr = admin.as_ref().and_then(|a| a.tcp.local_addr().ok());
-    let grpc_addr = grpc.as_ref().and_then(|g| g.local_addr().ok());
+    let grpc_addr = grpc.as_ref().and_then(|g| g.tcp.local_addr().ok());
     info!(
         %addr,
         admin = admin_addr.map(|a| a.to_string()).unwrap_or_default(),
@@ -517,10 +514,10 @@ pub async fn run(
     let flusher = tokio::spawn(events::flush_every(app.clone(), stopping.clone()));
     let reloader = tokio::spawn(reload_on_change(app.clone(), tls, stopping.clone()));
     let admin_server = admin.map(|admin| tokio::spawn(listen::serve(admin, routes::admin_router(app.clone()), stopping.clone())));
-    let grpc_server = grpc.map(|tcp| {
+    let grpc_server = grpc.map(|grpc| {
         let (oip, stopping) = (Arc::new(oip::Oip::new(app.clone())), stopping.clone());
         tokio::spawn(async move {
-            if let Err(e) = oip::serve_grpc(tcp, oip, stopping).await {
+            if let Err(e) = oip::serve_grpc(grpc, oip, stopping).await {
                 error!(error = %e, "The gRPC listener failed.");
             }
         })

@@ -9,25 +9,43 @@
 //! inference, a token's prefix bounding its sequences, `--rate-limit` per frame, `--max-body`
 //! per message, and the step pool's queue (`UNAVAILABLE` when full). The Host and Origin checks
 //! guard browsers, which do not speak gRPC.
+//!
+//! The connections obey the data listener's limits, through tonic's and hyper's own settings
+//! where they have one: a cap of `--max-connections` of its own (a connection past it is sent
+//! an HTTP/2 `GOAWAY` and closed, and counted), the client's preface within `--header-timeout`
+//! (hyper has no handshake timeout), then HTTP/2 pings every `--idle-timeout` that must be
+//! answered within `--header-timeout` and TCP keepalive (a dead peer gives its slot back), at
+//! most [`MAX_STREAMS`] calls at once per connection, and a unary call answered within
+//! `--body-timeout`. Every call is counted and timed in the HTTP routes' histogram and written
+//! to the access log by [`Track`], the service's one layer.
 
+use std::future::Future;
 use std::net::SocketAddr;
 use std::pin::Pin;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
+use std::task::{Context, Poll};
+use std::time::{Duration, Instant};
 
 use futures_util::{FutureExt, Stream, StreamExt};
-use tokio::net::TcpListener;
-use tokio::sync::{mpsc, watch};
-use tokio_stream::wrappers::{ReceiverStream, TcpListenerStream};
+use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
+use tokio::net::TcpStream;
+use tokio::sync::{mpsc, watch, Semaphore};
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::codegen::http;
+use tonic::server::NamedService;
+use tonic::transport::server::{Connected, TcpConnectInfo, TcpIncoming};
 use tonic::{Request, Response, Status, Streaming};
-use tracing::info;
+use tracing::{debug, info, warn};
 
 use super::infer::{self, Oip, Param, Params, Stepping, EXTENSIONS, PLATFORM, SERVER_NAME};
 use super::outputs::{self, Declared, Output};
 use super::tensor::{self, Contents, InputHead, TensorError};
 use crate::auth::{bearer, Principal, Scope};
-use crate::server::app::stopped;
+use crate::server::access_log::{self, Line};
+use crate::server::app::{stopped, App};
 use crate::server::error::ApiError;
-use crate::server::metrics::Transport;
+use crate::server::listen::{self, Listener, Slot, Timeouts, MAX_REFUSING};
+use crate::server::metrics::{Connections, Transport};
 
 /// The messages and service generated from `proto/grpc_service.proto` (by `build.rs`).
 #[allow(clippy::all, clippy::pedantic)]
@@ -45,19 +63,323 @@ use proto::*;
 const MAX_BATCH: usize = 32;
 /// Replies a stream holds for a client that is slow to read them.
 const STREAM_BUFFER: usize = 64;
+/// Calls one connection may have open at once (HTTP/2 `SETTINGS_MAX_CONCURRENT_STREAMS`; a
+/// client queues the next until one ends).
+pub const MAX_STREAMS: u32 = 64;
+/// The HTTP/2 client preface, `PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n`: until it has come, hyper's pings
+/// have not started.
+const PREFACE_LEN: usize = 24;
+/// The RPCs of the service, each a route of the request metrics (any other path is `unmatched`).
+const RPCS: &[&str] =
+    &["ServerLive", "ServerReady", "ModelReady", "ServerMetadata", "ModelMetadata", "ModelInfer", "ModelStreamInfer"];
 
 /// Serves the service on `listener` until `stopping` turns true; open streams end then.
-pub async fn serve(listener: TcpListener, oip: Arc<Oip>, stopping: watch::Receiver<bool>) -> Result<(), tonic::transport::Error> {
-    let max_message = oip.app.max_body;
-    let service = GrpcInferenceServiceServer::new(Grpc { oip }).max_decoding_message_size(max_message);
+pub async fn serve(listener: Listener, oip: Arc<Oip>, stopping: watch::Receiver<bool>) -> Result<(), tonic::transport::Error> {
+    let Listener { tcp, max_connections, timeouts, metrics, .. } = listener;
+    let app = oip.app.clone();
+    let service = GrpcInferenceServiceServer::new(Grpc { oip }).max_decoding_message_size(app.max_body);
+    let slots = Arc::new(Semaphore::new(max_connections));
+    let refusing = Arc::new(Semaphore::new(MAX_REFUSING));
     // Small messages both ways: Nagle's algorithm would hold replies back.
-    let incoming = TcpListenerStream::new(listener).map(|accepted| {
-        if let Ok(socket) = &accepted {
-            let _ = socket.set_nodelay(true);
+    let accepted = TcpIncoming::from(tcp).with_nodelay(Some(true)).with_keepalive(Some(timeouts.idle));
+    let incoming = accepted.filter_map(move |accepted| {
+        let (slots, refusing, metrics) = (slots.clone(), refusing.clone(), metrics.clone());
+        async move {
+            let socket = match accepted {
+                Ok(socket) => socket,
+                Err(e) => {
+                    // As the data listener: out of file descriptors, a tight retry would spin.
+                    warn!(error = %e, "Accept failed.");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                    return None;
+                }
+            };
+            match Slot::take(&slots, &metrics) {
+                Some(slot) => Some(Ok::<_, std::io::Error>(Held::new(socket, slot, timeouts, metrics))),
+                None => {
+                    debug!(peer = ?socket.peer_addr().ok(), "gRPC connection refused: too many connections.");
+                    if let Ok(turn) = refusing.try_acquire_owned() {
+                        tokio::spawn(listen::refuse(socket, goaway(ApiError::TooManyConnections.code()), turn));
+                    }
+                    None
+                }
+            }
         }
-        accepted
     });
-    tonic::transport::Server::builder().add_service(service).serve_with_incoming_shutdown(incoming, stopped(stopping)).await
+    tonic::transport::Server::builder()
+        .max_concurrent_streams(MAX_STREAMS)
+        .http2_keepalive_interval(Some(timeouts.idle))
+        .http2_keepalive_timeout(Some(timeouts.header))
+        .timeout(app.body_timeout)
+        .layer(TrackLayer { app })
+        .add_service(service)
+        .serve_with_incoming_shutdown(incoming, stopped(stopping))
+        .await
+}
+
+/// A server's HTTP/2 preface (an empty `SETTINGS`) and a `GOAWAY` refusing every stream, with
+/// `ENHANCE_YOUR_CALM` and `reason` as its debug data, which clients show.
+fn goaway(reason: &str) -> Vec<u8> {
+    let frame = |kind: u8, payload: &[u8]| {
+        let len = (payload.len() as u32).to_be_bytes();
+        let mut f = vec![len[1], len[2], len[3], kind, 0, 0, 0, 0, 0];
+        f.extend_from_slice(payload);
+        f
+    };
+    const SETTINGS: u8 = 0x4;
+    const GOAWAY: u8 = 0x7;
+    const ENHANCE_YOUR_CALM: u32 = 0xb;
+    let mut payload = 0u32.to_be_bytes().to_vec(); // the last stream processed: none
+    payload.extend_from_slice(&ENHANCE_YOUR_CALM.to_be_bytes());
+    payload.extend_from_slice(reason.as_bytes());
+    let mut bytes = frame(SETTINGS, &[]);
+    bytes.extend(frame(GOAWAY, &payload));
+    bytes
+}
+
+/// An accepted socket as tonic sees it: holds its slot under the cap for as long as it lives,
+/// and fails its reads when the client's preface has not come within the header timeout.
+struct Held {
+    io: TcpStream,
+    _slot: Slot,
+    /// Until the preface is in: how much of it has come, and by when the rest must.
+    preface: Option<(usize, Pin<Box<tokio::time::Sleep>>)>,
+    metrics: Arc<Connections>,
+}
+
+impl Held {
+    fn new(io: TcpStream, slot: Slot, timeouts: Timeouts, metrics: Arc<Connections>) -> Held {
+        Held { io, _slot: slot, preface: Some((0, Box::pin(tokio::time::sleep(timeouts.header)))), metrics }
+    }
+}
+
+impl Connected for Held {
+    type ConnectInfo = TcpConnectInfo;
+
+    fn connect_info(&self) -> TcpConnectInfo {
+        self.io.connect_info()
+    }
+}
+
+impl AsyncRead for Held {
+    fn poll_read(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &mut ReadBuf<'_>) -> Poll<std::io::Result<()>> {
+        let this = &mut *self;
+        let before = buf.filled().len();
+        let result = Pin::new(&mut this.io).poll_read(cx, buf);
+        if let Some((read, deadline)) = &mut this.preface {
+            *read += buf.filled().len() - before;
+            if *read >= PREFACE_LEN {
+                this.preface = None;
+            } else if result.is_pending() && deadline.as_mut().poll(cx).is_ready() {
+                this.metrics.closed(listen::Closed::HeaderTimeout.name());
+                return Poll::Ready(Err(std::io::ErrorKind::TimedOut.into()));
+            }
+        }
+        result
+    }
+}
+
+impl AsyncWrite for Held {
+    fn poll_write(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &[u8]) -> Poll<std::io::Result<usize>> {
+        Pin::new(&mut self.io).poll_write(cx, buf)
+    }
+
+    fn poll_write_vectored(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        bufs: &[std::io::IoSlice<'_>],
+    ) -> Poll<std::io::Result<usize>> {
+        Pin::new(&mut self.io).poll_write_vectored(cx, bufs)
+    }
+
+    fn is_write_vectored(&self) -> bool {
+        self.io.is_write_vectored()
+    }
+
+    fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
+        Pin::new(&mut self.io).poll_flush(cx)
+    }
+
+    fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
+        Pin::new(&mut self.io).poll_shutdown(cx)
+    }
+}
+
+/// What a handler tells [`Track`] about its call for the access-log line: who called, which
+/// stream, and the error code of a refusal (a request extension; `Track` reads it at the end).
+#[derive(Clone, Default)]
+struct Note(Arc<Mutex<Noted>>);
+
+#[derive(Default)]
+struct Noted {
+    principal: Option<String>,
+    stream: Option<String>,
+    code: Option<&'static str>,
+}
+
+impl Note {
+    fn of<T>(request: &Request<T>) -> Note {
+        request.extensions().get::<Note>().cloned().unwrap_or_default()
+    }
+
+    fn with(&self, f: impl FnOnce(&mut Noted)) {
+        if let Ok(mut noted) = self.0.lock() {
+            f(&mut noted);
+        }
+    }
+
+    /// `e` as the call's status, its code noted.
+    fn refused(&self, e: ApiError) -> Status {
+        self.with(|n| n.code = Some(e.code()));
+        status(e)
+    }
+}
+
+/// The service's one layer: [`Track`] around every call.
+#[derive(Clone)]
+struct TrackLayer {
+    app: Arc<App>,
+}
+
+impl<S> tower::Layer<S> for TrackLayer {
+    type Service = Track<S>;
+
+    fn layer(&self, inner: S) -> Track<S> {
+        Track { inner, app: self.app.clone() }
+    }
+}
+
+/// Times each call from its request to the end of its reply (a stream's last message), counts
+/// it in `expectd_http_request_duration_seconds` with the HTTP routes (route: the call's path;
+/// method: `POST`, as HTTP/2 sends it; status: the HTTP status of its gRPC code, see
+/// [`ApiError::http_status_of`]) and writes its access-log line as the HTTP routes do.
+#[derive(Clone)]
+struct Track<S> {
+    inner: S,
+    app: Arc<App>,
+}
+
+type Body = tonic::body::Body;
+
+impl<S> tower::Service<http::Request<Body>> for Track<S>
+where
+    S: tower::Service<http::Request<Body>, Response = http::Response<Body>>,
+    S::Future: Send + 'static,
+{
+    type Response = http::Response<Tracked>;
+    type Error = S::Error;
+    type Future = Pin<Box<dyn Future<Output = Result<Self::Response, S::Error>> + Send>>;
+
+    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), S::Error>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, mut request: http::Request<Body>) -> Self::Future {
+        let started = Instant::now();
+        let route = route_of(request.uri().path());
+        let peer = request.extensions().get::<TcpConnectInfo>().and_then(TcpConnectInfo::remote_addr);
+        let note = Note::default();
+        request.extensions_mut().insert(note.clone());
+        let answer = self.inner.call(request);
+        // Written down when dropped: with its reply, or here when the call is given up (tonic's
+        // timeout drops this future).
+        let mut call = Call { app: self.app.clone(), route, peer, note, started, code: None };
+        Box::pin(async move {
+            let response = answer.await?;
+            // A refusal is a reply of headers alone, its status among them.
+            call.code = grpc_status(response.headers());
+            Ok(response.map(|body| Tracked { body, call }))
+        })
+    }
+}
+
+/// The route of a call's path: one of the service's RPCs, or `unmatched` (bounded labels).
+fn route_of(path: &str) -> &'static str {
+    let service = <GrpcInferenceServiceServer<Grpc> as NamedService>::NAME;
+    let method = path.strip_prefix('/').and_then(|p| p.strip_prefix(service)).and_then(|p| p.strip_prefix('/'));
+    match method.and_then(|m| RPCS.iter().position(|r| *r == m)) {
+        Some(i) => ROUTES[i],
+        None => "unmatched",
+    }
+}
+
+/// [`RPCS`] as paths.
+const ROUTES: &[&str] = &[
+    "/inference.GRPCInferenceService/ServerLive",
+    "/inference.GRPCInferenceService/ServerReady",
+    "/inference.GRPCInferenceService/ModelReady",
+    "/inference.GRPCInferenceService/ServerMetadata",
+    "/inference.GRPCInferenceService/ModelMetadata",
+    "/inference.GRPCInferenceService/ModelInfer",
+    "/inference.GRPCInferenceService/ModelStreamInfer",
+];
+
+fn grpc_status(headers: &http::HeaderMap) -> Option<tonic::Code> {
+    let value = headers.get("grpc-status")?.to_str().ok()?.parse::<i32>().ok()?;
+    Some(tonic::Code::from_i32(value))
+}
+
+/// A call in flight, written down when dropped (its reply done with).
+struct Call {
+    app: Arc<App>,
+    route: &'static str,
+    peer: Option<SocketAddr>,
+    note: Note,
+    started: Instant,
+    code: Option<tonic::Code>,
+}
+
+impl Drop for Call {
+    /// A call that ended without a status (the client went away, the timeout) is `CANCELLED`.
+    fn drop(&mut self) {
+        let seconds = self.started.elapsed().as_secs_f64();
+        let status = ApiError::http_status_of(self.code.unwrap_or(tonic::Code::Cancelled));
+        self.app.metrics.request(self.route, "POST", status, seconds);
+        let noted = self.note.0.lock().map(|n| (n.principal.clone(), n.stream.clone(), n.code)).unwrap_or_default();
+        let line = Line {
+            route: self.route,
+            method: "POST",
+            stream: noted.1.as_deref().map(access_log::loggable),
+            peer: self.peer,
+            principal: noted.0.as_deref(),
+            status,
+            code: noted.2,
+            ms: seconds * 1000.0,
+        };
+        access_log::write(&self.app.log_throttle, &line);
+    }
+}
+
+/// A reply body that notes the status in its trailers; its call is written down with it.
+struct Tracked {
+    body: Body,
+    call: Call,
+}
+
+impl hyper::body::Body for Tracked {
+    type Data = bytes::Bytes;
+    type Error = Status;
+
+    fn poll_frame(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+    ) -> Poll<Option<Result<hyper::body::Frame<bytes::Bytes>, Status>>> {
+        let polled = Pin::new(&mut self.body).poll_frame(cx);
+        if let Poll::Ready(Some(Ok(frame))) = &polled {
+            if let Some(code) = frame.trailers_ref().and_then(grpc_status) {
+                self.call.code = Some(code);
+            }
+        }
+        polled
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.body.is_end_stream()
+    }
+
+    fn size_hint(&self) -> hyper::body::SizeHint {
+        self.body.size_hint()
+    }
 }
 
 struct Grpc {
@@ -69,10 +391,14 @@ fn status(e: ApiError) -> Status {
 }
 
 impl Grpc {
-    /// The caller, if it may do what `scope` covers (the same token check as the HTTP routes).
+    /// The caller, if it may do what `scope` covers (the same token check as the HTTP routes),
+    /// noted for the access log.
     fn principal<T>(&self, request: &Request<T>, scope: Scope) -> Result<Principal, Status> {
         let token = request.metadata().get("authorization").and_then(|v| bearer(v.as_bytes()));
-        self.oip.app.access.tokens().check(token, scope, None).map_err(|e| status(ApiError::Auth(e)))
+        let note = Note::of(request);
+        let principal = self.oip.app.access.tokens().check(token, scope, None).map_err(|e| note.refused(ApiError::Auth(e)))?;
+        note.with(|n| n.principal = Some(principal.name().to_string()));
+        Ok(principal)
     }
 
     /// Takes one frame from the caller's rate allowance.
@@ -262,7 +588,7 @@ impl GrpcInferenceService for Grpc {
     async fn model_metadata(&self, request: Request<ModelMetadataRequest>) -> Result<Response<ModelMetadataResponse>, Status> {
         self.principal(&request, Scope::Read)?;
         let r = request.get_ref();
-        let model = self.oip.model(&r.name, Some(r.version.as_str())).map_err(status)?;
+        let model = self.oip.model(&r.name, Some(r.version.as_str())).map_err(|e| Note::of(&request).refused(e))?;
         Ok(Response::new(ModelMetadataResponse {
             name: model.model.name().to_string(),
             versions: vec![model.version.clone()],
@@ -274,12 +600,20 @@ impl GrpcInferenceService for Grpc {
 
     async fn model_infer(&self, request: Request<ModelInferRequest>) -> Result<Response<ModelInferResponse>, Status> {
         let principal = self.principal(&request, Scope::Write)?;
+        let note = Note::of(&request);
+        let sequence = match GrpcParams(&request.get_ref().parameters).param("sequence_id") {
+            Some(Param::Str(s)) => Some(s.to_string()),
+            Some(Param::UInt(u)) => Some(u.to_string()),
+            Some(Param::Int(i)) => Some(i.to_string()),
+            _ => None,
+        };
+        note.with(|n| n.stream = sequence);
         let admitted = self.admit(&principal, request.remote_addr()).map(|()| request.into_inner());
         let mut replies = self.run(vec![admitted], &principal).await;
         match replies.pop() {
             Some(Ok(response)) => Ok(Response::new(response)),
-            Some(Err(e)) => Err(status(e)),
-            None => Err(status(ApiError::Internal)),
+            Some(Err(e)) => Err(note.refused(e)),
+            None => Err(note.refused(ApiError::Internal)),
         }
     }
 
@@ -355,5 +689,30 @@ impl GrpcInferenceService for Grpc {
             info!(peer = from, principal = who, frames, rejected, seconds, reason = end, "gRPC stream closed.");
         });
         Ok(Response::new(Box::pin(ReceiverStream::new(out))))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn calls_are_labelled_by_their_rpc_and_anything_else_is_unmatched() {
+        assert_eq!(route_of("/inference.GRPCInferenceService/ModelInfer"), "/inference.GRPCInferenceService/ModelInfer");
+        assert_eq!(route_of("/inference.GRPCInferenceService/ModelStreamInfer"), ROUTES[6]);
+        for path in ["/inference.GRPCInferenceService/ModelConfig", "/other.Service/ModelInfer", "/", &"x".repeat(10_000)] {
+            assert_eq!(route_of(path), "unmatched", "{path}");
+        }
+        assert!(RPCS.iter().zip(ROUTES).all(|(rpc, route)| route.ends_with(&format!("/{rpc}"))));
+    }
+
+    #[test]
+    fn a_refusal_is_a_settings_frame_then_a_goaway_with_the_reason() {
+        let bytes = goaway("too_many_connections");
+        assert_eq!(bytes[..9], [0, 0, 0, 0x4, 0, 0, 0, 0, 0], "an empty SETTINGS on stream 0");
+        let (head, payload) = bytes[9..].split_at(9);
+        assert_eq!(head, [0, 0, 28, 0x7, 0, 0, 0, 0, 0], "a GOAWAY of 8 + 20 bytes on stream 0");
+        assert_eq!(payload[..8], [0, 0, 0, 0, 0, 0, 0, 0xb], "no stream processed; ENHANCE_YOUR_CALM");
+        assert_eq!(&payload[8..], b"too_many_connections");
     }
 }
