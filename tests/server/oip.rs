@@ -1,21 +1,26 @@
 //! The Open Inference Protocol on the real server, in-process: REST inference with JSON and
 //! binary tensors both ways equal to the native replies, the binary framing and the protocol's
 //! error shape, tokens and prefixes, and the gRPC service (unary and streaming) through the
-//! generated tonic client. (`tests/oip/` drives the same with Triton's own clients.)
+//! generated tonic client, and the gRPC listener's limits, metrics and log lines on a real
+//! `expectd serve`. (`tests/oip/` drives the same with Triton's own clients.)
 
 use std::collections::HashMap;
+use std::time::Duration;
 
 use bytes::Bytes;
 use expectd::server::oip::proto::grpc_inference_service_client::GrpcInferenceServiceClient;
 use expectd::server::oip::proto::infer_parameter::ParameterChoice;
 use expectd::server::oip::proto::model_infer_request::InferInputTensor;
-use expectd::server::oip::proto::{InferParameter, InferTensorContents, ModelInferRequest, ModelInferResponse};
+use expectd::server::oip::proto::{
+    InferParameter, InferTensorContents, ModelInferRequest, ModelInferResponse, ServerLiveRequest,
+};
 use http_body_util::{BodyExt, Full};
 use hyper::{Method, Request, StatusCode};
 use hyper_util::client::legacy::Client;
 use hyper_util::rt::TokioExecutor;
 use serde_json::{json, Value};
 
+use crate::common::process::ServerProcess;
 use crate::common::*;
 
 const HEADER: &str = "inference-header-content-length";
@@ -291,5 +296,118 @@ async fn grpc_unary_and_streamed_replies_equal_the_native_ones_in_order() {
     assert_eq!(unknown.map(|_| ()).map_err(|s| s.code()), Err(tonic::Code::NotFound));
     let metrics = server.metrics().await;
     assert_eq!(metrics.get("expectd_frames_total{model=\"cross\",transport=\"grpc\"}"), Some(&13.0));
+    // Each call counted and timed with the HTTP routes, its status the HTTP one of its code.
+    for (rpc, status, count) in [("ModelInfer", 200, 1.0), ("ModelInfer", 404, 1.0), ("ModelStreamInfer", 200, 1.0)] {
+        let key = format!(
+            "expectd_http_request_duration_seconds_count{{route=\"/inference.GRPCInferenceService/{rpc}\",method=\"POST\",status=\"{status}\"}}"
+        );
+        assert_eq!(metrics.get(&key), Some(&count), "{key}");
+    }
     server.stop().await.expect("stop");
+}
+
+/// `--grpc-addr`'s address, from the `Serving.` line.
+fn grpc_addr_of(server: &ServerProcess) -> std::net::SocketAddr {
+    let serving = server.logged("Serving.");
+    serving[0]["fields"]["grpc"].as_str().and_then(|a| a.parse().ok()).expect("the gRPC address")
+}
+
+async fn grpc_client(addr: std::net::SocketAddr) -> Result<GrpcInferenceServiceClient<tonic::transport::Channel>, tonic::Status> {
+    let connect = GrpcInferenceServiceClient::connect(format!("http://{addr}"));
+    let mut client = match tokio::time::timeout(Duration::from_secs(5), connect).await {
+        Ok(Ok(client)) => client,
+        Ok(Err(e)) => return Err(tonic::Status::unavailable(e.to_string())),
+        Err(_) => panic!("connecting took over 5 s"),
+    };
+    let live = tokio::time::timeout(Duration::from_secs(5), client.server_live(ServerLiveRequest {})).await;
+    live.expect("a bounded call")?;
+    Ok(client)
+}
+
+/// Polls the admin port's `/metrics` until `key` is `want` (5 s at most).
+async fn await_metric(admin: &Http, key: &str, want: f64) -> HashMap<String, f64> {
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    loop {
+        let m = admin.metrics().await;
+        if m.get(key) == Some(&want) || std::time::Instant::now() > deadline {
+            assert_eq!(m.get(key), Some(&want), "{key}");
+            return m;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[tokio::test]
+async fn grpc_connections_are_capped_timed_out_authenticated_counted_and_logged() {
+    const WRITER: &str = "grpc-writer-0123456789ab";
+    let dir = tempfile::tempdir().expect("temp dir");
+    let tokens = dir.path().join("tokens.txt");
+    std::fs::write(&tokens, format!("{WRITER} read,write\n")).expect("token file");
+    let tokens = tokens.to_str().expect("utf-8 path");
+    let args = ["--grpc-addr", "127.0.0.1:0", "--admin-addr", "127.0.0.1:0", "--max-connections", "2", "--header-timeout", "1"];
+    let server = ServerProcess::start(&[&args[..], &["--auth-tokens", tokens][..]].concat()).await;
+    let (grpc, admin) = (grpc_addr_of(&server), Http::new(server.admin.expect("admin address")));
+    let open = "expectd_connections{listener=\"grpc\"}";
+
+    // The cap: the third connection is refused with a GOAWAY, counted; a closed one frees its slot.
+    let mut first = grpc_client(grpc).await.expect("the first connection");
+    let second = grpc_client(grpc).await.expect("the second connection");
+    grpc_client(grpc).await.map(|_| ()).expect_err("past the cap");
+    let m = await_metric(&admin, open, 2.0).await;
+    assert!(m["expectd_connections_refused_total{listener=\"grpc\"}"] >= 1.0, "{m:?}");
+    assert_eq!(m.get("expectd_connections_refused_total{listener=\"data\"}"), Some(&0.0), "the caps are apart");
+    drop(second);
+    await_metric(&admin, open, 1.0).await;
+    let third = grpc_client(grpc).await.expect("a slot freed by a close");
+
+    // Tokens: none is UNAUTHENTICATED, a writer's is served; each call counted and logged.
+    let request = || grpc_request("g-auth", &frame(0), true);
+    let denied = first.model_infer(request()).await.map(|_| ()).expect_err("no token");
+    assert_eq!(denied.code(), tonic::Code::Unauthenticated, "{denied:?}");
+    let with_token = |mut r: tonic::Request<ModelInferRequest>| {
+        r.metadata_mut().insert("authorization", format!("Bearer {WRITER}").parse().expect("metadata"));
+        r
+    };
+    first.model_infer(with_token(tonic::Request::new(request()))).await.expect("a writer is served");
+    let unknown = ModelInferRequest { model_name: "nope".into(), ..request() };
+    let missing = first.model_infer(with_token(tonic::Request::new(unknown))).await.map(|_| ()).expect_err("unknown model");
+    assert_eq!(missing.code(), tonic::Code::NotFound);
+    let m = admin.metrics().await;
+    for (status, count) in [(200, 1.0), (401, 1.0), (404, 1.0)] {
+        let key = format!(
+            "expectd_http_request_duration_seconds_count{{route=\"/inference.GRPCInferenceService/ModelInfer\",method=\"POST\",status=\"{status}\"}}"
+        );
+        assert_eq!(m.get(&key), Some(&count), "{key}");
+    }
+    let rejected = server.logged("Request rejected.");
+    let line = |code: &str| {
+        rejected
+            .iter()
+            .find(|l| l["fields"]["code"] == code)
+            .map(|l| l["fields"].clone())
+            .unwrap_or_else(|| panic!("no {code} line"))
+    };
+    let (unauthorized, unknown_model) = (line("unauthorized"), line("unknown_model"));
+    assert_eq!(
+        (unauthorized["route"].as_str(), unauthorized["method"].as_str(), unauthorized["status"].as_u64()),
+        (Some("/inference.GRPCInferenceService/ModelInfer"), Some("POST"), Some(401))
+    );
+    assert!(unauthorized["peer"].as_str().is_some_and(|p| p.starts_with("127.0.0.1:")), "{unauthorized}");
+    assert_eq!((unknown_model["principal"].as_str(), unknown_model["stream"].as_str()), (Some("tokens.txt:1"), Some("g-auth")));
+    assert!(!server.log().join("\n").contains(WRITER), "a token reached the log");
+
+    // A connection that never sends the client's preface is closed after --header-timeout.
+    drop(third);
+    await_metric(&admin, open, 1.0).await;
+    let mut silent = tokio::net::TcpStream::connect(grpc).await.expect("connect");
+    let mut sink = [0u8; 256];
+    let closed = tokio::time::timeout(Duration::from_secs(5), async {
+        use tokio::io::AsyncReadExt;
+        while matches!(silent.read(&mut sink).await, Ok(n) if n > 0) {}
+    });
+    closed.await.expect("closed within the header timeout");
+    await_metric(&admin, "expectd_connections_closed_total{listener=\"grpc\",reason=\"header_timeout\"}", 1.0).await;
+    await_metric(&admin, open, 1.0).await;
+    drop(first);
+    server.terminate().await;
 }
