@@ -1,6 +1,7 @@
 """The Open Inference Protocol against a real `expectd serve`, with Triton's own Python clients
 (tritonclient[http,grpc], unchanged): health and metadata, sequences over REST with binary
-tensors on and off, gRPC streaming of two interleaved sequences, and bad requests. Every reply
+tensors on and off, gRPC streaming of two interleaved sequences, a trace model and the hand pair
+over both, and bad requests. Every reply
 is compared, to the bit, with the native API's reply for the same frames on another stream.
 
 Run by .ci/run: EXPECTD_BIN=target/debug/expectd python -m pytest tests/oip
@@ -8,6 +9,7 @@ Run by .ci/run: EXPECTD_BIN=target/debug/expectd python -m pytest tests/oip
 
 import json
 import os
+import pathlib
 import queue
 import socket
 import subprocess
@@ -22,6 +24,7 @@ import tritonclient.http as httpclient
 from tritonclient.utils import InferenceServerException
 
 BINARY = os.environ.get("EXPECTD_BIN", "target/debug/expectd")
+EXAMPLES = pathlib.Path(__file__).resolve().parents[2] / "examples" / "frames"
 WAIT_SECONDS = 30
 
 
@@ -245,6 +248,37 @@ def test_grpc_streaming_of_two_interleaved_sequences(server, models):
     result = client.infer("lane", [frame_input], sequence_id="g-a")
     got = {o.name: result.as_numpy(o.name) for o in result.get_response().outputs}
     assert_same(got, native_outputs(lane, server.native("native-g-a", "lane", frame)), "unary")
+
+
+def example_frames(name, model):
+    """The generated sample frames of examples/frames/ (real wafer traces, people's hands)."""
+    shape = (model["input"]["rows"], model["input"]["cols"])
+    lines = (EXAMPLES / name).read_text().splitlines()
+    return [np.asarray(json.loads(line)["frame"], dtype=np.float32).reshape(shape) for line in lines]
+
+
+@pytest.mark.parametrize("name,examples", [("wafer", "wafer.jsonl"), ("hands", "people.jsonl")])
+def test_a_trace_model_and_the_hand_pair_equal_the_native_replies(server, models, name, examples):
+    """The outputs only these models have (a fault type; both hands' tracks) over REST and gRPC."""
+    model = models[name]
+    http = httpclient.InferenceServerClient(f"127.0.0.1:{server.http_port}")
+    grpc = grpcclient.InferenceServerClient(f"127.0.0.1:{server.grpc_port}")
+    seq = example_frames(examples, model)
+    for i, frame in enumerate(seq):
+        # Alternate transports on one sequence: it is one native stream either way.
+        if i % 2 == 0:
+            got = result_outputs(rest_infer(http, name, frame, True, sequence_id=f"v2-{name}", start=i == 0))
+        else:
+            frame_input = grpcclient.InferInput("frame", list(frame.shape), "FP32")
+            frame_input.set_data_from_numpy(frame)
+            result = grpc.infer(name, [frame_input], sequence_id=f"v2-{name}")
+            got = {o.name: result.as_numpy(o.name) for o in result.get_response().outputs}
+        want = native_outputs(model, server.native(f"native-{name}", name, frame))
+        assert_same(got, want, (name, i))
+        expected = {"wafer": {"fault_type"}, "hands": {"track", "partner_output", "partner_track"}}[name]
+        assert expected <= set(got), (name, i, sorted(got))
+    if name == "wafer":
+        assert got["fault_type"][0] >= 0, "the examples end with a faulty wafer"
 
 
 def test_bad_requests_raise_the_servers_message_and_leave_the_stream(server, models):
