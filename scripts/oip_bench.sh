@@ -5,7 +5,7 @@
 # with FIELDS=output,fault_score trimmed ones (the native ?fields=, the protocol's `outputs`).
 set -u
 cd "$(dirname "$0")/.."
-B=target/release/expectd
+B=${EXPECTD_BIN:-target/release/expectd}
 PORT=18241
 GRPC=18242
 SECONDS_EACH=${SECONDS_EACH:-6}
