@@ -57,7 +57,7 @@ pub fn run(model: &Model, sequence: &LaneSequence) -> Result<Run, FrameError> {
             TaskOutput::Position { values, .. } => values.first().copied().unwrap_or(f32::NAN),
             _ => f32::NAN,
         });
-        out.mean_difference.push(result.mean_difference());
+        out.mean_difference.push(result.difference.as_ref().map(|d| d.iter().sum::<f32>() / d.len().max(1) as f32));
         out.filtered.push(result.filtered.unwrap_or_else(|| frame.clone()));
     }
     Ok(out)
