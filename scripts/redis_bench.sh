@@ -33,7 +33,13 @@ load() { # LABEL ROUTING TARGET...
 redis_cpu() { ps -o times= -p "$redis_pid" | tr -d ' '; }
 
 rport=$(port)
-redis-server --port "$rport" --bind 127.0.0.1 --dir "$work" --save '' --appendonly yes --appendfsync everysec \
+# PERSIST=aof (default): the deploy's AOF, appendfsync everysec; PERSIST=none: Redis keeps nothing.
+case ${PERSIST:-aof} in
+  aof) persist=(--appendonly yes --appendfsync everysec) ;;
+  none) persist=(--appendonly no) ;;
+  *) echo "PERSIST is aof or none" >&2; exit 2 ;;
+esac
+redis-server --port "$rport" --bind 127.0.0.1 --dir "$work" --save '' "${persist[@]}" \
   --daemonize no --loglevel warning &
 redis_pid=$!; pids+=($redis_pid)
 for _ in $(seq 100); do redis-cli -p "$rport" ping 2>/dev/null | grep -q PONG && break; sleep 0.1; done
