@@ -32,7 +32,6 @@ use tokio::net::TcpStream;
 use tokio::sync::{mpsc, watch, Semaphore};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::codegen::http;
-use tonic::server::NamedService;
 use tonic::transport::server::{Connected, TcpConnectInfo, TcpIncoming};
 use tonic::{Request, Response, Status, Streaming};
 use tracing::{debug, info, warn};
@@ -69,9 +68,6 @@ pub const MAX_STREAMS: u32 = 64;
 /// The HTTP/2 client preface, `PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n`: until it has come, hyper's pings
 /// have not started.
 const PREFACE_LEN: usize = 24;
-/// The RPCs of the service, each a route of the request metrics (any other path is `unmatched`).
-const RPCS: &[&str] =
-    &["ServerLive", "ServerReady", "ModelReady", "ServerMetadata", "ModelMetadata", "ModelInfer", "ModelStreamInfer"];
 
 /// Serves the service on `listener` until `stopping` turns true; open streams end then.
 pub async fn serve(listener: Listener, oip: Arc<Oip>, stopping: watch::Receiver<bool>) -> Result<(), tonic::transport::Error> {
@@ -295,15 +291,10 @@ where
 
 /// The route of a call's path: one of the service's RPCs, or `unmatched` (bounded labels).
 fn route_of(path: &str) -> &'static str {
-    let service = <GrpcInferenceServiceServer<Grpc> as NamedService>::NAME;
-    let method = path.strip_prefix('/').and_then(|p| p.strip_prefix(service)).and_then(|p| p.strip_prefix('/'));
-    match method.and_then(|m| RPCS.iter().position(|r| *r == m)) {
-        Some(i) => ROUTES[i],
-        None => "unmatched",
-    }
+    ROUTES.iter().copied().find(|r| *r == path).unwrap_or("unmatched")
 }
 
-/// [`RPCS`] as paths.
+/// The service's RPCs as paths, each a route of the request metrics.
 const ROUTES: &[&str] = &[
     "/inference.GRPCInferenceService/ServerLive",
     "/inference.GRPCInferenceService/ServerReady",
@@ -601,12 +592,7 @@ impl GrpcInferenceService for Grpc {
     async fn model_infer(&self, request: Request<ModelInferRequest>) -> Result<Response<ModelInferResponse>, Status> {
         let principal = self.principal(&request, Scope::Write)?;
         let note = Note::of(&request);
-        let sequence = match GrpcParams(&request.get_ref().parameters).param("sequence_id") {
-            Some(Param::Str(s)) => Some(s.to_string()),
-            Some(Param::UInt(u)) => Some(u.to_string()),
-            Some(Param::Int(i)) => Some(i.to_string()),
-            _ => None,
-        };
+        let sequence = infer::sequence_name(&GrpcParams(&request.get_ref().parameters)).ok().flatten();
         note.with(|n| n.stream = sequence);
         let admitted = self.admit(&principal, request.remote_addr()).map(|()| request.into_inner());
         let mut replies = self.run(vec![admitted], &principal).await;
@@ -703,7 +689,8 @@ mod tests {
         for path in ["/inference.GRPCInferenceService/ModelConfig", "/other.Service/ModelInfer", "/", &"x".repeat(10_000)] {
             assert_eq!(route_of(path), "unmatched", "{path}");
         }
-        assert!(RPCS.iter().zip(ROUTES).all(|(rpc, route)| route.ends_with(&format!("/{rpc}"))));
+        let service = <GrpcInferenceServiceServer<Grpc> as tonic::server::NamedService>::NAME;
+        assert!(ROUTES.iter().all(|route| route.starts_with(&format!("/{service}/"))));
     }
 
     #[test]

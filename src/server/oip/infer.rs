@@ -100,17 +100,22 @@ pub fn frame_input<'a, T>(
     Ok((input, datatype, count))
 }
 
-/// The sequence parameters and `seq`; other parameters (Triton's `priority`, `timeout`, a
-/// client's own) are ignored, as the protocol allows.
-pub fn stepping(params: &impl Params) -> Result<Stepping, ApiError> {
+/// The stream `sequence_id` names, if any (see the module notes).
+pub fn sequence_name(params: &impl Params) -> Result<Option<String>, ApiError> {
     const ID: TensorError = TensorError::Parameter { name: "sequence_id", expected: "a positive integer or a stream name" };
-    let name = match params.param("sequence_id") {
+    Ok(match params.param("sequence_id") {
         None | Some(Param::Int(0) | Param::UInt(0) | Param::Str("")) => None,
         Some(Param::Int(i)) if i > 0 => Some(i.to_string()),
         Some(Param::UInt(u)) => Some(u.to_string()),
         Some(Param::Str(s)) => Some(s.to_string()),
         Some(_) => return Err(ID.into()),
-    };
+    })
+}
+
+/// The sequence parameters and `seq`; other parameters (Triton's `priority`, `timeout`, a
+/// client's own) are ignored, as the protocol allows.
+pub fn stepping(params: &impl Params) -> Result<Stepping, ApiError> {
+    let name = sequence_name(params)?;
     let (start, end) = (flag(params, "sequence_start")?, flag(params, "sequence_end")?);
     let seq = match params.param("seq") {
         None => None,

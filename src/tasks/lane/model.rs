@@ -57,6 +57,8 @@ pub fn run(model: &Model, sequence: &LaneSequence) -> Result<Run, FrameError> {
             TaskOutput::Position { values, .. } => values.first().copied().unwrap_or(f32::NAN),
             _ => f32::NAN,
         });
+        // One value at a time, not StepResult::mean_difference: the recipe calibrates on these
+        // means, and the built-in lane model was made with this order of additions.
         out.mean_difference.push(result.difference.as_ref().map(|d| d.iter().sum::<f32>() / d.len().max(1) as f32));
         out.filtered.push(result.filtered.unwrap_or_else(|| frame.clone()));
     }
