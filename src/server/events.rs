@@ -50,7 +50,7 @@ use crate::stream::{Eviction, Processed, StreamId, StreamSummary};
 pub const RING: usize = 512;
 /// A subscriber's shortest wait between wake-ups: a page needs no more than 30 updates a second
 /// (it fetches images at 15), and waking once per event of a stream stepped thousands of times
-/// a second cost the steps 29% of their throughput (BENCHMARKS.md, Live page).
+/// a second cost the steps 29% of their throughput (measured 2026-12-24, before pacing).
 pub const PACE: Duration = Duration::from_millis(33);
 /// How often the overview's `stepped` events are sent (each stream at most once).
 pub const FLUSH_EVERY: Duration = Duration::from_millis(250);
